@@ -1,0 +1,173 @@
+"""Rotation conversions, named ``source_to_target``, on batches, numpy or torch.
+
+Glossary
+- quat: unit quaternion, **XYZW** order (roma's convention), shape (..., 4).
+- rotmat: rotation matrix (..., 3, 3); it rotates column vectors, v' = R @ v.
+- euler: angles in **degrees**, shape (..., 3), one angle per axis in the order the string names them.
+  An order string such as "ZXY" is *intrinsic*, as BVH means it: R = Rz(a0) @ Rx(a1) @ Ry(a2).
+  (roma's upper-case orders are intrinsic; lower-case would be extrinsic.)
+- rot6d: the continuous 6D representation of Zhou et al. 2019: the first two columns of the matrix,
+  flattened row-major, (..., 6).
+
+Every function accepts numpy arrays or torch tensors and returns the same kind; numpy goes through
+roma on float64 tensors so both paths share one implementation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import roma
+import torch
+
+EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+def _as_torch(x):
+    if isinstance(x, torch.Tensor):
+        return x, False
+    return torch.as_tensor(np.asarray(x, dtype=np.float64)), True
+
+
+def _back(x: torch.Tensor, was_numpy: bool):
+    return x.numpy() if was_numpy else x
+
+
+def _wrap(fn):
+    def wrapper(x, *args, **kwargs):
+        t, was_numpy = _as_torch(x)
+        return _back(fn(t, *args, **kwargs), was_numpy)
+
+    wrapper.__name__, wrapper.__doc__ = fn.__name__, fn.__doc__
+    return wrapper
+
+
+def _check_order(order: str) -> str:
+    if order.upper() not in EULER_ORDERS or order != order.upper():
+        raise ValueError(f"unknown Euler order {order!r}; expected one of {', '.join(EULER_ORDERS)}")
+    return order
+
+
+@_wrap
+def euler_to_rotmat(angles_deg, order: str):
+    """(..., 3) degrees, intrinsic ``order`` -> (..., 3, 3)."""
+    return roma.euler_to_rotmat(_check_order(order), angles_deg, degrees=True)
+
+
+@_wrap
+def euler_to_quat(angles_deg, order: str):
+    """(..., 3) degrees, intrinsic ``order`` -> (..., 4) XYZW."""
+    return roma.euler_to_unitquat(_check_order(order), angles_deg, degrees=True)
+
+
+@_wrap
+def quat_to_euler(quat, order: str):
+    """(..., 4) XYZW -> (..., 3) degrees, intrinsic ``order``."""
+    angles = roma.unitquat_to_euler(_check_order(order), quat, degrees=True)
+    return torch.stack(angles, dim=-1) if isinstance(angles, (list, tuple)) else angles
+
+
+@_wrap
+def rotmat_to_euler(rotmat, order: str):
+    """(..., 3, 3) -> (..., 3) degrees, intrinsic ``order``."""
+    angles = roma.rotmat_to_euler(_check_order(order), rotmat, degrees=True)
+    return torch.stack(angles, dim=-1) if isinstance(angles, (list, tuple)) else angles
+
+
+@_wrap
+def quat_to_rotmat(quat):
+    """(..., 4) XYZW -> (..., 3, 3)."""
+    return roma.unitquat_to_rotmat(quat)
+
+
+@_wrap
+def rotmat_to_quat(rotmat):
+    """(..., 3, 3) -> (..., 4) XYZW, with w >= 0."""
+    q = roma.rotmat_to_unitquat(rotmat)
+    return torch.where(q[..., 3:4] < 0, -q, q)
+
+
+@_wrap
+def rotmat_to_rot6d(rotmat):
+    """(..., 3, 3) -> (..., 6): the first two columns."""
+    return rotmat[..., :, :2].reshape(*rotmat.shape[:-2], 6)
+
+
+@_wrap
+def rot6d_to_rotmat(rot6d):
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt (any 6 numbers give a valid rotation)."""
+    return roma.special_gramschmidt(rot6d.reshape(*rot6d.shape[:-1], 3, 2))
+
+
+def quat_to_rot6d(quat):
+    """(..., 4) XYZW -> (..., 6)."""
+    return rotmat_to_rot6d(quat_to_rotmat(quat))
+
+
+def rot6d_to_quat(rot6d):
+    """(..., 6) -> (..., 4) XYZW."""
+    return rotmat_to_quat(rot6d_to_rotmat(rot6d))
+
+
+@_wrap
+def axis_angle_to_quat(rotvec):
+    """(..., 3) axis * angle in radians -> (..., 4) XYZW."""
+    return roma.rotvec_to_unitquat(rotvec)
+
+
+@_wrap
+def quat_to_axis_angle(quat):
+    """(..., 4) XYZW -> (..., 3) axis * angle in radians."""
+    return roma.unitquat_to_rotvec(quat)
+
+
+def quat_multiply(q1, q2):
+    """(..., 4) x (..., 4) -> (..., 4): the rotation q1 after q2 (q1 * q2)."""
+    t1, was_numpy = _as_torch(q1)
+    t2, _ = _as_torch(q2)
+    return _back(roma.quat_product(t1, t2), was_numpy)
+
+
+@_wrap
+def quat_inverse(quat):
+    """(..., 4) -> (..., 4) conjugate (inverse of a unit quaternion)."""
+    return roma.quat_conjugation(quat)
+
+
+def quat_slerp(q0, q1, weight):
+    """Spherical interpolation along the shorter arc. q0, q1 (..., 4); weight (...) in [0, 1] broadcastable."""
+    t0, was_numpy = _as_torch(q0)
+    t1, _ = _as_torch(q1)
+    w, _ = _as_torch(weight)
+    w = w.to(t0.dtype)
+    dot = (t0 * t1).sum(-1, keepdim=True)
+    t1 = torch.where(dot < 0, -t1, t1)
+    dot = dot.abs().clamp(max=1.0)
+    theta = torch.acos(dot)
+    sin_theta = torch.sin(theta)
+    w = w[..., None] if w.dim() == t0.dim() - 1 else w
+    small = sin_theta < 1e-6
+    safe = torch.where(small, torch.ones_like(sin_theta), sin_theta)
+    a = torch.where(small, 1 - w, torch.sin((1 - w) * theta) / safe)
+    b = torch.where(small, w, torch.sin(w * theta) / safe)
+    out = a * t0 + b * t1
+    out = out / out.norm(dim=-1, keepdim=True)
+    return _back(out, was_numpy)
+
+
+def quat_fix_sign_flips(quat, dim: int = 0):
+    """(..., 4): flip signs along ``dim`` (time) so consecutive quaternions have positive dot products."""
+    t, was_numpy = _as_torch(quat)
+    t = t.movedim(dim, 0).clone()
+    for i in range(1, t.shape[0]):
+        flip = (t[i] * t[i - 1]).sum(-1, keepdim=True) < 0
+        t[i] = torch.where(flip, -t[i], t[i])
+    return _back(t.movedim(0, dim), was_numpy)
+
+
+def yaw_to_quat(angle_rad, up_axis: int = 1):
+    """(...) angle in radians about the vertical axis -> (..., 4) XYZW."""
+    t, was_numpy = _as_torch(angle_rad)
+    q = torch.zeros(*t.shape, 4, dtype=t.dtype)
+    q[..., up_axis] = torch.sin(t / 2)
+    q[..., 3] = torch.cos(t / 2)
+    return _back(q, was_numpy)

@@ -1,0 +1,66 @@
+"""The skeleton: joint names, hierarchy, rest offsets and each joint's BVH channel layout."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
+
+
+@dataclass(frozen=True, eq=False)
+class Skeleton:
+    """A joint hierarchy. Parents come before children (``parents[j] < j``; the root has -1).
+
+    ``offsets`` (J, 3) are the rest translations from the parent in the file's units; ``channels`` keep each
+    joint's BVH channel layout so that a file can be written back as it was read; ``end_sites`` maps a joint
+    index to the offset of its End Site.
+    """
+
+    names: tuple[str, ...]
+    parents: tuple[int, ...]
+    offsets: np.ndarray
+    channels: tuple[tuple[str, ...], ...]
+    end_sites: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self):
+        J = len(self.names)
+        if len(self.parents) != J or len(self.channels) != J or np.shape(self.offsets) != (J, 3):
+            raise ValueError("skeleton: names, parents, channels and offsets (J, 3) must agree in length")
+        for j, p in enumerate(self.parents):
+            if not (p < j and (p >= 0 or j == 0)):
+                raise ValueError(f"skeleton: joint {self.names[j]!r} has parent {p}; parents must precede children")
+        object.__setattr__(self, "offsets", np.asarray(self.offsets, dtype=np.float64))
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def rotation_order(self, j: int) -> str:
+        """The joint's Euler order as BVH lists it, e.g. "ZXY"; "ZXY" for joints without rotation channels."""
+        order = "".join(c[0] for c in self.channels[j] if c in ROTATION_CHANNELS)
+        return order if len(order) == 3 else "ZXY"
+
+    def has_positions(self, j: int) -> bool:
+        return any(c in POSITION_CHANNELS for c in self.channels[j])
+
+    def children(self, j: int) -> list[int]:
+        return [k for k, p in enumerate(self.parents) if p == j]
+
+    def same_layout(self, other: "Skeleton", atol: float = 0.1) -> list[str]:
+        """Differences with another skeleton (joint names, hierarchy, offsets) as readable strings; [] if none."""
+        if self.names != other.names:
+            a, b = set(self.names), set(other.names)
+            missing, extra = sorted(a - b), sorted(b - a)
+            if missing or extra:
+                return [f"joints missing: {missing}" if missing else "", f"extra joints: {extra}" if extra else ""]
+            return ["joint order differs"]
+        diffs = [f"parent of {n}" for n, p, q in zip(self.names, self.parents, other.parents) if p != q]
+        far = np.abs(self.offsets - other.offsets).max(axis=1) > atol
+        diffs += [f"offset of {self.names[j]}" for j in np.flatnonzero(far)]
+        return diffs
