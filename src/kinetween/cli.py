@@ -7,29 +7,8 @@ import argparse
 import json
 import sys
 
+from kinetween.diffusion.keyframes import parse_frame_spec
 from kinetween.errors import KinetweenError
-
-
-def parse_frame_list(text: str) -> list[int]:
-    """"0-9,40" -> [0, 1, ..., 9, 40]. Raises KeyframeError naming the bad part."""
-    from kinetween.errors import KeyframeError
-
-    frames: list[int] = []
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        try:
-            if "-" in part[1:]:
-                lo, hi = part.split("-", 1) if not part.startswith("-") else (part, "")
-                a, b = int(lo), int(hi)
-                if b < a:
-                    raise ValueError
-                frames.extend(range(a, b + 1))
-            else:
-                frames.append(int(part))
-        except ValueError:
-            raise KeyframeError(f"frame list {text!r}: cannot read {part!r} (use e.g. 0-9,40)") from None
-    if not frames:
-        raise KeyframeError(f"frame list {text!r} is empty")
-    return frames
 
 
 # --- subcommands -----------------------------------------------------------------------------------------
@@ -75,7 +54,7 @@ def cmd_render(args) -> int:
     m = load_bvh(args.clip)
     if args.fps:
         m = m.resample(args.fps)
-    highlight = parse_frame_list(args.highlight) if args.highlight else []
+    highlight = parse_frame_spec(args.highlight) if args.highlight else []
     render_motion(m, args.out, highlight=highlight, num_panels=args.panels)
     print(f"wrote {args.out}")
     return 0
@@ -88,6 +67,26 @@ def cmd_prepare(args) -> int:
                       seed=args.seed, workers=args.workers, min_frames=args.min_frames)
     print(summary)
     return 0
+
+
+def cmd_train(args) -> int:
+    from kinetween.config import apply_overrides, get_preset
+    from kinetween.training.loop import train
+
+    cfg = apply_overrides(get_preset(args.config), args.set)
+    tr = cfg.train
+    changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
+                                 ("seed", args.seed)) if v is not None}
+    if args.bf16 is not None:
+        changes["bf16"] = args.bf16
+    if changes:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(tr, **changes))
+    result = train(cfg, args.data, args.out, resume=args.resume, device=args.device)
+    state = "interrupted; resume with --resume" if result.interrupted else "done"
+    print(f"{state}: step {result.step}, best validation loss {result.best_val:.4f}, checkpoints in {result.out_dir}")
+    return 130 if result.interrupted else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -126,6 +125,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the split by clip")
     p.add_argument("--workers", type=int, default=None, help="parallel parser processes (default: CPU count)")
     p.set_defaults(func=cmd_prepare)
+
+    p = sub.add_parser("train", help="train the diffusion model on a prepared dataset", formatter_class=fmt)
+    p.add_argument("--data", required=True, help="a folder written by `kinetween prepare`")
+    p.add_argument("--out", required=True, help="run folder (checkpoints last/ and best/, log.csv, loss.png)")
+    p.add_argument("--config", default="small", help="preset: tiny, small or paper")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value, e.g. model.d_model=128 (repeatable)")
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None, help="bfloat16 autocast")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda", "mps"])
+    p.set_defaults(func=cmd_train)
     return parser
 
 

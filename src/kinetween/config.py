@@ -1,0 +1,127 @@
+"""Run configuration: frozen dataclasses, named presets, and ``--set section.key=value`` overrides.
+
+The resolved config is written beside every checkpoint as JSON, so a checkpoint describes itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+from kinetween.diffusion.schedule import DiffusionConfig
+from kinetween.errors import ConfigError
+from kinetween.model.denoiser import MODEL_PRESETS, ModelConfig
+from kinetween.training.losses import LossWeights
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 20000
+    batch_size: int = 128  # the paper's
+    lr: float = 1e-4
+    weight_decay: float = 0.01
+    warmup_steps: int = 500
+    min_lr_ratio: float = 0.05  # cosine decay ends at lr * this
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999  # the EMA weights are the ones used for sampling
+    bf16: bool = False  # autocast to bfloat16 (CPU or GPU)
+    seed: int = 0
+    eval_every: int = 500  # validation loss every N steps
+    eval_batches: int = 8
+    checkpoint_minutes: float = 3.0  # save at least this often, so an interruption loses little
+    log_every: int = 10
+    num_threads: int = 0  # torch threads per process; 0 = torch's default
+    # Key-frame patterns drawn during training (weights). The paper uses only "random".
+    keyframe_mixture: dict = field(default_factory=lambda: {"random": 1.0})
+    max_keyframes: int = 0  # 0 = window // 2 (the paper's L <= B/2)
+    random_yaw: bool = True  # rotate each window about the vertical axis when drawn
+    losses: LossWeights = field(default_factory=LossWeights)
+
+
+@dataclass(frozen=True)
+class Config:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+MIXTURE_USERS = {"random": 0.3, "transition": 0.3, "ends": 0.2, "sparse": 0.1, "single": 0.1}
+
+PRESETS: dict[str, Config] = {
+    "paper": Config(MODEL_PRESETS["paper"], DiffusionConfig(), TrainConfig()),
+    "small": Config(MODEL_PRESETS["small"], DiffusionConfig(),
+                    TrainConfig(batch_size=64, lr=3e-4, warmup_steps=300, steps=6000, bf16=True, eval_every=250,
+                                keyframe_mixture=MIXTURE_USERS)),
+    "tiny": Config(MODEL_PRESETS["tiny"], DiffusionConfig(num_steps=50),
+                   TrainConfig(batch_size=16, lr=1e-3, warmup_steps=10, steps=200, eval_every=50, eval_batches=2,
+                               ema_decay=0.9, keyframe_mixture=MIXTURE_USERS, log_every=5)),
+}
+
+
+def get_preset(name: str) -> Config:
+    if name not in PRESETS:
+        raise ConfigError(f"--config: unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def _convert(text: str, current, key: str):
+    try:
+        if isinstance(current, bool):
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+        if isinstance(current, dict):
+            value = json.loads(text)
+            if not isinstance(value, dict):
+                raise ValueError
+            return value
+        return text
+    except ValueError:
+        kind = type(current).__name__
+        raise ConfigError(f"--set {key}={text}: expected a {kind}") from None
+
+
+def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
+    """``["model.d_model=128", "train.losses.l_c=2"]`` -> a new Config; ConfigError names a bad key or value."""
+    for item in overrides or []:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        cfg = _replace_path(cfg, key.strip().split("."), text.strip(), key)
+    return cfg
+
+
+def _replace_path(obj, path, text, full_key):
+    names = {f.name for f in dataclasses.fields(obj)}
+    if path[0] not in names:
+        raise ConfigError(f"--set {full_key}: unknown key {path[0]!r}; expected one of {', '.join(sorted(names))}")
+    current = getattr(obj, path[0])
+    if len(path) == 1:
+        if dataclasses.is_dataclass(current):
+            raise ConfigError(f"--set {full_key}: {path[0]!r} is a section; name a key inside it")
+        value = _convert(text, current, full_key)
+    else:
+        if not dataclasses.is_dataclass(current):
+            raise ConfigError(f"--set {full_key}: {path[0]!r} has no keys")
+        value = _replace_path(current, path[1:], text, full_key)
+    return dataclasses.replace(obj, **{path[0]: value})
+
+
+def config_to_json(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def config_from_json(d: dict) -> Config:
+    try:
+        train = dict(d["train"])
+        train["losses"] = LossWeights(**train.get("losses", {}))
+        return Config(ModelConfig(**d["model"]), DiffusionConfig(**d["diffusion"]), TrainConfig(**train))
+    except (KeyError, TypeError) as err:
+        raise ConfigError(f"config: cannot read ({err})") from None

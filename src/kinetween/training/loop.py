@@ -1,0 +1,255 @@
+"""``train(config, data_dir, out_dir, resume=False)``: the training loop, top to bottom.
+
+One process, or many under ``torchrun --nproc_per_node=N`` (DDP: gloo on CPU, NCCL on GPUs; each rank draws
+from its own shard of the training windows; rank 0 logs and saves).
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from kinetween.config import Config
+from kinetween.data.dataset import canonicalize_window, draw_batch, load_dataset
+from kinetween.data.features import features_to_positions
+from kinetween.diffusion.keyframes import draw_keyframe_mask
+from kinetween.diffusion.schedule import make_schedule
+from kinetween.errors import ConfigError
+from kinetween.model.denoiser import Denoiser
+from kinetween.sampling.baselines import interpolation
+from kinetween.training.checkpoint import dataset_json, load_train_state, np_rng_from_state, save_checkpoint
+from kinetween.training.losses import LOSS_TERMS, motion_losses, total_loss
+
+
+@dataclass
+class TrainResult:
+    step: int
+    best_val: float
+    interrupted: bool
+    out_dir: Path
+
+
+def lr_at(step: int, cfg) -> float:
+    """Linear warm-up, then cosine decay to lr * min_lr_ratio."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def batch_losses(model, batch, config: Config, dataset, schedule, rng: np.random.Generator,
+                 generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+    """Draw key frames, canonicalise, noise, denoise and score one batch. Returns the loss terms and 'loss'."""
+    features, yaw, pad_mask = batch["features"], batch["yaw"], batch["pad_mask"]
+    B, T, F = features.shape
+    device = features.device
+    valid = ~pad_mask
+    mcfg, tcfg = config.model, config.train
+    keyframe_mask = draw_keyframe_mask(valid.sum(1).tolist(), T, tcfg.keyframe_mixture, rng,
+                                       tcfg.max_keyframes or T // 2).to(device)
+    reference = keyframe_mask.float().argmax(dim=1)  # the first key frame canonicalises the window
+    canon = canonicalize_window(features, yaw, reference, dataset.layout)  # (B, T, F) un-normalised
+    norm = dataset.normalizer
+    x0 = norm.normalize(canon)
+    residual = mcfg.parameterization == "residual"
+    baseline = norm.normalize(interpolation(canon, keyframe_mask)) if (residual or mcfg.context_baseline) else None
+    target = x0 - baseline if residual else x0
+    t = schedule.sample_timesteps(B, generator, device=device)
+    noise = torch.randn(target.shape, generator=generator, device=device)
+    x_t = schedule.add_noise(target, noise, t)
+    keyframes = x0 * keyframe_mask[..., None]
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=tcfg.bf16):
+        pred = model(x_t, t, keyframes, keyframe_mask, baseline=baseline, pad_mask=pad_mask)
+    x0_pred = pred.float() + baseline if residual else pred.float()
+    pred_feats = norm.denormalize(x0_pred)
+    unit = dataset.meta.get("unit_to_m", 0.01)
+    parents = dataset.skeleton.parents
+    pos_pred = features_to_positions(pred_feats, dataset.layout, parents) * unit
+    pos_true = features_to_positions(canon, dataset.layout, parents) * unit
+    terms = motion_losses(x0_pred, x0, pos_pred, pos_true, pred_feats[..., 3:], canon[..., 3:], keyframe_mask, valid)
+    terms["loss"] = total_loss(terms, tcfg.losses)
+    return terms
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() and os.environ.get("KINETWEEN_DEVICE") != "cpu"
+                                else "gloo")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def _plot(csv_path: Path, png_path: Path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(csv_path.open()))
+    if not rows:
+        return
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    steps = [int(r["step"]) for r in rows]
+    ax.plot(steps, [float(r["loss"]) for r in rows], lw=0.6, alpha=0.6, label="train loss")
+    val = [(int(r["step"]), float(r["val_loss"])) for r in rows if r["val_loss"]]
+    if val:
+        ax.plot(*zip(*val), "o-", ms=3, label="validation loss (EMA)")
+    ax.set_xlabel("step"), ax.set_ylabel("sum of the five RMSE terms"), ax.set_yscale("log"), ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = png_path.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, png_path)
+
+
+def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
+          progress: bool = True, stop_after: int | None = None) -> TrainResult:
+    """Train ``config`` on a prepared dataset into ``out_dir``. ``stop_after`` ends this run after that many
+    steps as an interruption would (for tests of resuming)."""
+    out_dir = Path(out_dir)
+    rank, world = _distributed()
+    if not resume and (out_dir / "last").exists():
+        raise ConfigError(f"--out {out_dir}: a run is already there; pass --resume to continue it or choose "
+                          f"another folder")
+    if resume and not (out_dir / "last").exists():
+        raise ConfigError(f"--resume: no run to resume in {out_dir} (no {out_dir / 'last'})")
+    tcfg = config.train
+    if tcfg.num_threads:
+        torch.set_num_threads(tcfg.num_threads)
+    dataset = load_dataset(data_dir)
+    config = replace(config, model=replace(config.model, feature_dim=dataset.layout.feature_dim,
+                                           window=dataset.meta["window"]))
+    dev = torch.device(device)
+    torch.manual_seed(tcfg.seed + rank)
+    rng = np.random.default_rng([tcfg.seed, rank])
+    model = Denoiser(config.model).to(dev)
+    ema = copy.deepcopy(model).eval()
+    for p in ema.parameters():
+        p.requires_grad_(False)
+    schedule = make_schedule(config.diffusion).to(dev)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    step, best_val, t_spent = 0, float("inf"), 0.0
+    if resume:
+        info, np_state = load_train_state(out_dir / "last", model, optimizer)
+        ema.load_state_dict(_load_ema(out_dir / "last"))
+        step, best_val, t_spent = info["step"], info["best_val"], info.get("train_seconds", 0.0)
+        if np_state is not None and world == 1:
+            rng = np_rng_from_state(np_state)
+    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    train_windows = np.flatnonzero(dataset.window_split == "train")[rank::world]
+    data = dataset_json(dataset)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path = out_dir / "log.csv"
+    fields = ["step", "lr", "loss", *LOSS_TERMS, "val_loss", *[f"val_{k}" for k in LOSS_TERMS], "steps_per_s",
+              "elapsed_s"]
+    if rank == 0 and not csv_path.exists():
+        with csv_path.open("w", newline="") as f:
+            csv.writer(f).writerow(fields)
+
+    stop = {"flag": False}
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True)) if rank == 0 else None
+
+    def info(extra=None):
+        return {"step": step, "best_val": best_val, "train_seconds": t_spent, "world_size": world,
+                "parameters": model.num_parameters(), **(extra or {})}
+
+    def save(name, with_state):
+        kw = dict(model_state=model.state_dict(), optimizer=optimizer, np_rng=rng) if with_state else {}
+        save_checkpoint(out_dir / name, config=config, data=data, ema_state=ema.state_dict(), info=info(), **kw)
+
+    bar = tqdm(total=tcfg.steps, initial=step, disable=not progress or rank != 0, desc="train", unit="step",
+               dynamic_ncols=True)
+    last_save, t0, window_t, window_steps = time.time(), time.time(), time.time(), 0
+    try:
+        while step < tcfg.steps and not stop["flag"]:
+            for g in optimizer.param_groups:
+                g["lr"] = lr_at(step, tcfg)
+            ddp.train()
+            batch = draw_batch(dataset, train_windows, tcfg.batch_size, rng, random_yaw=tcfg.random_yaw, device=dev)
+            terms = batch_losses(ddp, batch, config, dataset, schedule, rng)
+            optimizer.zero_grad(set_to_none=True)
+            terms["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+            optimizer.step()
+            with torch.no_grad():
+                for e, p in zip(ema.parameters(), model.parameters()):
+                    e.lerp_(p, 1.0 - tcfg.ema_decay)
+            step += 1
+            window_steps += 1
+            if stop_after is not None and step >= stop_after:
+                stop["flag"] = True
+            bar.update(1)
+            now = time.time()
+            row = None
+            if rank == 0 and (step % tcfg.log_every == 0 or step % tcfg.eval_every == 0 or step == tcfg.steps):
+                rate = window_steps / max(now - window_t, 1e-9)
+                window_t, window_steps = now, 0
+                row = {"step": step, "lr": f"{optimizer.param_groups[0]['lr']:.3g}",
+                       **{k: f"{terms[k].item():.5f}" for k in ("loss", *LOSS_TERMS)}, "steps_per_s": f"{rate:.3f}",
+                       "elapsed_s": f"{t_spent + now - t0:.1f}"}
+                bar.set_postfix(loss=f"{terms['loss'].item():.4f}", sps=f"{rate:.2f}")
+            if rank == 0 and (step % tcfg.eval_every == 0 or step == tcfg.steps):
+                val = validate(ema, config, dataset, schedule, dev)
+                row = row or {"step": step}
+                row.update(val_loss=f"{val['loss']:.5f}", **{f"val_{k}": f"{val[k]:.5f}" for k in LOSS_TERMS})
+                if val["loss"] < best_val:
+                    best_val = val["loss"]
+                    t_spent += time.time() - t0
+                    t0 = time.time()
+                    save("best", with_state=False)
+            if row is not None:
+                with csv_path.open("a", newline="") as f:
+                    csv.DictWriter(f, fieldnames=fields).writerow(row)
+            if rank == 0 and (time.time() - last_save > 60 * tcfg.checkpoint_minutes):
+                t_spent += time.time() - t0
+                t0 = time.time()
+                save("last", with_state=True)
+                _plot(csv_path, out_dir / "loss.png")
+                last_save = time.time()
+    finally:
+        bar.close()
+        if rank == 0:
+            t_spent += time.time() - t0
+            t0 = time.time()
+            save("last", with_state=True)
+            _plot(csv_path, out_dir / "loss.png")
+            signal.signal(signal.SIGINT, previous)
+        if world > 1:
+            dist.barrier()
+    return TrainResult(step, best_val, stop["flag"], out_dir)
+
+
+def _load_ema(path: Path) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(str(path / "model.safetensors"))
+
+
+@torch.no_grad()
+def validate(model, config: Config, dataset, schedule, device) -> dict[str, float]:
+    """Mean loss terms on a fixed set of validation batches (same key frames, steps and noise every time)."""
+    windows = np.flatnonzero(dataset.window_split == "val")
+    if len(windows) == 0:
+        windows = np.flatnonzero(dataset.window_split == "train")
+    rng = np.random.default_rng(12345)
+    gen = torch.Generator(device=device).manual_seed(12345)
+    model.eval()
+    sums: dict[str, float] = {}
+    n = config.train.eval_batches
+    for _ in range(n):
+        batch = draw_batch(dataset, windows, config.train.batch_size, rng, random_yaw=False, device=device)
+        terms = batch_losses(model, batch, config, dataset, schedule, rng, gen)
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + v.item() / n
+    return sums
