@@ -223,3 +223,37 @@ def features_to_positions(features: torch.Tensor, layout: FeatureLayout, parents
     offs = offs.expand(*lead, len(sub), 3).clone()
     offs = torch.cat([features[..., None, :3], offs[..., 1:, :]], dim=-2)
     return forward_kinematics(rots, offs, sub_parents)[1]
+
+
+def reframe(features, yaw, origin):
+    """Express features in another canonical frame: p' = R(-yaw) (p - origin), G' = R(-yaw) G.
+
+    features (..., T, F); yaw (...,) radians; origin (..., 3) with a zero up component. numpy or torch.
+    Only the trajectory joint (position and global rotation, the first 3 + 6 numbers) changes.
+    """
+    is_torch = isinstance(features, torch.Tensor)
+    R = yaw_rotmat(-np.asarray(yaw.detach().cpu() if is_torch else yaw, dtype=np.float64))  # (..., 3, 3)
+    if is_torch:
+        R = torch.as_tensor(R, dtype=features.dtype, device=features.device)
+        origin = torch.as_tensor(origin, dtype=features.dtype, device=features.device)
+    pos = features[..., :3] - origin[..., None, :]
+    pos = (R[..., None, :, :] @ pos[..., None])[..., 0]
+    rot = features[..., 3:9].reshape(*features.shape[:-1], 3, 2)
+    rot = (R[..., None, :, :] @ rot).reshape(*features.shape[:-1], 6)
+    rest = features[..., 9:]
+    cat = torch.cat if is_torch else np.concatenate
+    return cat([pos, rot, rest], -1)
+
+
+def features_facing(features: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:
+    """(..., T, F) un-normalised features -> (..., T) facing yaw, measured as ``facing_yaw`` does."""
+    if layout.hip_joints is not None:
+        sub = body_subtree(parents, layout.trajectory_joint)
+        pos = features_to_positions(features, layout, parents)
+        left, right = (sub.index(j) for j in layout.hip_joints)
+        across = pos[..., left, :] - pos[..., right, :]
+        fwd_x, fwd_z = -across[..., 2], across[..., 0]  # cross(across, +Y)
+    else:
+        R = rot6d_to_rotmat(features[..., 3:9])
+        fwd_x, fwd_z = R[..., 0, 2], R[..., 2, 2]
+    return torch.atan2(fwd_x, fwd_z)
