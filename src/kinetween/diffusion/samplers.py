@@ -21,6 +21,9 @@ scalar t for the whole batch (as diffusers does); only ``NoiseSchedule.add_noise
 
 from __future__ import annotations
 
+import inspect
+import math
+import warnings
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -66,6 +69,9 @@ class _StridedSampler:
             raise ConfigError(f"timestep_spacing: unknown spacing {spacing!r}; choose one of {', '.join(SPACINGS)}")
         self.schedule = schedule
         self.spacing = spacing
+        # log ᾱ_t in float64 from the betas: 1 − ᾱ and 1 − ᾱ_t/ᾱ_{t'} then come from expm1 without the float32
+        # cancellation that costs diffusers ~1e-4 relative in β near t = 0
+        self._log_alpha_bar = torch.cumsum(torch.log1p(-schedule.betas.double().cpu()), 0).tolist()
         self.set_timesteps(num_inference_steps or schedule.num_steps)
 
     def set_timesteps(self, num_inference_steps: int) -> None:
@@ -86,11 +92,13 @@ class _StridedSampler:
         except KeyError:
             raise ValueError(f"timestep {int(t)} is not in this sampler's timesteps; call set_timesteps") from None
 
-    def _coefficients(self, t: int) -> tuple[float, float, float]:
-        """(ᾱ_t, ᾱ_{t'}, β_{t→t'}) as float64 Python numbers."""
-        ab_t = self.schedule.alpha_bar_at(int(t))
-        ab_prev = self.schedule.alpha_bar_at(self.prev_timestep(t))
-        return ab_t, ab_prev, 1.0 - ab_t / ab_prev
+    def _coefficients(self, t: int) -> tuple[float, float, float, float, float]:
+        """(ᾱ_t, ᾱ_{t'}, 1 − ᾱ_t, 1 − ᾱ_{t'}, β_{t→t'}) as float64 Python numbers."""
+        t, prev = int(t), self.prev_timestep(t)
+        log_t = self._log_alpha_bar[t]
+        log_prev = self._log_alpha_bar[prev] if prev >= 0 else 0.0
+        return (math.exp(log_t), math.exp(log_prev), -math.expm1(log_t), -math.expm1(log_prev),
+                -math.expm1(log_t - log_prev))
 
 
 class DDPMSampler(_StridedSampler):
@@ -101,15 +109,15 @@ class DDPMSampler(_StridedSampler):
     """
 
     def step(self, x0_pred, t, x_t, generator=None, noise=None) -> StepOutput:
-        ab_t, ab_prev, beta = self._coefficients(t)
+        _, ab_prev, om_t, om_prev, beta = self._coefficients(t)
         # 1. posterior mean μ̃ (eq. 7): √ᾱ_{t'} β/(1−ᾱ_t) · x̂0 + √(1−β) (1−ᾱ_{t'})/(1−ᾱ_t) · x_t
-        c0 = ab_prev**0.5 * beta / (1.0 - ab_t)
-        ct = (1.0 - beta) ** 0.5 * (1.0 - ab_prev) / (1.0 - ab_t)
+        c0 = ab_prev**0.5 * beta / om_t
+        ct = (1.0 - beta) ** 0.5 * om_prev / om_t
         mean = c0 * x0_pred + ct * x_t
         if self.prev_timestep(t) < 0:
-            return StepOutput(mean, x0_pred)  # 3. the last step returns the mean (β̃ = 0 there)
-        # 2. posterior variance β̃ (eq. 7), 'fixed_small'
-        var = beta * (1.0 - ab_prev) / (1.0 - ab_t)
+            return StepOutput(mean, x0_pred)  # 2. the last step returns the mean (β̃ = 0 there)
+        # 3. add posterior noise with variance β̃ (eq. 7), 'fixed_small'
+        var = beta * om_prev / om_t
         noise = _randn(x_t, generator) if noise is None else noise
         return StepOutput(mean + var**0.5 * noise, x0_pred)
 
@@ -128,15 +136,15 @@ class PaperSampler(_StridedSampler):
         super().__init__(schedule, num_inference_steps, spacing)
 
     def step(self, x0_pred, t, x_t, generator=None, noise=None) -> StepOutput:
-        ab_t, ab_prev, beta = self._coefficients(t)
+        _, ab_prev, om_t, om_prev, beta = self._coefficients(t)
         if self.prev_timestep(t) < 0:
             return StepOutput(x0_pred.clone(), x0_pred)
         noise = _randn(x_t, generator) if noise is None else noise
         if self.renoise:
             # 1. forward process to t' (the paper's eq. 1 applied to x̂0)
-            return StepOutput(ab_prev**0.5 * x0_pred + (1.0 - ab_prev) ** 0.5 * noise, x0_pred)
+            return StepOutput(ab_prev**0.5 * x0_pred + om_prev**0.5 * noise, x0_pred)
         # 2. eq. 4 as printed, with β̃ = β (1−ᾱ_{t'})/(1−ᾱ_t)
-        var = beta * (1.0 - ab_prev) / (1.0 - ab_t)
+        var = beta * om_prev / om_t
         return StepOutput(x0_pred + var**0.5 * noise, x0_pred)
 
 
@@ -154,13 +162,13 @@ class DDIMSampler(_StridedSampler):
         super().__init__(schedule, num_inference_steps, spacing)
 
     def step(self, x0_pred, t, x_t, generator=None, noise=None) -> StepOutput:
-        ab_t, ab_prev, _ = self._coefficients(t)
+        ab_t, ab_prev, om_t, om_prev, beta = self._coefficients(t)
         # 1. the noise implied by x̂0 (eq. 12's ε_θ, inverted from x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε)
-        eps_pred = (x_t - ab_t**0.5 * x0_pred) / (1.0 - ab_t) ** 0.5
+        eps_pred = (x_t - ab_t**0.5 * x0_pred) / om_t**0.5
         # 2. σ_t(η) = η √((1−ᾱ_{t'})/(1−ᾱ_t)) √(1 − ᾱ_t/ᾱ_{t'})   (eq. 16)
-        sigma = self.eta * ((1.0 - ab_prev) / (1.0 - ab_t) * (1.0 - ab_t / ab_prev)) ** 0.5
+        sigma = self.eta * (om_prev / om_t * beta) ** 0.5
         # 3. x_{t'} = √ᾱ_{t'} x̂0 + √(1−ᾱ_{t'}−σ²) ε̂ + σ z   (eq. 12)
-        direction = max(1.0 - ab_prev - sigma**2, 0.0) ** 0.5
+        direction = max(om_prev - sigma**2, 0.0) ** 0.5
         prev = ab_prev**0.5 * x0_pred + direction * eps_pred
         if sigma > 0.0:
             noise = _randn(x_t, generator) if noise is None else noise
@@ -199,7 +207,9 @@ class DPMSolverSampler:
         n = num_inference_steps
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= num_train:
             raise ConfigError(f"num_inference_steps must be an integer in 1..{num_train}, got {n!r}")
-        self._scheduler.set_timesteps(int(n))
+        with warnings.catch_warnings():  # diffusers 0.43 trips a NumPy 2 copy= DeprecationWarning in here
+            warnings.simplefilter("ignore", DeprecationWarning)
+            self._scheduler.set_timesteps(int(n))
         self.num_inference_steps = int(n)
         self.timesteps = self._scheduler.timesteps.to(torch.long)
         self._next = 0
@@ -226,9 +236,10 @@ def make_sampler(name: str, schedule: NoiseSchedule, **kwargs):
     except KeyError:
         raise ConfigError(f"sampler: unknown sampler {name!r}; choose one of {', '.join(SAMPLERS)}") from None
     try:
-        return cls(schedule, **kwargs)
+        inspect.signature(cls).bind(schedule, **kwargs)
     except TypeError as err:
         raise ConfigError(f"sampler {name!r}: {err}") from None
+    return cls(schedule, **kwargs)
 
 
 def sample_loop(

@@ -114,10 +114,6 @@ class NoiseSchedule:
         """T, the number of training timesteps."""
         return self.config.num_steps
 
-    def alpha_bar_at(self, t: int) -> float:
-        """ᾱ_t as a Python float, with ᾱ_{−1} = 1 (the clean data)."""
-        return 1.0 if t < 0 else float(self.alpha_bar[t])
-
     def add_noise(self, x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
         """x_t = √ᾱ_t x0 + √(1−ᾱ_t) ε. x0, noise (B, ...); t (B,) per-sample steps, or an int for all.
 
