@@ -89,6 +89,123 @@ def cmd_train(args) -> int:
     return 130 if result.interrupted else 0
 
 
+def _sample_config(args):
+    from kinetween.sampling.inbetween import SampleConfig
+
+    return SampleConfig(sampler=args.sampler, num_steps=args.steps, eta=args.eta, impute=args.impute,
+                        blend_frames=args.blend, bf16=args.bf16)
+
+
+def _load(args):
+    from kinetween.api import load_model
+
+    return load_model(args.checkpoint, device=args.device)
+
+
+def _write_outputs(motions, out, args, highlight=()):
+    """Write OUT.bvh (or OUT_0.bvh ... OUT_{N-1}.bvh) and optional previews; returns the paths."""
+    from pathlib import Path
+
+    from kinetween.api import save_motion
+
+    out = Path(out)
+    paths = [out] if len(motions) == 1 else [out.with_name(f"{out.stem}_{i}{out.suffix}") for i in range(len(motions))]
+    for m, p in zip(motions, paths):
+        if args.fps:
+            m = m.resample(args.fps)
+        save_motion(m, p)
+        for flag, ext in ((args.gif, ".gif"), (args.mp4, ".mp4")):
+            if flag:
+                from kinetween.render import render_motion
+
+                scale = (args.fps or m.fps) / m.fps
+                render_motion(m, p.with_suffix(ext), highlight=[int(round(h * scale)) for h in highlight])
+    return paths
+
+
+def _inbetween_job(model, job: dict, args):
+    from kinetween.api import inbetween_clip, inbetween_poses
+
+    kw = dict(length=job.get("length", args.length), num_samples=args.samples, seed=job.get("seed", args.seed),
+              config=_sample_config(args), method=args.method, device=args.device)
+    if job.get("poses"):
+        if job.get("at") is None:
+            raise KinetweenError(f"{job['poses']}: --poses needs --at (the output frame of each pose)")
+        at = parse_frame_spec(job["at"]) if isinstance(job["at"], str) else list(job["at"])
+        motions = inbetween_poses(model, job["poses"], at, **kw)
+    else:
+        if job.get("clip") is None or job.get("keyframes") is None:
+            raise KinetweenError("inbetween: give --clip with --keyframes, or --poses with --at, or --jobs")
+        keys = job["keyframes"]
+        at = parse_frame_spec(keys) if isinstance(keys, str) else list(keys)
+        motions = inbetween_clip(model, job["clip"], at, start_frame=int(job.get("start_frame", 0)), **kw)
+    if not job.get("out"):
+        raise KinetweenError("inbetween: --out is required")
+    return _write_outputs(motions, job["out"], args, highlight=at)
+
+
+def cmd_inbetween(args) -> int:
+    if args.jobs:
+        from pathlib import Path
+
+        try:
+            jobs = json.loads(Path(args.jobs).read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise KinetweenError(f"{args.jobs}: cannot read the job list ({err})") from None
+        if not isinstance(jobs, list) or not all(isinstance(j, dict) for j in jobs):
+            raise KinetweenError(f"{args.jobs}: expected a JSON list of objects")
+    else:
+        jobs = [{"clip": args.clip, "start_frame": args.start_frame, "keyframes": args.keyframes, "poses": args.poses,
+                 "at": args.at, "out": args.out}]
+    model = _load(args)
+    for i, job in enumerate(jobs):
+        try:
+            paths = _inbetween_job(model, job, args)
+        except KinetweenError as err:
+            raise KinetweenError(f"job {i + 1}: {err}" if args.jobs else str(err)) from None
+        print("wrote " + ", ".join(map(str, paths)))
+    return 0
+
+
+def cmd_stitch(args) -> int:
+    from kinetween.api import load_motion, save_motion, stitch
+
+    model = _load(args)
+    clips = [load_motion(c) for c in args.clips]
+    m = stitch(model, clips, transition=args.transition, context=args.context, keep_placement=args.keep_placement,
+               seed=args.seed, config=_sample_config(args), method=args.method, device=args.device)
+    if args.fps:
+        m = m.resample(args.fps)
+    save_motion(m, args.out)
+    if args.gif or args.mp4:
+        from kinetween.render import render_motion
+
+        a = clips[0].num_frames
+        for flag, ext in ((args.gif, ".gif"), (args.mp4, ".mp4")):
+            if flag:
+                from pathlib import Path
+
+                render_motion(m, Path(args.out).with_suffix(ext), highlight=range(a, a + args.transition))
+    print(f"wrote {args.out}: {m.num_frames} frames at {m.fps:g} fps")
+    return 0
+
+
+def _add_sampling_options(p):
+    p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
+    p.add_argument("--method", default="model", choices=["model", "interpolation", "zero-velocity"])
+    p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm", "paper", "dpmsolver"])
+    p.add_argument("--steps", type=int, default=20, help="sampling steps (ddpm/paper: 0 = all T)")
+    p.add_argument("--eta", type=float, default=0.0, help="DDIM stochasticity")
+    p.add_argument("--impute", action="store_true", help="also impose the noised key poses at every step")
+    p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fps", type=float, default=None, help="write the output resampled to this rate")
+    p.add_argument("--gif", action="store_true", help="also write a GIF preview (key poses in red)")
+    p.add_argument("--mp4", action="store_true", help="also write an MP4 preview")
+    p.add_argument("--device", default="cpu")
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     parser = argparse.ArgumentParser(prog="kinetween", formatter_class=fmt,
@@ -140,6 +257,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda", "mps"])
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("inbetween", help="generate motion through key poses", formatter_class=fmt)
+    p.add_argument("--clip", help="take the key poses from this BVH (resampled to the model's fps)")
+    p.add_argument("--keyframes", help="output frames whose poses are the key poses, e.g. 0-9,40")
+    p.add_argument("--start-frame", type=int, default=0, help="source frame of --clip that is output frame 0")
+    p.add_argument("--poses", help="a BVH whose every frame is a key pose")
+    p.add_argument("--at", help="output frame of each --poses frame, e.g. 0,30,55")
+    p.add_argument("--jobs", help="a JSON list of {clip, start_frame, keyframes, out} or {poses, at, out} jobs")
+    p.add_argument("--out", help="OUT.bvh (with --samples N: OUT_0.bvh ...)")
+    p.add_argument("--length", type=int, default=None, help="output frames (default: the window, or to the last key)")
+    p.add_argument("--samples", type=int, default=1)
+    _add_sampling_options(p)
+    p.set_defaults(func=cmd_inbetween)
+
+    p = sub.add_parser("stitch", help="join clips with generated transitions", formatter_class=fmt)
+    p.add_argument("clips", nargs="+")
+    p.add_argument("--transition", type=int, required=True, help="new frames between clips, at the clips' rate")
+    p.add_argument("--context", type=int, default=10, help="key frames taken from each side (model frames)")
+    p.add_argument("--keep-placement", action="store_true", help="do not move the next clip to continue the last")
+    p.add_argument("--out", required=True)
+    _add_sampling_options(p)
+    p.set_defaults(func=cmd_stitch)
     return parser
 
 

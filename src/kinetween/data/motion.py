@@ -74,12 +74,17 @@ class Motion:
                 raise ValueError(f"phase must be in [0, {k}) for {self.fps:g} -> {fps:g} fps")
             return Motion(self.skeleton, fps, self.local_rotations[phase::k].copy(),
                           self.local_positions[phase::k].copy())
-        n_out = int(np.floor((self.num_frames - 1) / ratio)) + 1
-        times = np.arange(n_out) * ratio
-        i0 = np.minimum(np.floor(times).astype(int), self.num_frames - 1)
+        n_out = int(np.floor((self.num_frames - 1) / ratio + 1e-9)) + 1
+        return self.at_times(np.arange(n_out) / fps, fps)
+
+    def at_times(self, times_s, fps: float | None = None) -> "Motion":
+        """The motion sampled at arbitrary times (seconds from frame 0), slerping rotations and lerping
+        translations between the surrounding frames; times outside the clip hold its first/last frame."""
+        frames = np.clip(np.asarray(times_s, dtype=np.float64) * self.fps, 0, self.num_frames - 1)
+        i0 = np.minimum(np.floor(frames).astype(int), self.num_frames - 1)
         i1 = np.minimum(i0 + 1, self.num_frames - 1)
-        w = (times - i0)[:, None]
-        rot = quat_slerp(self.local_rotations[i0], self.local_rotations[i1], np.broadcast_to(w, i0.shape + (
-            self.skeleton.num_joints,)))
-        pos = self.local_positions[i0] * (1 - w[..., None]) + self.local_positions[i1] * w[..., None]
-        return Motion(self.skeleton, fps, np.ascontiguousarray(rot), pos)
+        w = frames - i0
+        J = self.skeleton.num_joints
+        rot = quat_slerp(self.local_rotations[i0], self.local_rotations[i1], np.repeat(w[:, None], J, axis=1))
+        pos = self.local_positions[i0] * (1 - w[:, None, None]) + self.local_positions[i1] * w[:, None, None]
+        return Motion(self.skeleton, self.fps if fps is None else fps, np.ascontiguousarray(rot), pos)
