@@ -1,0 +1,235 @@
+"""Tests for kinetween.data.dataset on the five real sample clips plus a few doctored ones."""
+
+import json
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from kinetween.cli import main
+from kinetween.data.bvh import load_bvh, save_bvh
+from kinetween.data.dataset import (SPLITS, canonicalize_window, draw_batch, iterate_windows, load_dataset, prepare,
+                                    rotate_about_up)
+from kinetween.data.features import CanonicalFrame, canonical_frame, motion_to_features
+from kinetween.errors import DatasetError
+
+REAL = Path(__file__).parent / "fixtures" / "real"
+CLIPS = sorted(p.name for p in REAL.glob("*.bvh"))
+SHORT = "dataset-2_run_active_001.bvh"  # 68 frames at 30 fps -> 34 at 15 fps: shorter than a 75-frame window
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    """The real clips (two in a subfolder), a malformed file, a clip too short to keep, and one whose forearm is
+    longer (a different skeleton)."""
+    src = tmp_path_factory.mktemp("src")
+    (src / "sub").mkdir()
+    for i, name in enumerate(CLIPS):
+        shutil.copy(REAL / name, src / ("sub" if i < 2 else ".") / name)
+    (src / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n}\n")
+    m = load_bvh(REAL / CLIPS[0])
+    save_bvh(m.slice(0, 30), src / "tiny.bvh")  # 15 frames at 15 fps < min_frames 25
+    arm = m.skeleton.index("LowerArm_L")
+    pos = m.local_positions.copy()
+    pos[:, arm] *= 1.5
+    save_bvh(m.with_frames(m.local_rotations, pos), src / "zz_long_arm.bvh")
+    return src
+
+
+@pytest.fixture(scope="module")
+def prepared(source, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "ds"
+    with pytest.warns(UserWarning) as record:
+        summary = prepare(source, out, workers=2, progress=False)
+    return summary, load_dataset(out), [str(w.message) for w in record]
+
+
+def _clip_index(ds, name):
+    return next(i for i, c in enumerate(ds.meta["clips"]) if c["path"].endswith(name))
+
+
+def test_prepare_writes_files_and_shapes(prepared):
+    summary, ds, _ = prepared
+    assert (ds.path / "arrays.npz").is_file() and (ds.path / "meta.json").is_file()
+    assert ds.layout.feature_dim == 3 + 6 * 21 == 129
+    assert ds.arrays["features"].shape == (ds.arrays["sequence_offsets"][-1], 129)
+    assert ds.arrays["features"].dtype == np.float32 and ds.arrays["yaw"].dtype == np.float32
+    assert ds.skeleton.num_joints == 22 and ds.fps == 15.0 and ds.window == 75
+    assert sorted(c["path"] for c in ds.meta["clips"]) == sorted(["sub/" + n for n in CLIPS[:2]] + CLIPS[2:])
+    assert summary.files == 8 and sum(summary.clips.values()) == 5
+    text = str(summary)
+    assert "train" in text and "unreadable: 1" in text and "minutes" in text
+    total = sum(load_bvh(REAL / n).num_frames for n in CLIPS) / 30 / 60
+    assert sum(summary.minutes.values()) == pytest.approx(total, abs=0.01)  # phase 0 at 15 fps covers every clip
+
+
+def test_splits_are_disjoint_by_clip(prepared):
+    _, ds, _ = prepared
+    clip_of = ds.arrays["sequence_clip"]
+    per_split = {s: set(clip_of[ds.windows(s)[:, 0]]) for s in SPLITS}
+    assert [len(per_split[s]) for s in SPLITS] == [3, 1, 1]
+    assert not (per_split["train"] & per_split["val"] or per_split["train"] & per_split["test"]
+                or per_split["val"] & per_split["test"])
+    for s in SPLITS:
+        assert {ds.meta["clips"][c]["split"] for c in per_split[s]} == {s}
+        phases = set(ds.arrays["sequence_phase"][ds.windows(s)[:, 0]])
+        assert phases == ({0, 1} if s == "train" else {0})  # both frame phases train; evaluation uses phase 0
+    train = ds.windows("train")
+    seq = np.bincount(train[:, 0]).argmax()  # the longest training sequence: dense windows every 9 frames
+    starts, n = train[train[:, 0] == seq, 1], ds.arrays["sequence_offsets"][seq + 1] - ds.arrays["sequence_offsets"][seq]
+    assert starts[0] == 0 and set(np.diff(starts)[:-1]) == {9} and starts[-1] == n - 75  # the last is flush with the end
+    for s in ("val", "test"):
+        w = ds.windows(s)
+        assert (w[1:, 1] - w[:-1, 1] >= w[:-1, 2])[w[1:, 0] == w[:-1, 0]].all()  # no overlap
+
+
+def test_stats_come_from_canonical_training_windows(prepared):
+    _, ds, _ = prepared
+    mean, std = ds.normalizer.mean, ds.normalizer.std
+    assert mean.shape == std.shape == (129,) and np.isfinite(mean).all() and np.isfinite(std).all()
+    assert (std > 0).all() and std[0] > 1.0 and std[2] > 1.0  # centimetres of ground-plane travel
+    frames = []
+    for b in iterate_windows(ds, "train", batch_size=7):
+        x = canonicalize_window(b.features.double(), b.yaw.double(), 0)
+        frames.append(x[~b.pad_mask])
+    x = torch.cat(frames).numpy()
+    np.testing.assert_allclose(mean, x.mean(0), atol=1e-4)
+    np.testing.assert_allclose(std, np.maximum(x.std(0), 1e-3), rtol=1e-4, atol=1e-5)
+
+
+def test_short_clip_is_one_padded_window(prepared):
+    _, ds, _ = prepared
+    c = _clip_index(ds, SHORT)
+    split = ds.meta["clips"][c]["split"]
+    rows = np.flatnonzero(ds.arrays["sequence_clip"][ds.windows(split)[:, 0]] == c)
+    assert len(rows) == (2 if split == "train" else 1)
+    assert set(ds.windows(split)[rows, 2]) == {34}
+    batch = next(b for b in iterate_windows(ds, split, batch_size=1000))
+    k = int(rows[0])
+    assert batch.lengths[k] == 34 and batch.pad_mask[k, :34].sum() == 0 and batch.pad_mask[k, 34:].all()
+    assert torch.equal(batch.features[k, 40], batch.features[k, 33])  # padding repeats the last frame
+
+
+def test_unreadable_too_short_and_refused_are_reported(prepared):
+    summary, ds, messages = prepared
+    assert len(summary.unreadable) == 1 and "broken.bvh:5" in summary.unreadable[0]
+    assert any("broken.bvh" in m for m in messages) and any("zz_long_arm.bvh" in m for m in messages)
+    assert len(summary.refused) == 1 and "zz_long_arm.bvh" in summary.refused[0]
+    assert "LowerArm_L" in summary.refused[0]
+    assert len(summary.dropped) == 1 and "tiny.bvh" in summary.dropped[0]
+    assert ds.meta["counts"]["dropped"] == 1 and ds.meta["counts"]["refused"] == 1
+
+
+def test_a_differing_file_named_explicitly_is_an_error(source, tmp_path):
+    with pytest.raises(DatasetError, match="zz_long_arm.bvh.*differs"):
+        prepare([REAL, source / "zz_long_arm.bvh"], tmp_path / "out", workers=1, progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("phase", [0, 1])
+def test_canonicalize_window_matches_motion_to_features(prepared, phase):
+    _, ds, _ = prepared
+    # The longest training clip (training keeps both frame phases).
+    c, clip = max((x for x in enumerate(ds.meta["clips"]) if x[1]["split"] == "train"), key=lambda x: x[1]["source_frames"])
+    assert clip["source_frames"] >= 200
+    motion = load_bvh(REAL / Path(clip["path"]).name).resample(15.0, phase)
+    (seq,) = np.flatnonzero((ds.arrays["sequence_clip"] == c) & (ds.arrays["sequence_phase"] == phase))
+    world, yaw = ds.sequence(seq)
+    np.testing.assert_allclose(world, motion_to_features(motion, ds.layout, CanonicalFrame(0.0, np.zeros(3))), atol=1e-5)
+    for r in (0, 37, motion.num_frames - 1):
+        expected = motion_to_features(motion, ds.layout, canonical_frame(motion, ds.layout, r))
+        np.testing.assert_allclose(canonicalize_window(world.astype(np.float64), yaw.astype(np.float64), r, ds.layout),
+                                   expected, atol=1e-3)
+        got = canonicalize_window(torch.from_numpy(world), torch.from_numpy(yaw), r)
+        np.testing.assert_allclose(got.numpy(), expected, atol=2e-3)
+    # A batch with one reference frame per window.
+    win = np.stack([world[10:85], world[25:100]]), np.stack([yaw[10:85], yaw[25:100]])
+    got = canonicalize_window(torch.from_numpy(win[0]), torch.from_numpy(win[1]), torch.tensor([5, 60]))
+    for b, (a, r) in enumerate([(10, 5), (25, 60)]):
+        expected = motion_to_features(motion.slice(a, a + 75), ds.layout, canonical_frame(motion, ds.layout, a + r))
+        np.testing.assert_allclose(got[b].numpy(), expected, atol=2e-3)
+
+
+def test_random_yaw_changes_world_features_but_not_canonical_ones(prepared):
+    _, ds, _ = prepared
+    a = draw_batch(ds, "train", 8, np.random.default_rng(3), random_yaw=True)
+    b = draw_batch(ds, "train", 8, np.random.default_rng(3), random_yaw=False)
+    assert torch.equal(a.index, b.index) and a.features.shape == (8, 75, 129) and a.pad_mask.dtype == torch.bool
+    assert (a.features[..., [0, 2]] - b.features[..., [0, 2]]).abs().max() > 1.0
+    torch.testing.assert_close(a.features[..., 9:], b.features[..., 9:])  # local rotations are untouched
+    ca, cb = (canonicalize_window(x.features.double(), x.yaw.double(), 10) for x in (a, b))
+    torch.testing.assert_close(ca, cb, atol=2e-3, rtol=0)
+    crop = draw_batch(ds, "train", 4, np.random.default_rng(0), window=40)
+    assert crop.features.shape == (4, 40, 129) and (crop.lengths <= 40).all()
+
+
+def test_rotate_about_up_turns_facing():
+    feats = np.zeros((1, 2, 9))
+    feats[..., :3] = [1.0, 5.0, 0.0]
+    feats[..., 3:9] = [1, 0, 0, 1, 0, 0]  # identity rotation
+    out, yaw = rotate_about_up(feats, np.array([[0.0, 3.0]]), np.pi / 2)
+    np.testing.assert_allclose(out[0, 0, :3], [0.0, 5.0, -1.0], atol=1e-12)  # +X turned 90 deg about +Y is -Z
+    np.testing.assert_allclose(yaw, [[np.pi / 2, 3.0 + np.pi / 2 - 2 * np.pi]])
+
+
+def test_paper_rotations_duplicate_training_windows(source, prepared, tmp_path):
+    _, ds, _ = prepared
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        prepare(source, tmp_path / "rot", workers=1, progress=False, paper_rotations=2)
+    rot = load_dataset(tmp_path / "rot")
+    assert len(rot.windows("train")) == 2 * len(ds.windows("train"))
+    assert np.abs(rot.arrays["window_yaw_train"]).min() > 0 and not rot.arrays["window_yaw_val"].any()
+    np.testing.assert_allclose(rot.normalizer.mean, ds.normalizer.mean, atol=1e-4)
+    b = next(iterate_windows(rot, "train", batch_size=2))  # one window with its two yaws
+    c = canonicalize_window(b.features.double(), b.yaw.double(), 0)
+    assert (b.features[0, :, 0] - b.features[1, :, 0]).abs().max() > 1.0
+    torch.testing.assert_close(c[0], c[1], atol=2e-3, rtol=0)
+
+
+def test_prepare_is_deterministic_and_overwrites_only_datasets(prepared, source, tmp_path):
+    summary, ds, _ = prepared
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        again = prepare(source, tmp_path / "again", workers=1, progress=False)
+        assert again.data_hash == summary.data_hash == ds.meta["data_hash"]
+        assert json.loads((tmp_path / "again" / "meta.json").read_text())["clips"] == ds.meta["clips"]
+        prepare(source, tmp_path / "again", workers=1, progress=False)  # an existing dataset is replaced
+        (tmp_path / "other").mkdir()
+        (tmp_path / "other" / "notes.txt").write_text("mine")
+        with pytest.raises(DatasetError, match="other.*not a kinetween dataset"):
+            prepare(source, tmp_path / "other", workers=1, progress=False)
+    assert (tmp_path / "other" / "notes.txt").read_text() == "mine"
+
+
+def test_load_dataset_names_the_bad_file(prepared, tmp_path):
+    _, ds, _ = prepared
+    bad = tmp_path / "bad"
+    shutil.copytree(ds.path, bad)
+    meta = (bad / "meta.json").read_text()
+    (bad / "meta.json").write_text(meta[: len(meta) // 2])
+    with pytest.raises(DatasetError, match="meta.json"):
+        load_dataset(bad)
+    (bad / "meta.json").write_text(meta.replace('"format_version": 1', '"format_version": 99'))
+    with pytest.raises(DatasetError, match="meta.json: format_version 99"):
+        load_dataset(bad)
+    (bad / "meta.json").write_text(meta)
+    data = (bad / "arrays.npz").read_bytes()
+    (bad / "arrays.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(DatasetError, match="arrays.npz"):
+        load_dataset(bad)
+    (bad / "arrays.npz").unlink()
+    with pytest.raises(DatasetError, match="arrays.npz: missing"):
+        load_dataset(bad)
+    with pytest.raises(DatasetError, match="meta.json: missing"):
+        load_dataset(tmp_path / "nowhere")
+
+
+def test_cli_prepare(tmp_path, capsys):
+    assert main(["prepare", str(REAL), "--out", str(tmp_path / "ds"), "--workers", "1", "--window", "40"]) == 0
+    out = capsys.readouterr().out
+    assert "windows of 40 frames" in out and "val" in out
+    assert load_dataset(tmp_path / "ds").window == 40
