@@ -1,9 +1,10 @@
 """BVH files: ``load_bvh(path) -> Motion`` and ``save_bvh(motion, path)``.
 
 Any layout is read: position channels on the root only or on every joint (there the values replace the
-offset), any rotation order per joint, End Sites, odd whitespace and Windows line endings. The MOTION block is
-parsed in one vectorised pass; only when that pass finds a problem is the file walked line by line to name the
-offending line, so errors are precise without slowing the common case.
+offset), any rotation order per joint, End Sites, odd whitespace and Windows line endings. The file is read in
+order, so the first problem in it is the one reported (``BVHError``: ``path:line: message``). The MOTION block
+is parsed in one vectorised pass; only when that pass finds a problem is it walked line by line to name the
+offending line, so errors are precise without slowing the common case. Line numbers count ``\\n`` only.
 """
 
 from __future__ import annotations
@@ -18,119 +19,163 @@ from pathlib import Path
 import numpy as np
 
 from kinetween.data.motion import Motion
-from kinetween.data.rotations import euler_to_quat, quat_to_euler
+from kinetween.data.rotations import quat_to_euler
 from kinetween.data.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Skeleton
 from kinetween.errors import BVHError
 
 KNOWN_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
+_COUNT_RE = re.compile(r"[0-9]+\Z")  # ASCII digits only: str.isdigit() admits "²", which int() rejects
 
 
-def _tokens_with_lines(lines, path):
-    for lineno, line in enumerate(lines, start=1):
-        for tok in line.split():
-            yield tok, lineno
+class _Tokens:
+    """Whitespace-separated tokens of the HIERARCHY with their line numbers, produced lazily so that an error
+    near the top of a large file costs nothing; ``end_where`` names what stops the stream (MOTION or the end)."""
 
+    def __init__(self, lines, path, end_line: int, end_where: str):
+        self._it = ((tok, ln) for ln, line in enumerate(lines, start=1) for tok in line.split())
+        self._next = None
+        self.path, self.end_line, self.end_where = path, end_line, end_where
 
-def _parse_hierarchy(lines, path):
-    """Parse the lines between HIERARCHY and MOTION into a Skeleton."""
-    toks = list(_tokens_with_lines(lines, path))
-    pos = 0
-    names, parents, offsets, channels, end_sites = [], [], [], [], {}
+    def peek(self):
+        if self._next is None:
+            self._next = next(self._it, None)
+        return self._next
 
-    def take(expect=None):
-        nonlocal pos
-        if pos >= len(toks):
-            last = toks[-1][1] if toks else 1
-            raise BVHError(path, last, f"unexpected end of HIERARCHY (expected {expect or 'more'})")
-        tok, ln = toks[pos]
-        pos += 1
+    def take(self, expect: str | None = None, what: str | None = None):
+        item = self.peek()
+        self._next = None
+        wanted = repr(expect) if expect else what or "more"
+        if item is None:
+            raise BVHError(self.path, self.end_line, f"unexpected {self.end_where} inside HIERARCHY, expected {wanted}")
+        tok, ln = item
         if expect is not None and tok.upper() != expect.upper():
-            raise BVHError(path, ln, f"expected {expect!r}, got {tok!r}")
+            raise BVHError(self.path, ln, f"expected {wanted}, got {_show(tok)}")
         return tok, ln
 
-    def number(kind):
-        tok, ln = take()
+    def number(self, kind: str) -> float:
+        tok, ln = self.take(what=f"a number ({kind})")
         try:
             value = float(tok)
         except ValueError:
-            raise BVHError(path, ln, f"{kind}: expected a number, got {tok!r}") from None
+            raise BVHError(self.path, ln, f"{kind}: expected a number, got {_show(tok)}") from None
         if not math.isfinite(value):
-            raise BVHError(path, ln, f"{kind}: value {tok!r} is not finite")
+            raise BVHError(self.path, ln, f"{kind}: value {_show(tok)} is not finite")
         return value
 
-    def offset():
-        take("OFFSET")
-        return [number("OFFSET") for _ in range(3)]
 
-    def joint(parent):
-        tok, ln = take()
-        name = tok
-        if name == "{":
+def _show(tok: str) -> str:
+    return repr(tok if len(tok) <= 40 else tok[:37] + "...")
+
+
+def _channel_name(tok: str) -> str:
+    # "XROTATION" and "xrotation" occur in the wild; store the canonical spelling.
+    return tok[:1].upper() + tok[1:].lower()
+
+
+def _parse_hierarchy(ts: _Tokens) -> Skeleton:
+    """Read ``HIERARCHY ROOT name { ... }`` from the token stream into a Skeleton (iteratively: no recursion
+    limit on deep hierarchies). Leaves the stream just after the root's closing brace."""
+    path = ts.path
+    names, parents, offsets, channels, end_sites = [], [], [], [], {}
+
+    def open_joint(parent: int) -> int:
+        name, ln = ts.take(what="a joint name")
+        if name in ("{", "}"):
             raise BVHError(path, ln, "joint without a name")
-        take("{")
-        j = len(names)
+        if name in names:
+            raise BVHError(path, ln, f"duplicate joint name {name!r}")
+        ts.take("{")
+        ts.take("OFFSET")
+        offsets.append([ts.number(f"OFFSET of {name!r}") for _ in range(3)])
         names.append(name)
         parents.append(parent)
-        offsets.append(offset())
-        chans = ()
-        if pos < len(toks) and toks[pos][0].upper() == "CHANNELS":
-            take()
-            n_tok, n_ln = take()
-            if not n_tok.isdigit():
-                raise BVHError(path, n_ln, f"CHANNELS of {name!r}: expected a count, got {n_tok!r}")
-            chans = tuple(take()[0] for _ in range(int(n_tok)))
-            for c in chans:
+        chans: tuple[str, ...] = ()
+        nxt = ts.peek()
+        if nxt is not None and nxt[0].upper() == "CHANNELS":
+            ts.take()
+            n_tok, n_ln = ts.take(what="a channel count")
+            if not _COUNT_RE.match(n_tok):
+                raise BVHError(path, n_ln, f"CHANNELS of {name!r}: expected a count, got {_show(n_tok)}")
+            raw = [ts.take(what="a channel name") for _ in range(int(n_tok))]
+            chans = tuple(_channel_name(c) for c, _ in raw)
+            for c, (tok, c_ln) in zip(chans, raw):
                 if c not in KNOWN_CHANNELS:
-                    raise BVHError(path, n_ln, f"unknown channel {c!r} on joint {name!r}")
+                    raise BVHError(path, c_ln, f"unknown channel {_show(tok)} on joint {name!r}")
             if len(set(chans)) != len(chans):
                 raise BVHError(path, n_ln, f"repeated channel on joint {name!r}")
         channels.append(chans)
-        while True:
-            tok, ln = take()
-            key = tok.upper()
-            if key == "}":
-                return
-            if key == "JOINT":
-                joint(j)
-            elif key == "END":
-                take("Site")
-                take("{")
-                end_sites[j] = np.array(offset())
-                take("}")
-            else:
-                raise BVHError(path, ln, f"unexpected {tok!r} in joint {name!r}")
+        return len(names) - 1
 
-    take("ROOT")
-    joint(-1)
-    if pos < len(toks):
-        tok, ln = toks[pos]
-        msg = "more than one ROOT is not supported" if tok.upper() == "ROOT" else f"unexpected {tok!r}"
-        raise BVHError(path, ln, msg)
+    first = ts.peek()
+    if first is None or first[0].upper() != "HIERARCHY":
+        raise BVHError(path, first[1] if first else 1,
+                       "missing HIERARCHY" + (f" (the file starts with {_show(first[0])})" if first else ""))
+    ts.take()
+    ts.take("ROOT")
+    stack = [open_joint(-1)]
+    while stack:
+        tok, ln = ts.take(what="JOINT, End Site or '}' (a brace is not closed)")
+        key = tok.upper()
+        if key == "}":
+            stack.pop()
+        elif key == "JOINT":
+            stack.append(open_joint(stack[-1]))
+        elif key == "END":
+            j = stack[-1]
+            ts.take("Site")
+            if j in end_sites:
+                raise BVHError(path, ln, f"second End Site in joint {names[j]!r}")
+            ts.take("{")
+            ts.take("OFFSET")
+            end_sites[j] = np.array([ts.number(f"End Site OFFSET of {names[j]!r}") for _ in range(3)])
+            ts.take("}")
+        else:
+            raise BVHError(path, ln, f"unexpected {_show(tok)} in joint {names[stack[-1]]!r}")
     return Skeleton(tuple(names), tuple(parents), np.array(offsets, dtype=np.float64), tuple(channels), end_sites)
 
 
-def _find_bad_line(path, lines, first_line, num_channels, num_frames):
-    """Slow path: walk the frame lines to name the first bad one. Always raises."""
-    frame = 0
-    for i, line in enumerate(lines):
+def _after_hierarchy(ts: _Tokens, motion_found: bool) -> None:
+    """What follows the root's closing brace must be MOTION (on a line of its own)."""
+    item = ts.peek()
+    if item is None:
+        if not motion_found:
+            raise BVHError(ts.path, ts.end_line, "missing MOTION")
+        return
+    tok, ln = item
+    if tok.upper() == "ROOT":
+        raise BVHError(ts.path, ln, "more than one ROOT is not supported")
+    if tok.upper() == "MOTION":
+        raise BVHError(ts.path, ln, "MOTION must be on a line of its own")
+    raise BVHError(ts.path, ln, f"expected MOTION after the HIERARCHY, got {_show(tok)}")
+
+
+def _parse_frames_slow(path, body: str, first_line: int, num_channels: int, num_frames: int) -> np.ndarray:
+    """Walk the frame lines with Python's float(): names the first bad line, or returns the (T, C) values when
+    there is none (the few spellings numpy rejects and Python accepts, such as "1_0", are read)."""
+    rows, last = [], first_line - 1
+    for i, line in enumerate(body.split("\n")):
         values = line.split()
         if not values:
             continue
-        lineno = first_line + i
+        lineno = last = first_line + i
+        frame = len(rows)
         if frame >= num_frames:
             raise BVHError(path, lineno, f"more frame lines than the {num_frames} declared")
         if len(values) != num_channels:
             raise BVHError(path, lineno, f"frame {frame}: expected {num_channels} channel values, got {len(values)}")
+        row = []
         for v in values:
             try:
                 x = float(v)
             except ValueError:
-                raise BVHError(path, lineno, f"frame {frame}: {v!r} is not a number") from None
+                raise BVHError(path, lineno, f"frame {frame}: {_show(v)} is not a number") from None
             if not math.isfinite(x):
-                raise BVHError(path, lineno, f"frame {frame}: value {v!r} is not finite")
-        frame += 1
-    raise BVHError(path, first_line + len(lines) - 1,
-                   f"truncated MOTION: {num_frames} frames declared, {frame} found")
+                raise BVHError(path, lineno, f"frame {frame}: value {_show(v)} is not finite")
+            row.append(x)
+        rows.append(row)
+    if len(rows) < num_frames:
+        raise BVHError(path, last, f"truncated MOTION: {num_frames} frames declared, {len(rows)} found")
+    return np.array(rows, dtype=np.float64)
 
 
 def _channel_columns(skeleton: Skeleton):
@@ -142,61 +187,76 @@ def _channel_columns(skeleton: Skeleton):
     return starts, total
 
 
-def _header_value(line, key, path, lineno):
-    head, _, rest = line.partition(":")
-    if head.strip().lower() != key.lower():
-        raise BVHError(path, lineno, f"expected '{key}:', got {line.strip()[:40]!r}")
+def _header_number(line: str, key: str, path, lineno: int) -> float:
+    head, colon, rest = line.partition(":")
+    if not colon or " ".join(head.split()).lower() != key.lower():
+        raise BVHError(path, lineno, f"expected '{key}:', got {_show(line.strip())}")
     try:
-        return float(rest)
+        value = float(rest)
     except ValueError:
-        raise BVHError(path, lineno, f"{key}: expected a number, got {rest.strip()!r}") from None
+        raise BVHError(path, lineno, f"{key}: expected a number, got {_show(rest.strip())}") from None
+    if not math.isfinite(value):
+        raise BVHError(path, lineno, f"{key}: value {_show(rest.strip())} is not finite")
+    return value
 
 
 _MOTION_RE = re.compile(r"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE | re.IGNORECASE)
-_LINE_RE = re.compile(r"^[ \t]*(\S[^\r\n]*)\r?$", re.MULTILINE)
+
+
+def _last_line(text: str) -> int:
+    """Number of the last line (a final newline does not start another)."""
+    return max(1, text.count("\n") + (0 if text.endswith("\n") else 1))
 
 
 def read_bvh_text(text: str, path="<string>") -> Motion:
     """Parse BVH text (see ``load_bvh``)."""
     text = text.lstrip("\ufeff")
-    first = text.split(None, 1)
-    if not first or first[0].upper() != "HIERARCHY":
-        raise BVHError(path, 1, "missing HIERARCHY")
     motion_match = _MOTION_RE.search(text)
-    if motion_match is None:
-        raise BVHError(path, text.count("\n") + 1, "missing MOTION")
-    header_lines = text[: motion_match.start()].splitlines()
-    h_idx = next(i for i, ln in enumerate(header_lines) if ln.strip())
-    skeleton = _parse_hierarchy([""] * (h_idx + 1) + header_lines[h_idx + 1:], path)
+    # The hierarchy is parsed before MOTION's presence is judged, so that the first error in the file wins.
+    if motion_match is not None:
+        header = text[: motion_match.start()]
+        motion_line = header.count("\n") + 1
+        ts = _Tokens(header.split("\n"), path, motion_line, "MOTION")
+    else:
+        ts = _Tokens(text.split("\n"), path, _last_line(text), "end of file")
+    skeleton = _parse_hierarchy(ts)
+    _after_hierarchy(ts, motion_match is not None)
 
     # "Frames: N" and "Frame Time: dt" on the next two non-blank lines.
-    pos, header = motion_match.end(), []
-    while len(header) < 2:
-        m = _LINE_RE.search(text, pos)
-        if m is None:
-            raise BVHError(path, text.count("\n") + 1, "truncated MOTION header (expected 'Frames:' and 'Frame Time:')")
-        header.append((text.count("\n", 0, m.start()) + 1, m.group(1)))
-        pos = m.end()
-    num_frames = _header_value(header[0][1], "Frames", path, header[0][0])
-    frame_time = _header_value(header[1][1], "Frame Time", path, header[1][0])
+    pos, lineno, header_lines = motion_match.end(), motion_line, []
+    while len(header_lines) < 2:
+        nl = text.find("\n", pos)
+        if nl < 0:
+            raise BVHError(path, _last_line(text),
+                           "truncated MOTION header (expected 'Frames:' and 'Frame Time:')")
+        pos, lineno = nl + 1, lineno + 1
+        end = text.find("\n", pos)
+        line = text[pos: end if end >= 0 else len(text)]
+        if line.strip():
+            header_lines.append((lineno, line))
+        pos = end if end >= 0 else len(text)
+    (frames_line, frames_text), (time_line, time_text) = header_lines
+    num_frames = _header_number(frames_text, "Frames", path, frames_line)
+    frame_time = _header_number(time_text, "Frame Time", path, time_line)
     if num_frames != int(num_frames) or num_frames < 1:
-        raise BVHError(path, header[0][0], f"Frames: must be a positive integer, got {num_frames:g}")
-    if not (frame_time > 0 and math.isfinite(frame_time)):
-        raise BVHError(path, header[1][0], f"Frame Time: must be positive, got {frame_time:g}")
+        raise BVHError(path, frames_line, f"Frames: must be a positive integer, got {num_frames:g}")
+    if not (frame_time > 0 and math.isfinite(1.0 / frame_time)):
+        raise BVHError(path, time_line, f"Frame Time: must be positive, got {frame_time:g}")
     num_frames = int(num_frames)
     _, num_channels = _channel_columns(skeleton)
     if num_channels == 0:
-        raise BVHError(path, header[1][0], "no channels in HIERARCHY")
-    body = text[pos + 1:] if text[pos:pos + 1] == "\n" else text[pos:]
-    body_first_line = header[1][0] + 1
-    try:
-        # numpy's C loadtxt checks every row's column count; on any problem fall back to the slow path
-        # that names the line.
-        data = np.loadtxt(io.StringIO(body), ndmin=2, comments=None, dtype=np.float64)
-    except ValueError:
-        data = None
+        raise BVHError(path, time_line, "no channels in HIERARCHY")
+    body = text[pos + 1:]
+    data = None
+    if body and not body.isspace():  # (loadtxt would warn about an empty input)
+        try:
+            # numpy's C loadtxt checks every row's column count; on any problem the slow path names the line.
+            # A list of lines parses a little faster than a StringIO.
+            data = np.loadtxt(body.splitlines(), ndmin=2, comments=None, dtype=np.float64)
+        except ValueError:
+            pass
     if data is None or data.shape != (num_frames, num_channels) or not np.isfinite(data).all():
-        _find_bad_line(path, body.splitlines(), body_first_line, num_channels, num_frames)
+        data = _parse_frames_slow(path, body, time_line + 1, num_channels, num_frames)
     return _frames_to_motion(skeleton, data, _round_fps(1.0 / frame_time))
 
 
@@ -205,28 +265,53 @@ def _round_fps(fps: float) -> float:
     return float(round(fps)) if abs(fps - round(fps)) < 1e-4 * fps else fps
 
 
+_EVEN_ORDERS = ("XYZ", "YZX", "ZXY")  # cyclic permutations of XYZ
+
+
+def euler_to_quat_per_joint(angles_deg: np.ndarray, orders) -> np.ndarray:
+    """(T, J, 3) degrees with one intrinsic order per joint -> (T, J, 4) XYZW.
+
+    The same as ``rotations.euler_to_quat`` (tests check it to 1e-14), in plain numpy: going through roma and
+    torch took 70 % of ``load_bvh``'s time (about 3 us a rotation). For an order a, b, c of distinct axes,
+    q = (c1 + s1 e_a)(c2 + s2 e_b)(c3 + s3 e_c) with half-angle sines and cosines; with sigma = +1 for a cyclic
+    order and -1 otherwise, e_a e_b = sigma e_c, e_b e_c = sigma e_a, e_a e_c = -sigma e_b, e_a e_b e_c = -sigma.
+    """
+    T, J, _ = angles_deg.shape
+    half = np.moveaxis(angles_deg, -1, 0) * (np.pi / 360.0)  # (3, T, J), contiguous per angle
+    sin, cos = np.sin(half), np.cos(half)
+    out = np.empty((T, J, 4))
+    groups: dict[str, list[int]] = {}
+    for j, order in enumerate(orders):
+        groups.setdefault(order, []).append(j)
+    for order, idx in groups.items():
+        sel = slice(None) if len(idx) == J else np.array(idx)
+        s1, s2, s3 = (sin[k][:, sel] for k in range(3))
+        c1, c2, c3 = (cos[k][:, sel] for k in range(3))
+        a, b, c = ("XYZ".index(axis) for axis in order)
+        sigma = 1.0 if order in _EVEN_ORDERS else -1.0
+        cc, ss, sc, cs = c1 * c2, s1 * s2, s1 * c2, c1 * s2
+        out[:, sel, 3] = cc * c3 - sigma * ss * s3
+        out[:, sel, a] = sc * c3 + sigma * cs * s3
+        out[:, sel, b] = cs * c3 - sigma * sc * s3
+        out[:, sel, c] = cc * s3 + sigma * ss * c3
+    return out
+
+
 def _frames_to_motion(skeleton: Skeleton, data: np.ndarray, fps: float) -> Motion:
     T, J = data.shape[0], skeleton.num_joints
     starts, _ = _channel_columns(skeleton)
     positions = np.broadcast_to(skeleton.offsets, (T, J, 3)).copy()
     angles = np.zeros((T, J, 3))
-    orders = []
     for j, chans in enumerate(skeleton.channels):
-        rot_axes = ""
+        r = 0
         for k, c in enumerate(chans):
-            axis = "XYZ".index(c[0])
             if c in POSITION_CHANNELS:
-                positions[:, j, axis] = data[:, starts[j] + k]
+                positions[:, j, "XYZ".index(c[0])] = data[:, starts[j] + k]
             else:
-                angles[:, j, len(rot_axes)] = data[:, starts[j] + k]
-                rot_axes += c[0]
-        # Missing rotation axes carry zero angles, so appending them in any order is exact.
-        orders.append(rot_axes + "".join(a for a in "XYZ" if a not in rot_axes))
-    rotations = np.empty((T, J, 4))
-    for order in set(orders):
-        idx = [j for j, o in enumerate(orders) if o == order]
-        rotations[:, idx] = euler_to_quat(angles[:, idx], order)
-    return Motion(skeleton, fps, rotations, positions)
+                angles[:, j, r] = data[:, starts[j] + k]
+                r += 1
+    orders = [_full_order(chans) for chans in skeleton.channels]
+    return Motion(skeleton, fps, euler_to_quat_per_joint(angles, orders), positions)
 
 
 def load_bvh(path) -> Motion:
@@ -239,19 +324,29 @@ def load_bvh(path) -> Motion:
     return read_bvh_text(text, path)
 
 
-def _write_joint(out, skeleton: Skeleton, j: int, depth: int):
-    pad = "  " * depth
-    kind = "ROOT" if skeleton.parents[j] < 0 else "JOINT"
-    out.write(f"{pad}{kind} {skeleton.names[j]}\n{pad}{{\n")
-    out.write(f"{pad}  OFFSET {' '.join(f'{v:.6f}' for v in skeleton.offsets[j])}\n")
-    if skeleton.channels[j]:
-        out.write(f"{pad}  CHANNELS {len(skeleton.channels[j])} {' '.join(skeleton.channels[j])}\n")
-    for k in skeleton.children(j):
-        _write_joint(out, skeleton, k, depth + 1)
-    if j in skeleton.end_sites:
-        e = skeleton.end_sites[j]
-        out.write(f"{pad}  End Site\n{pad}  {{\n{pad}    OFFSET {' '.join(f'{v:.6f}' for v in e)}\n{pad}  }}\n")
-    out.write(f"{pad}}}\n")
+def _write_hierarchy(out, sk: Skeleton) -> None:
+    """The HIERARCHY block, depth first with an explicit stack (no recursion limit on deep skeletons)."""
+    children: list[list[int]] = [[] for _ in sk.names]
+    for j, p in enumerate(sk.parents):
+        if p >= 0:
+            children[p].append(j)
+    out.write("HIERARCHY\n")
+    stack = [(0, 0, False)]
+    while stack:
+        j, depth, closing = stack.pop()
+        pad = "  " * depth
+        if closing:
+            if j in sk.end_sites:
+                e = " ".join(f"{v:.6f}" for v in sk.end_sites[j])
+                out.write(f"{pad}  End Site\n{pad}  {{\n{pad}    OFFSET {e}\n{pad}  }}\n")
+            out.write(f"{pad}}}\n")
+            continue
+        out.write(f"{pad}{'ROOT' if sk.parents[j] < 0 else 'JOINT'} {sk.names[j]}\n{pad}{{\n")
+        out.write(f"{pad}  OFFSET {' '.join(f'{v:.6f}' for v in sk.offsets[j])}\n")
+        if sk.channels[j]:
+            out.write(f"{pad}  CHANNELS {len(sk.channels[j])} {' '.join(sk.channels[j])}\n")
+        stack.append((j, depth, True))
+        stack.extend((k, depth + 1, False) for k in reversed(children[j]))
 
 
 def motion_to_channel_values(motion: Motion) -> np.ndarray:
@@ -278,6 +373,7 @@ def motion_to_channel_values(motion: Motion) -> np.ndarray:
 
 
 def _full_order(chans) -> str:
+    # The rotation axes in file order, then the missing ones: they carry zero angles, so any order is exact.
     axes = "".join(c[0] for c in chans if c in ROTATION_CHANNELS)
     return axes + "".join(a for a in "XYZ" if a not in axes)
 
@@ -299,8 +395,7 @@ def atomic_write(path, write_fn, mode="w"):
 
 def bvh_text(motion: Motion) -> str:
     out = io.StringIO()
-    out.write("HIERARCHY\n")
-    _write_joint(out, motion.skeleton, 0, 0)
+    _write_hierarchy(out, motion.skeleton)
     out.write(f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {1.0 / motion.fps:.7f}\n")
     np.savetxt(out, motion_to_channel_values(motion), fmt="%.6f", delimiter=" ")
     return out.getvalue()
@@ -311,4 +406,7 @@ def save_bvh(motion: Motion, path) -> None:
     if not np.isfinite(motion.local_rotations).all() or not np.isfinite(motion.local_positions).all():
         raise BVHError(path, None, "refusing to write non-finite values")
     text = bvh_text(motion)
-    atomic_write(path, lambda f: f.write(text))
+    try:
+        atomic_write(path, lambda f: f.write(text))
+    except OSError as err:
+        raise BVHError(path, None, f"cannot write file: {err.strerror or err}") from None
