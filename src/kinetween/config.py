@@ -46,12 +46,12 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-MIXTURE_USERS = {"random": 0.3, "transition": 0.3, "ends": 0.2, "sparse": 0.1, "single": 0.1}
+MIXTURE_USERS = {"random": 0.25, "transition": 0.4, "ends": 0.15, "sparse": 0.1, "single": 0.1}
 
 PRESETS: dict[str, Config] = {
     "paper": Config(MODEL_PRESETS["paper"], DiffusionConfig(), TrainConfig()),
     "small": Config(MODEL_PRESETS["small"], DiffusionConfig(),
-                    TrainConfig(batch_size=64, lr=3e-4, warmup_steps=300, steps=6000, bf16=True, eval_every=250,
+                    TrainConfig(batch_size=64, lr=4e-4, warmup_steps=200, steps=3000, eval_every=250, ema_decay=0.998,
                                 keyframe_mixture=MIXTURE_USERS)),
     "tiny": Config(MODEL_PRESETS["tiny"], DiffusionConfig(num_steps=50),
                    TrainConfig(batch_size=16, lr=1e-3, warmup_steps=10, steps=200, eval_every=50, eval_batches=2,

@@ -516,19 +516,20 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
 
 
 def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Generator, window: int | None = None,
-               random_yaw: bool = True) -> Batch:
+               random_yaw: bool = True, subset: np.ndarray | None = None) -> Batch:
     """``batch_size`` windows drawn uniformly with replacement, ``window`` frames long (default the dataset's;
     longer stored windows are cropped at a random offset, shorter ones padded).
 
     ``random_yaw`` turns each window about the vertical axis by a uniform random angle (on top of any stored
     ``paper_rotations`` yaw). Canonicalising at a frame of the window removes any such rotation exactly, so the
     augmentation only matters to a loop that uses world features or perturbs the reference facing.
+    ``subset`` restricts the draw to those rows of ``dataset.windows(split)`` (a DDP rank's shard).
     """
     windows = dataset.windows(split)
     if len(windows) == 0:
         raise DatasetError(f"{dataset.path}: split {split!r} has no windows")
     T = window or dataset.window
-    rows = rng.integers(0, len(windows), size=batch_size)
+    rows = rng.integers(0, len(windows), size=batch_size) if subset is None else rng.choice(subset, size=batch_size)
     spare = np.maximum(windows[rows, 2] - T, 0)
     offsets = (rng.random(batch_size) * (spare + 1)).astype(np.int64)
     extra = rng.uniform(-np.pi, np.pi, size=batch_size).astype(np.float32) if random_yaw else None

@@ -65,9 +65,8 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # every choice the paper states: 2 x 6 layers, d 512, ff 2048, 8 heads, dropout 0.1, x0 of the motion
     "paper": ModelConfig(),
     # CPU-sized; residual over interpolation learns far faster at small budgets (reference.md section 5)
-    "small": ModelConfig(d_model=256, ff_dim=1024, num_heads=4, context_layers=3, denoiser_layers=3,
+    "small": ModelConfig(d_model=192, ff_dim=768, num_heads=4, context_layers=3, denoiser_layers=3,
                          dropout=0.1, parameterization="residual", context_baseline=True),
-    # CI: a few thousand parameters; dropout off so overfitting tests are deterministic
     "tiny": ModelConfig(d_model=32, ff_dim=64, num_heads=2, context_layers=1, denoiser_layers=1,
                         dropout=0.0, parameterization="residual"),
 }

@@ -64,7 +64,7 @@ def stitch(model, clips: list[Motion], *, transition: int, context: int = 10, ke
         raise KeyframeError(f"--transition: must be >= 1, got {transition}")
     fps = clips[0].fps
     for i, c in enumerate(clips):
-        check_skeleton(model, c.skeleton, f"clip {i + 1}")
+        check_skeleton(model, c, f"clip {i + 1}")
         if abs(c.fps - fps) > 1e-6:
             raise KeyframeError(f"clip {i + 1} is at {c.fps:g} fps, clip 1 at {fps:g}: resample them to one rate")
     gap_frames = int(round((transition + 1) * model.fps / fps))  # model frames from A's end to B's start

@@ -51,7 +51,7 @@ def lr_at(step: int, cfg) -> float:
 def batch_losses(model, batch, config: Config, dataset, schedule, rng: np.random.Generator,
                  generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
     """Draw key frames, canonicalise, noise, denoise and score one batch. Returns the loss terms and 'loss'."""
-    features, yaw, pad_mask = batch["features"], batch["yaw"], batch["pad_mask"]
+    features, yaw, pad_mask = batch.features, batch.yaw, batch.pad_mask
     B, T, F = features.shape
     device = features.device
     valid = ~pad_mask
@@ -147,7 +147,10 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
         if np_state is not None and world == 1:
             rng = np_rng_from_state(np_state)
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    train_windows = np.flatnonzero(dataset.window_split == "train")[rank::world]
+    shard = np.arange(len(dataset.windows("train")))[rank::world]
+    if tcfg.batch_size % world:
+        raise ConfigError(f"--batch-size {tcfg.batch_size} is not divisible by the {world} processes")
+    rank_batch = tcfg.batch_size // world  # batch_size is the global batch
     data = dataset_json(dataset)
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "log.csv"
@@ -176,7 +179,7 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
             for g in optimizer.param_groups:
                 g["lr"] = lr_at(step, tcfg)
             ddp.train()
-            batch = draw_batch(dataset, train_windows, tcfg.batch_size, rng, random_yaw=tcfg.random_yaw, device=dev)
+            batch = _to(draw_batch(dataset, "train", rank_batch, rng, random_yaw=tcfg.random_yaw, subset=shard), dev)
             terms = batch_losses(ddp, batch, config, dataset, schedule, rng)
             optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
@@ -230,6 +233,12 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     return TrainResult(step, best_val, stop["flag"], out_dir)
 
 
+def _to(batch, device):
+    for name in ("features", "yaw", "pad_mask", "lengths"):
+        setattr(batch, name, getattr(batch, name).to(device))
+    return batch
+
+
 def _load_ema(path: Path) -> dict:
     from safetensors.torch import load_file
 
@@ -239,16 +248,14 @@ def _load_ema(path: Path) -> dict:
 @torch.no_grad()
 def validate(model, config: Config, dataset, schedule, device) -> dict[str, float]:
     """Mean loss terms on a fixed set of validation batches (same key frames, steps and noise every time)."""
-    windows = np.flatnonzero(dataset.window_split == "val")
-    if len(windows) == 0:
-        windows = np.flatnonzero(dataset.window_split == "train")
+    split = "val" if len(dataset.windows("val")) else "train"
     rng = np.random.default_rng(12345)
     gen = torch.Generator(device=device).manual_seed(12345)
     model.eval()
     sums: dict[str, float] = {}
     n = config.train.eval_batches
     for _ in range(n):
-        batch = draw_batch(dataset, windows, config.train.batch_size, rng, random_yaw=False, device=device)
+        batch = _to(draw_batch(dataset, split, config.train.batch_size, rng, random_yaw=False), device)
         terms = batch_losses(model, batch, config, dataset, schedule, rng, gen)
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v.item() / n

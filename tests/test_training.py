@@ -1,0 +1,165 @@
+"""Losses, the training loop, checkpoints, resuming and DDP."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from conftest import tiny_config
+from kinetween.config import apply_overrides, config_from_json, config_to_json, get_preset
+from kinetween.errors import CheckpointError, ConfigError
+from kinetween.training.checkpoint import load_model
+from kinetween.training.loop import lr_at, train
+from kinetween.training.losses import LOSS_TERMS, masked_rmse, motion_losses
+
+
+def _terms(err: float):
+    g = torch.Generator().manual_seed(0)
+    B, T, J = 2, 12, 5
+    x0, pos, rot = torch.randn(B, T, 9, generator=g), torch.randn(B, T, J, 3, generator=g), torch.randn(B, T, 6, generator=g)
+    keys = torch.zeros(B, T, dtype=torch.bool)
+    keys[:, [0, 5]] = True
+    valid = torch.ones(B, T, dtype=torch.bool)
+    valid[1, 9:] = False
+    noise = lambda x: x + err * torch.randn(x.shape, generator=g)
+    return motion_losses(noise(x0), x0, noise(pos), pos, noise(rot), rot, keys, valid)
+
+
+def test_each_loss_is_zero_for_the_truth_and_grows_with_error():
+    zero, small, large = _terms(0.0), _terms(0.1), _terms(1.0)
+    for k in LOSS_TERMS:
+        assert zero[k].item() < 1e-5, k
+        assert 0.03 < small[k].item() < large[k].item(), k
+
+
+def test_padded_frames_do_not_count():
+    a, b = torch.zeros(1, 4, 3), torch.zeros(1, 4, 3)
+    b[0, 3] = 100.0
+    valid = torch.tensor([[True, True, True, False]])
+    assert masked_rmse(a, b, valid).item() < 1e-5
+    assert masked_rmse(a, b, torch.ones_like(valid)).item() == pytest.approx(50.0, rel=1e-4)
+
+
+def test_learning_rate_warms_up_then_decays():
+    cfg = get_preset("small").train
+    lrs = [lr_at(s, cfg) for s in (0, cfg.warmup_steps - 1, cfg.warmup_steps, cfg.steps // 2, cfg.steps)]
+    assert lrs[0] < lrs[1] <= cfg.lr and lrs[2] == pytest.approx(cfg.lr)
+    assert lrs[3] < lrs[2] and lrs[4] == pytest.approx(cfg.lr * cfg.min_lr_ratio)
+
+
+def test_config_overrides_and_json_round_trip():
+    cfg = apply_overrides(get_preset("small"), ["model.d_model=128", "train.losses.l_c=2.5", "train.bf16=false"])
+    assert (cfg.model.d_model, cfg.train.losses.l_c, cfg.train.bf16) == (128, 2.5, False)
+    assert config_from_json(config_to_json(cfg)) == cfg
+    with pytest.raises(ConfigError, match="model.dmodel"):
+        apply_overrides(cfg, ["model.dmodel=3"])
+    with pytest.raises(ConfigError, match="expected a int"):
+        apply_overrides(cfg, ["model.d_model=big"])
+
+
+def test_paper_preset_keeps_the_papers_choices():
+    cfg = get_preset("paper")
+    m = cfg.model
+    assert (m.d_model, m.ff_dim, m.num_heads, m.context_layers, m.denoiser_layers, m.dropout) == (512, 2048, 8, 6, 6, 0.1)
+    assert m.parameterization == "direct" and cfg.train.batch_size == 128
+    assert (cfg.diffusion.num_steps, cfg.diffusion.beta_schedule) == (300, "linear")
+    assert cfg.train.keyframe_mixture == {"random": 1.0}
+
+
+def test_tiny_model_learns(sample_dataset, tmp_path):
+    """A tiny model on a handful of windows: the validation loss of the EMA weights falls by a large factor."""
+    cfg = apply_overrides(tiny_config(300, eval_every=300), ["model.parameterization=direct", "train.ema_decay=0.0"])
+    train(cfg, sample_dataset, tmp_path / "run", progress=False)
+    rows = (tmp_path / "run" / "log.csv").read_text().splitlines()
+    losses = [float(r.split(",")[2]) for r in rows[1:]]
+    first, last = np.mean(losses[:3]), np.mean(losses[-5:])
+    assert last < first / 3, (first, last)
+    assert (tmp_path / "run" / "loss.png").stat().st_size > 1000
+
+
+def test_save_load_gives_identical_outputs(tiny_checkpoint, tiny_model):
+    again = load_model(tiny_checkpoint)
+    g = torch.Generator().manual_seed(1)
+    D, T = tiny_model.layout.feature_dim, tiny_model.window
+    x = torch.randn(2, T, D, generator=g)
+    t = torch.tensor([3, 40])
+    keys = torch.zeros(2, T, dtype=torch.bool)
+    keys[:, [0, 30]] = True
+    with torch.no_grad():
+        a = tiny_model.denoiser(x, t, x * keys[..., None], keys, baseline=x)
+        b = again.denoiser(x, t, x * keys[..., None], keys, baseline=x)
+    assert torch.equal(a, b)
+
+
+def test_missing_or_corrupt_checkpoint_is_a_clean_error(tmp_path, tiny_checkpoint):
+    with pytest.raises(CheckpointError, match="no config.json"):
+        load_model(tmp_path)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "config.json").write_bytes((tiny_checkpoint / "config.json").read_bytes())
+    (bad / "model.safetensors").write_bytes(b"not weights")
+    with pytest.raises(CheckpointError, match="model.safetensors"):
+        load_model(bad)
+
+
+def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(sample_dataset, tmp_path):
+    cfg = tiny_config(24, eval_every=8, log_every=4)
+    train(cfg, sample_dataset, tmp_path / "straight", progress=False)
+    first = train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=10)
+    assert first.interrupted and first.step == 10
+    train(cfg, sample_dataset, tmp_path / "split", resume=True, progress=False)
+    a = load_file(str(tmp_path / "straight" / "last" / "train_state.safetensors"))
+    b = load_file(str(tmp_path / "split" / "last" / "train_state.safetensors"))
+    for k in a:
+        if k.startswith("model."):
+            assert torch.equal(a[k], b[k]), k
+    ema_a = load_file(str(tmp_path / "straight" / "last" / "model.safetensors"))
+    ema_b = load_file(str(tmp_path / "split" / "last" / "model.safetensors"))
+    assert all(torch.equal(ema_a[k], ema_b[k]) for k in ema_a)
+
+
+def test_second_train_without_resume_refuses(sample_dataset, tmp_path):
+    cfg = tiny_config(2, eval_every=2)
+    train(cfg, sample_dataset, tmp_path / "run", progress=False)
+    before = (tmp_path / "run" / "last" / "model.safetensors").read_bytes()
+    with pytest.raises(ConfigError, match="--resume"):
+        train(cfg, sample_dataset, tmp_path / "run", progress=False)
+    assert (tmp_path / "run" / "last" / "model.safetensors").read_bytes() == before
+
+
+def test_two_process_gloo_run_keeps_ranks_identical(sample_dataset, tmp_path):
+    check = tmp_path / "check.py"
+    check.write_text(f"""
+import dataclasses, numpy as np, torch, torch.distributed as dist
+from kinetween.config import get_preset
+from kinetween.training import loop
+cfg = get_preset("tiny")
+cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=4, eval_every=4, num_threads=1))
+orig = torch.nn.parallel.DistributedDataParallel
+holder = {{}}
+class Spy(orig):
+    def __init__(self, module, *a, **k):
+        super().__init__(module, *a, **k)
+        holder["m"] = module
+torch.nn.parallel.DistributedDataParallel = Spy
+loop.train(cfg, {str(sample_dataset)!r}, {str(tmp_path / 'run')!r}, progress=False)
+flat = torch.cat([p.detach().flatten() for p in holder["m"].parameters()])
+np.save({str(tmp_path)!r} + f"/rank{{dist.get_rank()}}.npy", flat.numpy())
+""")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    res = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517",
+                          str(check)], capture_output=True, text=True, timeout=180, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    w0, w1 = (np.load(tmp_path / f"rank{r}.npy") for r in (0, 1))
+    assert np.array_equal(w0, w1)
+    meta = json.loads((tmp_path / "run" / "last" / "config.json").read_text())
+    assert meta["info"]["world_size"] == 2 and meta["info"]["step"] == 4
