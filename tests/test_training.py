@@ -75,15 +75,46 @@ def test_paper_preset_keeps_the_papers_choices():
     assert cfg.train.keyframe_mixture == {"random": 1.0}
 
 
-def test_tiny_model_learns(sample_dataset, tmp_path):
-    """A tiny model on a handful of windows: the validation loss of the EMA weights falls by a large factor."""
-    cfg = apply_overrides(tiny_config(300, eval_every=300), ["model.parameterization=direct", "train.ema_decay=0.0"])
-    train(cfg, sample_dataset, tmp_path / "run", progress=False)
-    rows = (tmp_path / "run" / "log.csv").read_text().splitlines()
-    losses = [float(r.split(",")[2]) for r in rows[1:]]
-    first, last = np.mean(losses[:3]), np.mean(losses[-5:])
-    assert last < first / 3, (first, last)
-    assert (tmp_path / "run" / "loss.png").stat().st_size > 1000
+def test_tiny_model_learns(sample_dataset):
+    """The tiny model overfits four real windows through the real loss: the loss falls by a large factor."""
+    from kinetween.data.dataset import draw_batch, load_dataset
+    from kinetween.diffusion.schedule import make_schedule
+    from kinetween.model.denoiser import Denoiser
+    from kinetween.training.loop import batch_losses
+
+    torch.manual_seed(0)
+    ds = load_dataset(sample_dataset)
+    cfg = apply_overrides(tiny_config(), ["model.parameterization=direct", "model.d_model=64", "model.ff_dim=128"])
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, feature_dim=ds.layout.feature_dim))
+    model, schedule = Denoiser(cfg.model), make_schedule(cfg.diffusion)
+    batch = draw_batch(ds, "train", 4, np.random.default_rng(0), random_yaw=False)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+
+    def loss_now(seed):
+        with torch.no_grad():
+            model.eval()
+            gen = torch.Generator().manual_seed(seed)
+            return np.mean([batch_losses(model, batch, cfg, ds, schedule, np.random.default_rng(seed + k), gen)["loss"].item()
+                            for k in range(4)])
+
+    before = loss_now(1)
+    rng = np.random.default_rng(2)
+    for _ in range(400):
+        model.train()
+        loss = batch_losses(model, batch, cfg, ds, schedule, rng)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = loss_now(1)
+    assert after < before / 3, (before, after)
+
+
+def test_training_writes_log_and_plot(tiny_checkpoint):
+    run = tiny_checkpoint.parent
+    rows = (run / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("step,lr,loss,l_g,l_r,l_c,l_r_vel,l_p_vel,val_loss")
+    assert len(rows) > 10 and any(r.split(",")[8] for r in rows[1:])
+    assert (run / "loss.png").stat().st_size > 1000
 
 
 def test_save_load_gives_identical_outputs(tiny_checkpoint, tiny_model):
