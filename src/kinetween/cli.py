@@ -238,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=int, default=75)
     p.add_argument("--stride", type=int, default=None, help="training-window stride (default: window // 8)")
     p.add_argument("--min-frames", type=int, default=None,
-                   help="clips shorter than this (at the target fps) are dropped (default: window // 3)")
+                   help="clips shorter than this (at the target fps) are dropped (default: window // 5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the split by clip")
     p.add_argument("--workers", type=int, default=None, help="parallel parser processes (default: CPU count)")
     p.set_defaults(func=cmd_prepare)

@@ -270,7 +270,7 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
 
     Unreadable files are skipped with a warning; clips whose skeleton differs from the majority's are refused
     (a differing file named explicitly in ``sources`` raises DatasetError); clips shorter than ``min_frames``
-    (default window // 3) at ``fps`` are dropped; shorter than ``window`` they are one short window. Training
+    (default window // 5, one second at the paper's 15 fps and 75 frames) at ``fps`` are dropped; shorter than ``window`` they are one short window. Training
     windows start every ``stride`` frames (default window // 8), validation and test windows do not overlap.
     Normalisation statistics come from the training windows canonicalised at their first frame (the training
     loop canonicalises at the first key frame, which is near the start). ``paper_rotations=k`` stores each
@@ -281,7 +281,7 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     if not fps > 0 or window < 2:
         raise ConfigError(f"prepare: need fps > 0 and window >= 2, got fps={fps}, window={window}")
     stride = max(1, window // 8) if stride is None else stride
-    min_frames = max(2, window // 3) if min_frames is None else min_frames
+    min_frames = max(2, window // 5) if min_frames is None else min_frames
     if stride < 1 or min_frames < 1 or paper_rotations < 0:
         raise ConfigError(f"prepare: stride, min_frames must be >= 1 and paper_rotations >= 0, got "
                           f"stride={stride}, min_frames={min_frames}, paper_rotations={paper_rotations}")
@@ -404,7 +404,7 @@ def _fit_normalizer(arrays, window: int, chunk: int = 256) -> Normalizer:
         total, total_sq, count = total + x.sum(0), total_sq + (x * x).sum(0), count + len(x)
     mean = total / count
     std = np.sqrt(np.maximum(total_sq / count - mean * mean, 0.0))
-    return Normalizer(mean.astype(np.float32), np.maximum(std, 1e-3).astype(np.float32))
+    return Normalizer.from_moments(mean, std)
 
 
 # --------------------------------------------------------------------------------------- loading

@@ -164,6 +164,19 @@ def features_to_motion(features: np.ndarray, layout: FeatureLayout, skeleton, fp
     return Motion(skeleton, fps, local_rot, local_pos)
 
 
+# Hinge joints (knees, elbows) leave some 6D components almost constant (std ~0.001). Dividing by such a std
+# would make tiny, invisible differences dominate the feature loss and the noise, so each std is floored:
+# 0.05 for rotation components and 1 data unit for the root position.
+ROTATION_STD_FLOOR = 0.05
+POSITION_STD_FLOOR = 1.0  # in the data's units (1 cm for the shared clips)
+
+
+def std_floor(feature_dim: int) -> np.ndarray:
+    floor = np.full(feature_dim, ROTATION_STD_FLOOR)
+    floor[:3] = POSITION_STD_FLOOR
+    return floor
+
+
 @dataclass(frozen=True)
 class Normalizer:
     """Per-feature mean and std from the training split."""
@@ -182,9 +195,13 @@ class Normalizer:
         return torch.as_tensor(a, dtype=x.dtype, device=x.device) if isinstance(x, torch.Tensor) else a
 
     @staticmethod
-    def fit(features: np.ndarray, min_std: float = 1e-3) -> "Normalizer":
+    def fit(features: np.ndarray) -> "Normalizer":
         flat = features.reshape(-1, features.shape[-1]).astype(np.float64)
-        return Normalizer(flat.mean(0).astype(np.float32), np.maximum(flat.std(0), min_std).astype(np.float32))
+        return Normalizer.from_moments(flat.mean(0), flat.std(0))
+
+    @staticmethod
+    def from_moments(mean: np.ndarray, std: np.ndarray) -> "Normalizer":
+        return Normalizer(mean.astype(np.float32), np.maximum(std, std_floor(len(std))).astype(np.float32))
 
     def to_json(self):
         return {"mean": self.mean.tolist(), "std": self.std.tolist()}
