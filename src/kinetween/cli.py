@@ -73,7 +73,16 @@ def cmd_train(args) -> int:
     from kinetween.config import apply_overrides, get_preset
     from kinetween.training.loop import train
 
-    cfg = apply_overrides(get_preset(args.config), args.set)
+    if args.resume:
+        from pathlib import Path
+
+        from kinetween.config import config_from_json
+        from kinetween.training.checkpoint import read_config
+
+        # A resumed run keeps its own settings; only what is given again on the command line changes.
+        cfg = apply_overrides(config_from_json(read_config(Path(args.out) / "last")["config"]), args.set)
+    else:
+        cfg = apply_overrides(get_preset(args.config), args.set)
     tr = cfg.train
     changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
                                  ("seed", args.seed)) if v is not None}
@@ -190,6 +199,18 @@ def cmd_stitch(args) -> int:
     return 0
 
 
+def cmd_demo(args) -> int:
+    from kinetween.demo import run_demo
+
+    result = run_demo(args.out, checkpoint=args.checkpoint, seed=args.seed, render=not args.no_render)
+    e = result["errors_cm"]
+    print(f"In-betweening a {result['gap_frames']}-frame (2 s) gap of a kick, mean joint position error against "
+          f"the real motion:\n  kinetween      {e['model']:6.2f} cm\n  interpolation  {e['interpolation']:6.2f} cm")
+    print("wrote " + ", ".join(result["files"].values()))
+    print(f"done in {result['seconds']:.1f} s")
+    return 0
+
+
 def _add_sampling_options(p):
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
     p.add_argument("--method", default="model", choices=["model", "interpolation", "zero-velocity"])
@@ -211,6 +232,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="kinetween", formatter_class=fmt,
                                      description="Motion in-betweening and stitching with a diffusion model.")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="in-between a gap and stitch two clips shipped with kinetween",
+                       formatter_class=fmt)
+    p.add_argument("--out", default="kinetween-demo", help="folder for the BVH files and GIFs")
+    p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the shipped model)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-render", action="store_true", help="skip the GIF previews")
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("info", help="joints, frames, fps, duration and channel layout of a BVH file", formatter_class=fmt)
     p.add_argument("clip")
