@@ -31,7 +31,7 @@ def source(tmp_path_factory):
         shutil.copy(REAL / name, src / ("sub" if i < 2 else ".") / name)
     (src / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n}\n")
     m = load_bvh(REAL / CLIPS[0])
-    save_bvh(m.slice(0, 30), src / "tiny.bvh")  # 15 frames at 15 fps < min_frames 25
+    save_bvh(m.slice(0, 20), src / "tiny.bvh")  # 10 frames at 15 fps < min_frames 15
     arm = m.skeleton.index("LowerArm_L")
     pos = m.local_positions.copy()
     pos[:, arm] *= 1.5

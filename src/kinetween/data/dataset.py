@@ -32,8 +32,8 @@ import torch
 from tqdm import tqdm
 
 from kinetween.data.bvh import atomic_write, load_bvh
-from kinetween.data.features import (CanonicalFrame, FeatureLayout, Normalizer, facing_yaw, make_layout,
-                                     motion_to_features)
+from kinetween.data.features import (CanonicalFrame, FeatureLayout, Normalizer, _ops, facing_yaw, make_layout,
+                                     motion_to_features, rotate_about_up)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import BVHError, ConfigError, DatasetError
@@ -45,30 +45,6 @@ SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 
 
 # --------------------------------------------------------------------------------------- canonicalisation
-
-def _ops(x):
-    if isinstance(x, torch.Tensor):
-        return torch.cos, torch.sin, lambda xs: torch.cat(xs, dim=-1)
-    return np.cos, np.sin, lambda xs: np.concatenate(xs, axis=-1)
-
-
-def rotate_about_up(features, yaw, angle):
-    """(..., T, F) world features and (..., T) facing yaw, turned by ``angle`` radians (broadcastable to (..., T))
-    about the vertical axis through the origin. Only the trajectory joint's position and rotation change; the
-    facing yaw shifts by ``angle`` (wrapped to [-pi, pi)). numpy or torch in, same type out."""
-    cos, sin, cat = _ops(features)
-    if isinstance(features, torch.Tensor):
-        angle = torch.as_tensor(angle, dtype=features.dtype, device=features.device)
-    else:
-        angle = np.asarray(angle, dtype=features.dtype)
-    c, s = cos(angle)[..., None], sin(angle)[..., None]
-    x, y, z = features[..., 0:1], features[..., 1:2], features[..., 2:3]
-    # 6D = rows x, y, z of the first two matrix columns; a yaw rotation mixes the x and z rows.
-    rx, ry, rz = features[..., 3:5], features[..., 5:7], features[..., 7:9]
-    out = cat([c * x + s * z, y, c * z - s * x, c * rx + s * rz, ry, c * rz - s * rx, features[..., 9:]])
-    new_yaw = (yaw + angle + np.pi) % (2 * np.pi) - np.pi
-    return out, new_yaw
-
 
 def _at_frame(x, ref):
     """x (..., T, C) at frame ``ref`` (an int, or one index per leading element) -> (..., C)."""

@@ -242,24 +242,45 @@ def features_to_positions(features: torch.Tensor, layout: FeatureLayout, parents
     return forward_kinematics(rots, offs, sub_parents)[1]
 
 
+def _ops(x):
+    if isinstance(x, torch.Tensor):
+        return torch.cos, torch.sin, lambda xs: torch.cat(xs, dim=-1)
+    return np.cos, np.sin, lambda xs: np.concatenate(xs, axis=-1)
+
+
+def rotate_about_up(features, yaw, angle):
+    """(..., T, F) world features and (..., T) facing yaw, turned by ``angle`` radians (broadcastable to (..., T))
+    about the vertical axis through the origin. Only the trajectory joint's position and rotation change; the
+    facing yaw shifts by ``angle`` (wrapped to [-pi, pi)). numpy or torch in, same type out."""
+    cos, sin, cat = _ops(features)
+    if isinstance(features, torch.Tensor):
+        angle = torch.as_tensor(angle, dtype=features.dtype, device=features.device)
+    else:
+        angle = np.asarray(angle, dtype=features.dtype)
+    c, s = cos(angle)[..., None], sin(angle)[..., None]
+    x, y, z = features[..., 0:1], features[..., 1:2], features[..., 2:3]
+    # 6D = rows x, y, z of the first two matrix columns; a yaw rotation mixes the x and z rows.
+    rx, ry, rz = features[..., 3:5], features[..., 5:7], features[..., 7:9]
+    out = cat([c * x + s * z, y, c * z - s * x, c * rx + s * rz, ry, c * rz - s * rx, features[..., 9:]])
+    new_yaw = (yaw + angle + np.pi) % (2 * np.pi) - np.pi
+    return out, new_yaw
+
+
 def reframe(features, yaw, origin):
     """Express features in another canonical frame: p' = R(-yaw) (p - origin), G' = R(-yaw) G.
 
     features (..., T, F); yaw (...,) radians; origin (..., 3) with a zero up component. numpy or torch.
     Only the trajectory joint (position and global rotation, the first 3 + 6 numbers) changes.
     """
-    is_torch = isinstance(features, torch.Tensor)
-    R = yaw_rotmat(-np.asarray(yaw.detach().cpu() if is_torch else yaw, dtype=np.float64))  # (..., 3, 3)
-    if is_torch:
-        R = torch.as_tensor(R, dtype=features.dtype, device=features.device)
+    cat = _ops(features)[2]
+    if isinstance(features, torch.Tensor):
         origin = torch.as_tensor(origin, dtype=features.dtype, device=features.device)
-    pos = features[..., :3] - origin[..., None, :]
-    pos = (R[..., None, :, :] @ pos[..., None])[..., 0]
-    rot = features[..., 3:9].reshape(*features.shape[:-1], 3, 2)
-    rot = (R[..., None, :, :] @ rot).reshape(*features.shape[:-1], 6)
-    rest = features[..., 9:]
-    cat = torch.cat if is_torch else np.concatenate
-    return cat([pos, rot, rest], -1)
+        yaw = torch.as_tensor(yaw, dtype=features.dtype, device=features.device)
+    else:
+        origin, yaw = np.asarray(origin, dtype=features.dtype), np.asarray(yaw, dtype=features.dtype)
+    moved = cat([features[..., :3] - origin[..., None, :], features[..., 3:]])
+    return rotate_about_up(moved, np.zeros(()) if not isinstance(features, torch.Tensor) else torch.zeros(()),
+                           -yaw[..., None])[0]
 
 
 def features_facing(features: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:
