@@ -13,7 +13,7 @@ from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.dataset import (SPLITS, canonicalize_window, draw_batch, iterate_windows, load_dataset, prepare,
                                     rotate_about_up)
-from kinetween.data.features import CanonicalFrame, canonical_frame, motion_to_features
+from kinetween.data.features import CanonicalFrame, canonical_frame, motion_to_features, std_floor
 from kinetween.errors import DatasetError
 
 REAL = Path(__file__).parent / "fixtures" / "real"
@@ -97,7 +97,7 @@ def test_stats_come_from_canonical_training_windows(prepared):
         frames.append(x[~b.pad_mask])
     x = torch.cat(frames).numpy()
     np.testing.assert_allclose(mean, x.mean(0), atol=1e-4)
-    np.testing.assert_allclose(std, np.maximum(x.std(0), 1e-3), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(std, np.maximum(x.std(0), std_floor(129)), rtol=1e-4, atol=1e-5)
 
 
 def test_short_clip_is_one_padded_window(prepared):
