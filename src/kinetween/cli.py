@@ -211,6 +211,20 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from kinetween.bench import QUICK, BenchPlan, format_report, run_bench, write_json
+
+    def progress(line):
+        print(line, file=sys.stderr, flush=True)
+
+    result = run_bench(QUICK if args.quick else BenchPlan(), checkpoint=args.checkpoint, print_fn=progress)
+    print(format_report(result))
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _add_sampling_options(p):
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
     p.add_argument("--method", default="model", choices=["model", "interpolation", "zero-velocity"])
@@ -240,6 +254,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-render", action="store_true", help="skip the GIF previews")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("bench", help="speed of sampling, training, BVH parsing and prepare on this machine",
+                       formatter_class=fmt)
+    p.add_argument("--quick", action="store_true", help="fewer models, step counts and runs (about a minute)")
+    p.add_argument("--json", default=None, metavar="OUT", help="also write the figures to this JSON file")
+    p.add_argument("--checkpoint", default=None, help="time this checkpoint instead of the shipped model")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("info", help="joints, frames, fps, duration and channel layout of a BVH file", formatter_class=fmt)
     p.add_argument("clip")

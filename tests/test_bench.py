@@ -1,0 +1,74 @@
+"""``kinetween bench``: the library function in its smallest mode, the JSON it returns, and the CLI writing it."""
+
+import json
+import math
+
+import pytest
+
+from kinetween import bench
+from kinetween.cli import main
+from kinetween.errors import KinetweenError
+
+MINIMAL = bench.BenchPlan(sample_models=("tiny",), samplers=("ddim",), steps=(5,), batches=(1,), bf16_models=(),
+                          train_configs=("tiny",), train_dtypes=("fp32",), train_procs=(1,), train_batch={"tiny": 4},
+                          train_steps=1, repeats=1, parse_mb=0.2, parse_runs=1)
+
+SAMPLING_KEYS = {"model", "label", "params", "dtype", "batch", "sampler", "steps", "estimated", "seconds", "runs",
+                 "gflop", "gflops"}
+TRAINING_KEYS = {"config", "params", "dtype", "procs", "threads", "batch", "steps_per_s", "windows_per_s",
+                 "seconds_per_step", "runs", "gflop_per_step", "gflops"}
+
+
+def _positive(row, keys):
+    for k in keys:
+        assert isinstance(row[k], (int, float)) and math.isfinite(row[k]) and row[k] > 0, (k, row[k])
+
+
+def test_minimal_bench_returns_the_documented_figures_and_the_cli_writes_them(tmp_path, monkeypatch, capsys):
+    lines = []
+    result = bench.run_bench(MINIMAL, print_fn=lines.append)
+    result = json.loads(json.dumps(result))  # JSON-ready: plain types only
+    assert {"machine", "plan", "notes", "sampling", "training", "parse", "prepare", "seconds"} <= set(result)
+    m = result["machine"]
+    assert m["cpu"] and m["cpus"] >= 1 and m["torch_threads"] >= 1 and m["torch"]
+    assert len(m["loadavg_start"]) == 3 and len(m["loadavg_end"]) == 3
+
+    [s] = result["sampling"]
+    assert set(s) == SAMPLING_KEYS
+    assert (s["model"], s["sampler"], s["steps"], s["batch"], s["dtype"], s["estimated"]) == \
+        ("tiny", "ddim", 5, 1, "fp32", False)
+    _positive(s, ["params", "seconds", "runs", "gflop", "gflops"])
+    assert s["gflops"] == pytest.approx(s["gflop"] / s["seconds"])
+
+    [t] = result["training"]
+    assert set(t) == TRAINING_KEYS and (t["config"], t["procs"], t["batch"], t["runs"]) == ("tiny", 1, 4, 1)
+    _positive(t, ["params", "threads", "steps_per_s", "windows_per_s", "seconds_per_step", "gflop_per_step"])
+    assert t["windows_per_s"] == pytest.approx(4 * t["steps_per_s"])
+
+    p = result["parse"]
+    _positive(p, ["file_mb", "frames", "joints", "kinetween_mb_s"])
+    assert p["bvhio_mb_s"] is None or p["bvhio_mb_s"] > 0
+    q = result["prepare"]
+    assert q["files"] == 3
+    _positive(q, ["minutes", "seconds", "seconds_per_minute"])
+    assert any("sampling tiny" in ln for ln in lines)
+
+    # The CLI prints the table and writes the same figures as JSON (run_bench itself is not run again).
+    monkeypatch.setattr(bench, "run_bench", lambda plan, checkpoint=None, print_fn=None: result)
+    out = tmp_path / "sub" / "bench.json"
+    assert main(["bench", "--quick", "--json", str(out)]) == 0
+    assert json.loads(out.read_text()) == result
+    printed = capsys.readouterr().out
+    assert "Sampling: seconds per 75-frame in-between" in printed and "windows/s" in printed
+    assert "tiny (random weights)" in printed and "MB/s" in printed
+
+
+@pytest.mark.parametrize("change, word", [({"samplers": ("euler",)}, "sampler"),
+                                          ({"train_configs": ("huge",)}, "training config"),
+                                          ({"steps": (0,)}, "step count"),
+                                          ({"train_procs": (3,)}, "process count")])
+def test_bad_plans_raise_kinetween_errors_naming_the_problem(change, word):
+    import dataclasses
+
+    with pytest.raises(KinetweenError, match=word):
+        bench.run_bench(dataclasses.replace(MINIMAL, **change))
