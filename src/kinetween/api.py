@@ -14,7 +14,7 @@ from pathlib import Path
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.motion import Motion
 from kinetween.diffusion.keyframes import check_keyframes
-from kinetween.errors import CheckpointError, KeyframeError
+from kinetween.errors import CheckpointError, KeyframeError, KinetweenError
 from kinetween.sampling.inbetween import SampleConfig, inbetween
 from kinetween.sampling.stitch import stitch
 from kinetween.training.checkpoint import load_model as _load_checkpoint
@@ -34,11 +34,23 @@ def load_model(checkpoint=None, device: str = "cpu"):
     return _load_checkpoint(checkpoint, device=device)
 
 
-def load_motion(path) -> Motion:
+def load_motion(path, *, body_model=None) -> Motion:
+    """A ``.bvh`` file, or an AMASS ``.npz`` (``body_model``: an SMPL-H/X model file; see data/amass.py)."""
+    if Path(path).suffix.lower() == ".npz":
+        from kinetween.data.amass import load_amass
+
+        return load_amass(path, body_model=body_model)
+    if body_model is not None:
+        raise KinetweenError(f"{path}: a body model applies to AMASS .npz motions only")
     return load_bvh(path)
 
 
 def save_motion(motion: Motion, path) -> None:
+    """``.glb`` writes glTF 2.0 (metres; see gltf.py); anything else BVH."""
+    if Path(path).suffix.lower() == ".glb":
+        from kinetween.gltf import save_gltf
+
+        return save_gltf(motion, path)
     save_bvh(motion, path)
 
 

@@ -37,12 +37,12 @@ def cmd_info(args) -> int:
 
 
 def cmd_convert(args) -> int:
-    from kinetween.data.bvh import load_bvh, save_bvh
+    from kinetween.api import load_motion, save_motion
 
-    m = load_bvh(args.input)
+    m = load_motion(args.input, body_model=args.body_model)
     if args.fps:
         m = m.resample(args.fps)
-    save_bvh(m, args.output)
+    save_motion(m, args.output)
     print(f"wrote {args.output}: {m.num_frames} frames at {m.fps:g} fps")
     return 0
 
@@ -267,10 +267,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("convert", help="read a BVH and write it again, optionally resampled", formatter_class=fmt)
+    p = sub.add_parser("convert", help="BVH or AMASS .npz in, BVH or glTF (.glb) out, optionally resampled",
+                       formatter_class=fmt)
     p.add_argument("input")
     p.add_argument("output")
     p.add_argument("--fps", type=float, default=None, help="resample to this frame rate")
+    p.add_argument("--body-model", default=None,
+                   help="AMASS input: the subject's SMPL-H/SMPL-X model .npz for its bone lengths (default: neutral)")
     p.set_defaults(func=cmd_convert)
 
     p = sub.add_parser("render", help="stick-figure preview as GIF, MP4 or a PNG strip", formatter_class=fmt)

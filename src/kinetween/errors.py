@@ -30,3 +30,16 @@ class CheckpointError(KinetweenError):
 
 class DatasetError(KinetweenError):
     """A prepared dataset that is missing, corrupt, or whose clips disagree on the skeleton."""
+
+
+class AMASSError(KinetweenError):
+    """An AMASS ``.npz`` motion (or SMPL body-model file) that cannot be read. ``str(err)`` is
+    ``path: key 'name': message`` (or ``path: message`` when no single key is at fault)."""
+
+    def __init__(self, path, key: str | None, message: str):
+        self.path, self.key = str(path), key
+        super().__init__(f"{self.path}: key {key!r}: {message}" if key else f"{self.path}: {message}")
+
+
+class GLTFError(KinetweenError):
+    """A motion that cannot be written as glTF, or a glTF file that cannot be written."""

@@ -349,10 +349,23 @@ def _write_hierarchy(out, sk: Skeleton) -> None:
         stack.extend((k, depth + 1, False) for k in reversed(children[j]))
 
 
+def _depth_first(sk: Skeleton) -> list[int]:
+    """Joint indices in the order ``_write_hierarchy`` writes them (the index order for a skeleton read from BVH;
+    a skeleton built otherwise, e.g. SMPL's, need only have parents before children)."""
+    order, stack = [], [0]
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack.extend(reversed(sk.children(j)))
+    return order
+
+
 def motion_to_channel_values(motion: Motion) -> np.ndarray:
-    """(T, C) frame values in the skeleton's channel layout."""
+    """(T, C) frame values in the skeleton's channel layout, joints in the order the hierarchy is written."""
     sk = motion.skeleton
-    starts, total = _channel_columns(sk)
+    starts, total = [0] * sk.num_joints, 0
+    for j in _depth_first(sk):
+        starts[j], total = total, total + len(sk.channels[j])
     data = np.zeros((motion.num_frames, total))
     by_order: dict[str, list[int]] = {}
     for j in range(sk.num_joints):

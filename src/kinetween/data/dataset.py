@@ -134,9 +134,17 @@ class PrepareSummary:
 
 def _read_clip(path: str):
     # Runs in a worker: return the error text, since BVHError does not survive pickling.
+    # AMASS .npz clips all go on the neutral SMPL skeleton (betas ignored): one skeleton per dataset.
+    from kinetween.data.amass import NeutralSkeletonWarning, load_amass
+    from kinetween.errors import AMASSError
+
     try:
+        if path.lower().endswith(".npz"):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", NeutralSkeletonWarning)
+                return load_amass(path), None
         return load_bvh(path), None
-    except BVHError as err:
+    except (BVHError, AMASSError) as err:
         return None, str(err)
 
 
@@ -161,7 +169,9 @@ def _find_files(sources):
     for i, src in enumerate(map(Path, sources)):
         roots.append(str(src))
         if src.is_dir():
-            paths = sorted(p for p in src.rglob("*") if p.suffix.lower() == ".bvh" and p.is_file())
+            # AMASS subject folders hold a shape.npz (betas and gender only) beside the motions.
+            paths = sorted(p for p in src.rglob("*") if p.is_file() and (p.suffix.lower() == ".bvh" or (
+                p.suffix.lower() == ".npz" and p.name != "shape.npz")))
             items = [(p, p.relative_to(src).as_posix(), False) for p in paths]
         elif src.is_file():
             items = [(src, src.name, True)]
@@ -265,7 +275,7 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     _check_out_dir(out)
     roots, found = _find_files(sources)
     if not found:
-        raise DatasetError(f"no .bvh files under {', '.join(roots)}")
+        raise DatasetError(f"no .bvh or AMASS .npz files under {', '.join(roots)}")
 
     # Parse in parallel; results come back in file order, so everything after is deterministic.
     paths = [str(f[2]) for f in found]
