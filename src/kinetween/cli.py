@@ -98,6 +98,48 @@ def cmd_train(args) -> int:
     return 130 if result.interrupted else 0
 
 
+def cmd_evaluate(args) -> int:
+    from pathlib import Path
+
+    from kinetween.api import SHIPPED_MODEL, load_model
+    from kinetween.errors import CheckpointError
+    from kinetween.evaluation.evaluate import DEFAULT_EVALUATOR, evaluate
+    from kinetween.evaluation.report import format_summary, write_json, write_report
+    from kinetween.sampling.inbetween import SampleConfig
+
+    model = None
+    if args.method_only != "baselines":
+        if args.checkpoint is None and not (SHIPPED_MODEL / "config.json").exists():
+            raise CheckpointError(f"evaluate: no --checkpoint given and no shipped model at {SHIPPED_MODEL}; pass "
+                                  "--checkpoint RUN/best, or --method-only baselines")
+        model = load_model(args.checkpoint, device=args.device)
+    evaluator = Path(args.evaluator) if args.evaluator else DEFAULT_EVALUATOR
+    if not (evaluator / "config.json").is_file():
+        raise CheckpointError(f"evaluate: no evaluator at {evaluator}; pass --evaluator PATH (train one with "
+                              "`kinetween train-evaluator --data DATASET --out PATH`)")
+    cfg = SampleConfig(sampler=args.sampler, num_steps=args.steps or None, eta=args.eta, blend_frames=args.blend)
+    result = evaluate(model, args.data, evaluator_path=evaluator, samples=args.samples, quick=args.quick,
+                      seed=args.seed, config=cfg, progress=True)
+    print(format_summary(result))
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    if args.report:
+        print("wrote " + ", ".join(map(str, write_report(result, args.report))))
+    return 0
+
+
+def cmd_train_evaluator(args) -> int:
+    from kinetween.evaluation.evaluator import train_evaluator
+
+    info = train_evaluator(args.data, args.out, steps=args.steps, seed=args.seed, progress=True)
+    v = info["validation"]
+    print(f"wrote {args.out}: {info['parameters']} parameters, {info['steps']} steps in {info['seconds']:.0f} s; "
+          f"{v['split']} reconstruction RMSE {v['rmse_normalised']:.3f} (normalised features), "
+          f"{v['rmse_cm']:.2f} cm (FK joint positions), {v['rmse_body_cm']:.2f} cm (relative to the root)")
+    return 0
+
+
 def _sample_config(args):
     from kinetween.sampling.inbetween import SampleConfig
 
@@ -310,6 +352,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda", "mps"])
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="benchmark the baselines and a model on test windows (LaFAN1 protocol, "
+                       "FID/Diversity/Multimodality, physical measures)", formatter_class=fmt)
+    p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
+    p.add_argument("--data", required=True, help="a prepared dataset (its test split) or a folder of BVH test clips")
+    p.add_argument("--evaluator", default=None, help="evaluator folder (default: the one shipped with kinetween)")
+    p.add_argument("--json", default=None, metavar="OUT.json", help="write the figures as JSON")
+    p.add_argument("--report", default=None, metavar="OUT.md", help="write a Markdown report with PNG plots beside it")
+    p.add_argument("--quick", action="store_true", help="fewer windows, samples and repeats (about a minute)")
+    p.add_argument("--samples", type=int, default=None, help="samples per condition (default: 10, quick: 3)")
+    p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm", "paper", "dpmsolver"])
+    p.add_argument("--steps", type=int, default=20, help="sampling steps (0 = all T)")
+    p.add_argument("--eta", type=float, default=0.0, help="DDIM stochasticity")
+    p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--method-only", default=None, choices=["baselines"], help="score only the baselines (no model)")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("train-evaluator", help="train the motion autoencoder used for FID/Diversity/Multimodality",
+                       formatter_class=fmt)
+    p.add_argument("--data", required=True, help="a folder written by `kinetween prepare`")
+    p.add_argument("--out", required=True, help="evaluator folder to write")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_train_evaluator)
 
     p = sub.add_parser("inbetween", help="generate motion through key poses", formatter_class=fmt)
     p.add_argument("--clip", help="take the key poses from this BVH (resampled to the model's fps)")

@@ -1,0 +1,410 @@
+"""``evaluate``: the in-betweening benchmark (LaFAN1 protocol), the distribution metrics of the paper's table 1 and
+physical measures, for the baselines and (when given) a model, on a prepared dataset's test split or a folder of
+BVH clips. Everything is scored through ``canonical.canonicalize``; see /work/shared/docs/reference.md section 3.
+
+In-betweening: sub-windows of 10 + 30 + 1 frames every 20 frames of each test window (LaFAN1 cuts every 40 frames
+at 30 fps); for T in 5, 15, 30 the keys are frames 0-9 and 10 + T, and only the T transition frames are scored,
+re-centred on the last context frame. ``model`` is the mean over N samples (each scored on its own),
+``model_best_of_n`` the best sample of each window by L2P.
+Distribution: each full-length test window is a condition with |c| random key frames; the generated windows and
+the real ones (canonical at frame 0) are embedded by the evaluator. Each repeat splits the real windows into two
+random disjoint halves A and B: ``real`` FID is FID(A, B), a method's FID is FID(generated from A's keys, B), so
+both compare sets of the same sizes and the Real row is what a perfect generator would score (FID is biased
+upwards for small sets). Diversity: 300 pairs of all generated windows; Multimodality: several samples of a
+subset of conditions. Mean and 95% interval over repeats, each with fresh splits, keys and samples.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import kinetween
+from kinetween.data.bvh import load_bvh
+from kinetween.data.dataset import (Dataset, canonicalize_window, iterate_windows, load_dataset, skeleton_to_json)
+from kinetween.data.features import CanonicalFrame, facing_yaw, motion_to_features, reframe
+from kinetween.data.kinematics import forward_kinematics
+from kinetween.errors import ConfigError, DatasetError
+from kinetween.evaluation import metrics as M
+from kinetween.evaluation.canonical import ScoredMotion, canonicalize, position_stats, reference_frame
+from kinetween.evaluation.evaluator import load_evaluator
+from kinetween.sampling.baselines import interpolation, zero_velocity
+from kinetween.sampling.inbetween import SampleConfig, blend_keyframes, check_skeleton, generate_window
+
+__all__ = ["evaluate", "DEFAULT_EVALUATOR", "load_test_data", "score_transition", "CONTEXT", "TRANSITIONS",
+           "KEY_COUNTS"]
+
+CONTEXT = 10  # past frames given as keys (LaFAN1)
+TRANSITIONS = (5, 15, 30)
+KEY_COUNTS = (10, 20)  # |c| of the paper's table 1
+BENCH_STRIDE = 20  # LaFAN1's 40 frames at 30 fps, at 15 fps
+UNIT_TO_M = 0.01  # the data is in centimetres
+FULL = dict(samples=10, repeats=20, bench_windows=None, dist_windows=None, mm_conditions=20, stitch_windows=64,
+            stats_windows=1024, examples=3)
+QUICK = dict(samples=3, repeats=3, bench_windows=8, dist_windows=16, mm_conditions=4, stitch_windows=8,
+             stats_windows=64, examples=1)
+BASELINES = {"zero_velocity": zero_velocity, "interpolation": interpolation}
+DEFAULT_EVALUATOR = Path(kinetween.__file__).parent / "assets" / "evaluator"  # shipped package data
+
+
+# --------------------------------------------------------------------------------------- test data
+
+def load_test_data(data, conventions) -> tuple[Dataset, str]:
+    """A prepared dataset, or a folder (or file) of BVH clips prepared in memory with ``conventions``' (a model or
+    an evaluator) layout, fps and window, every clip a test clip. Returns (dataset, "dataset" | "bvh")."""
+    path = Path(data)
+    if (path / "meta.json").is_file():
+        return load_dataset(path), "dataset"
+    files = sorted(p for p in path.rglob("*") if p.suffix.lower() == ".bvh") if path.is_dir() else [path]
+    if not path.exists() or not files or not files[0].is_file():
+        raise DatasetError(f"{path}: neither a prepared dataset (meta.json) nor a folder of .bvh files")
+    c = conventions
+    window, min_frames = int(c.window), max(2, int(c.window) // 3)
+    feats, yaws, offsets, rows = [], [], [0], []
+    for f in files:
+        m = load_bvh(f)
+        if hasattr(c, "denoiser"):
+            check_skeleton(c, m, str(f))
+        elif m.skeleton.names != c.skeleton.names or m.skeleton.parents != c.skeleton.parents:
+            raise DatasetError(f"{f}: skeleton does not match the evaluator's")
+        m = m.resample(c.fps)
+        n = m.num_frames
+        if n < min_frames:
+            continue
+        feats.append(motion_to_features(m, c.layout, CanonicalFrame(0.0, np.zeros(3))))
+        g_rot, g_pos = forward_kinematics(m.local_rotations, m.local_positions, m.skeleton.parents)
+        yaws.append(facing_yaw(g_pos, g_rot[:, c.layout.trajectory_joint], c.layout).astype(np.float32))
+        cuts = [(s, window) for s in range(0, n - window + 1, window)] if n > window else [(0, n)]
+        rest = n - sum(w for _, w in cuts)
+        if n > window and rest >= min_frames:
+            cuts.append((n - rest, rest))
+        rows += [(len(offsets) - 1, s, w) for s, w in cuts]
+        offsets.append(offsets[-1] + n)
+    if not rows:
+        raise DatasetError(f"{path}: no clip has {min_frames} frames at {c.fps:g} fps")
+    w = np.asarray(rows, dtype=np.int64)
+    arrays = {"features": np.concatenate(feats), "yaw": np.concatenate(yaws),
+              "sequence_offsets": np.asarray(offsets, dtype=np.int64)}
+    for split in ("train", "val", "test"):  # every clip is a test clip; "train" only feeds the L2P statistics
+        arrays[f"windows_{split}"] = w if split != "val" else w[:0]
+        arrays[f"window_yaw_{split}"] = np.zeros(len(arrays[f"windows_{split}"]), dtype=np.float32)
+    meta = {"fps": float(c.fps), "window": window, "source": str(path), "files": len(files)}
+    return Dataset(meta, c.layout, c.skeleton, c.normalizer, arrays, path), "bvh"
+
+
+def _check_compatible(ds: Dataset, other, what: str) -> None:
+    if other is None:
+        return
+    a, b = other.layout, ds.layout
+    if (a.feature_joints != b.feature_joints or a.trajectory_joint != b.trajectory_joint
+            or abs(float(other.fps) - ds.fps) > 1e-6 or int(other.window) != ds.window):
+        raise ConfigError(f"{what} was trained on {len(other.layout.feature_joints)} feature joints at "
+                          f"{float(other.fps):g} fps, {other.window}-frame windows; the test data has "
+                          f"{len(ds.layout.feature_joints)} at {ds.fps:g} fps, {ds.window}-frame windows")
+
+
+def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit: int | None):
+    """Test windows of at least ``min_length`` frames, cut into ``crop``-frame pieces every ``stride`` frames
+    (None: one piece from the start), canonical at their first frame; evenly thinned to ``limit``. -> (N, crop, F)."""
+    pieces = []
+    for b in iterate_windows(ds, "test", batch_size=64):
+        x = canonicalize_window(b.features.double(), b.yaw.double(), 0)
+        for i, n in enumerate(b.lengths.tolist()):
+            if n >= min_length:
+                for s in (range(0, n - crop + 1, stride) if stride else [0]):
+                    pieces.append(canonicalize_window(b.features[i, s:s + crop].double(),
+                                                      b.yaw[i, s:s + crop].double(), 0) if s else x[i, :crop])
+    if limit is not None and len(pieces) > limit:
+        pieces = [pieces[int(k)] for k in np.linspace(0, len(pieces) - 1, limit).round()]
+    return torch.stack(pieces).float() if pieces else torch.zeros(0, crop, ds.layout.feature_dim)
+
+
+# --------------------------------------------------------------------------------------- generation
+
+def _generate(model, method: str, known, kmask, pad, cfg: SampleConfig, gen, bar, chunk: int = 64):
+    """known (N, W, F) canonical features, kmask / pad (N, W) -> (N, W, F) before any overwrite of the keys.
+    Each row is canonicalised at its first key frame for the model, as in training, and turned back after."""
+    if method in BASELINES:
+        return BASELINES[method](known, kmask)
+    out = []
+    for a in range(0, len(known), chunk):
+        k, m, p = known[a:a + chunk], kmask[a:a + chunk], pad[a:a + chunk]
+        frame = reference_frame(k, model.layout, model.skeleton.parents, m.float().argmax(1))
+        yaw, origin = frame.yaw.float(), frame.origin.float()
+        # generate_window broadcasts (S, W) masks as well as (W,): every row has its own key frames
+        g = generate_window(model, reframe(k, yaw, origin), m, p, cfg, gen)
+        g = reframe(g, -yaw, torch.zeros_like(origin))
+        g[..., :3] += origin[:, None, :]
+        out.append(g)
+        bar.update(len(k))
+    return torch.cat(out)
+
+
+def _overwrite(pre, known, kmask, blend: int):
+    """Impose the keys on every row (each with its own mask), spreading the correction over ``blend`` frames."""
+    if blend <= 0:
+        return torch.where(kmask[..., None], known, pre)
+    return torch.cat([blend_keyframes(pre[i:i + 1], known[i:i + 1], kmask[i], blend) for i in range(len(pre))])
+
+
+def _frame0(x, layout, parents):
+    """Re-canonicalise (N, W, F) at frame 0 (the evaluator's convention)."""
+    f = reference_frame(x, layout, parents, 0)
+    return reframe(x.double(), f.yaw, f.origin).float()
+
+
+# --------------------------------------------------------------------------------------- scoring
+
+def score_transition(pred: ScoredMotion, truth: ScoredMotion, frames, mean, std) -> dict:
+    """L2Q, L2P (z-scored with ``mean``/``std`` (J, 3)) and NPSS of ``pred`` against ``truth`` on ``frames``.
+
+    Over the moving joints: static ones add zeros to the L2 norms but would dilute NPSS's power weighting."""
+    j = list(truth.moving)
+    p, t = pred.frames(frames), truth.frames(frames)
+    pq, tq = p.quats[:, :, j], t.quats[:, :, j]
+    B, T, J, _ = pq.shape
+    return {"l2q": M.l2q(pq, tq), "l2p": M.l2p(p.positions[:, :, j], t.positions[:, :, j], mean[j], std[j]),
+            "npss": M.npss(pq.reshape(B, T, J * 4), tq.reshape(B, T, J * 4))}
+
+
+def _ci(values) -> dict:
+    m, h = M.mean_and_ci95(values)
+    return {"mean": m, "ci95": h}
+
+
+def _benchmark(model, ds, windows, stats, s, cfg, gen, bar, result, examples):
+    lay, sk = ds.layout, ds.skeleton
+    methods = list(BASELINES) + (["model", "model_best_of_n"] if model is not None else [])
+    bench = {m: {} for m in methods}
+    kf_err = {}
+    for T in TRANSITIONS:
+        L = CONTEXT + T + 1
+        W = max(L, model.window if model is not None else ds.window)
+        known = torch.cat([windows[:, :L], windows[:, L - 1:L].expand(-1, W - L, -1)], dim=1)  # edge-pad
+        kmask = torch.zeros(W, dtype=torch.bool)
+        kmask[:CONTEXT], kmask[L - 1] = True, True
+        pad = torch.arange(W) >= L
+        frame = reference_frame(windows[:, :L], lay, sk.parents, CONTEXT - 1)
+        truth = canonicalize(windows[:, :L], lay, sk, frame=frame)
+        tr = slice(CONTEXT, CONTEXT + T)
+        outs = {}
+        for name in BASELINES:
+            pred = BASELINES[name](known, kmask.expand(len(known), W))
+            outs[name] = pred
+            bench[name][str(T)] = score_transition(canonicalize(pred[:, :L], lay, sk, frame=frame), truth, tr, *stats)
+        if model is not None:
+            N, B = s["samples"], len(windows)
+            rep = lambda x: x.repeat(N, *([1] * (x.dim() - 1)))  # noqa: E731  sample-major rows
+            pre = _generate(model, "model", rep(known), kmask.expand(N * B, W), pad.expand(N * B, W), cfg, gen, bar)
+            post = blend_keyframes(pre, rep(known), kmask, cfg.blend_frames)
+            scored = [canonicalize(post[i * B:(i + 1) * B, :L], lay, sk, frame=frame) for i in range(N)]
+            per = [score_transition(sc, truth, tr, *stats) for sc in scored]
+            bench["model"][str(T)] = {k: float(np.mean([p[k] for p in per])) for k in per[0]}
+            l2p_each = np.array([[M.l2p(sc.positions[b:b + 1, tr], truth.positions[b:b + 1, tr], *stats)
+                                  for b in range(B)] for sc in scored])  # (N, B)
+            best = l2p_each.argmin(0)
+            pick = ScoredMotion(np.stack([scored[n].positions[b] for b, n in enumerate(best)]),
+                                np.stack([scored[n].quats[b] for b, n in enumerate(best)]), truth.moving)
+            bench["model_best_of_n"][str(T)] = score_transition(pick, truth, tr, *stats)
+            pre_s = canonicalize(pre[:B, :L], lay, sk, frame=frame)
+            kf_err[f"lafan_{T}"] = M.keyframe_error(pre_s.body_positions, truth.body_positions,
+                                                    np.broadcast_to(kmask[:L].numpy(), (B, L)), UNIT_TO_M)
+            outs["model"] = post
+        if T == max(TRANSITIONS):
+            for i in range(min(s["examples"], len(windows))):
+                examples.append({"label": f"benchmark window {i}, transition {T}",
+                                 "keyframes": list(range(CONTEXT)) + [L - 1],
+                                 "motions": {"truth": windows[i, :L]} | {k: v[i, :L] for k, v in outs.items()}})
+    result["inbetweening"] = bench
+    if kf_err:
+        result["physical"]["keyframe_error_m"] = {"model": kf_err}
+
+
+def _random_masks(n: int, W: int, k: int, rng) -> torch.Tensor:
+    mask = np.zeros((n, W), dtype=bool)
+    for i in range(n):
+        mask[i, rng.choice(W, size=k, replace=False)] = True
+    return torch.from_numpy(mask)
+
+
+def _distribution(model, evaluator, ds, real, s, cfg, gen, bar, rng, result):
+    lay, sk, parents = ds.layout, ds.skeleton, ds.skeleton.parents
+    emb_real = evaluator.embed_features(real)
+    N, W = real.shape[:2]
+    half = N // 2
+    rows = {"real": {"fid": [], "diversity": []}}
+    methods = ["interpolation"] + (["model"] if model is not None else [])
+    for m in methods:
+        rows[m] = {str(k): {"fid": [], "diversity": [], "multimodality": []} for k in KEY_COUNTS}
+    phys = result["physical"]
+    real_s = canonicalize(real, lay, sk, reference_index=0)
+    feet = M.foot_joints(sk.names)
+    skate = lambda sc: {"ratio": M.foot_skating_ratio(sc.positions[:, :, feet], ds.fps),  # noqa: E731
+                        "ratio_avg5": M.foot_skating_ratio(sc.positions[:, :, feet], ds.fps, smooth_frames=5)}
+    phys["foot_skating"] = {"real": skate(real_s)}
+    for r in range(s["repeats"]):
+        perm = rng.permutation(N)
+        part_a, part_b = perm[:half], perm[half:2 * half]
+        rows["real"]["fid"].append(M.fid(emb_real[part_a], emb_real[part_b]))
+        rows["real"]["diversity"].append(M.diversity(emb_real, 300, rng))
+        for k in KEY_COUNTS:
+            kmask = _random_masks(N, W, min(k, W), rng)
+            mm_idx = rng.choice(N, size=min(s["mm_conditions"], N), replace=False)
+            extra = np.repeat(mm_idx, s["samples"] - 1)
+            idx = torch.from_numpy(np.concatenate([np.arange(N), extra]))
+            known, km = real[idx], kmask[idx]
+            for m in methods:
+                pre = _generate(model, m, known, km, torch.zeros_like(km), cfg, gen, bar)
+                post = _overwrite(pre, known, km, cfg.blend_frames)
+                emb = evaluator.embed_features(_frame0(post, lay, parents))
+                row = rows[m][str(k)]
+                row["fid"].append(M.fid(emb[part_a], emb_real[part_b]))  # same sizes as the Real row
+                row["diversity"].append(M.diversity(emb[:N], 300, rng))
+                if m == "model" and s["samples"] >= 2:
+                    groups = np.stack([np.concatenate([emb[i:i + 1], emb[N:][extra == i]]) for i in mm_idx])
+                    row["multimodality"].append(M.multimodality(groups, 10, rng))
+                if r == 0:
+                    _physical_random(phys, m, k, pre[:N], real[:N], kmask, cfg, real_s, skate, ds)
+    out = {"real": {key: _ci(v) for key, v in rows["real"].items()}}
+    for m in methods:
+        out[m] = {k: {key: (_ci(v) if v else None) for key, v in d.items()} for k, d in rows[m].items()}
+    out["sizes"] = {"real_windows": N, "half": half, "mm_conditions": int(min(s["mm_conditions"], N)),
+                    "samples_per_condition": s["samples"], "repeats": s["repeats"]}
+    result["distribution"] = out
+
+
+def _physical_random(phys, method, k, pre, real, kmask, cfg, real_s, skate, ds):
+    """Keyframe error (before the overwrite), velocity pop (after it, without and with a 2-frame blend) and foot
+    skating of one method's generations with |c| = k random keys, all in the real windows' frame."""
+    lay, sk = ds.layout, ds.skeleton
+    frame = reference_frame(real, lay, sk.parents, 0)
+    sc = lambda x: canonicalize(x, lay, sk, frame=frame)  # noqa: E731
+    mask = kmask.numpy()
+    pop = phys.setdefault("velocity_pop_mps", {})
+    pop.setdefault("real", {})[str(k)] = M.velocity_pop(real_s.body_positions, mask, UNIT_TO_M, ds.fps)
+    post0 = sc(_overwrite(pre, real, kmask, 0))
+    pop.setdefault(method, {})[str(k)] = M.velocity_pop(post0.body_positions, mask, UNIT_TO_M, ds.fps)
+    if method == "model":
+        post2 = sc(_overwrite(pre, real, kmask, 2))
+        pop.setdefault("model_blend2", {})[str(k)] = M.velocity_pop(post2.body_positions, mask, UNIT_TO_M, ds.fps)
+        phys.setdefault("keyframe_error_m", {}).setdefault("model", {})[f"keys_{k}"] = M.keyframe_error(
+            sc(pre).body_positions, real_s.body_positions, mask, UNIT_TO_M)
+    phys["foot_skating"].setdefault(method, {})[str(k)] = skate(sc(_overwrite(pre, real, kmask, cfg.blend_frames)))
+
+
+def _stitches(model, ds, real, cfg, gen, bar, result):
+    """Synthetic stitches: the first and last CONTEXT frames of a window are keys; jerk around both seams."""
+    lay, sk = ds.layout, ds.skeleton
+    N, W = real.shape[:2]
+    kmask = torch.zeros(W, dtype=torch.bool)
+    kmask[:CONTEXT], kmask[W - CONTEXT:] = True, True
+    seams = [CONTEXT, W - CONTEXT]
+    frame = reference_frame(real, lay, sk.parents, 0)
+    jerk = lambda x: M.seam_jerk(canonicalize(x, lay, sk, frame=frame).body_positions, seams, ds.fps,  # noqa: E731
+                                 unit_to_m=UNIT_TO_M)
+    out = {"real": jerk(real), "interpolation": jerk(interpolation(real, kmask.expand(N, W)))}
+    if model is not None:
+        pre = _generate(model, "model", real, kmask.expand(N, W), torch.zeros(N, W, dtype=torch.bool), cfg, gen, bar)
+        out["model"] = jerk(blend_keyframes(pre, real, kmask, 0))
+        out["model_blend2"] = jerk(blend_keyframes(pre, real, kmask, 2))
+    out["seams"], out["windows"] = seams, N
+    result["physical"]["seam_jerk"] = out
+
+
+# --------------------------------------------------------------------------------------- entry point
+
+def _clean(x):
+    """JSON-ready: numpy scalars to floats, non-finite floats to None, tensors to rounded lists."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, torch.Tensor):
+        return np.round(x.double().numpy(), 5).tolist()
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, quick: bool = False, seed: int = 0,
+             config: SampleConfig = SampleConfig(), repeats: int | None = None, progress: bool = True) -> dict:
+    """Score the baselines and ``model`` (None: baselines only) on ``data`` (a prepared dataset's test split, or a
+    folder of BVH clips, all test clips). ``evaluator_path`` (None: the distribution metrics are skipped).
+    ``quick`` shrinks windows, samples and repeats to run in about a minute. Returns a JSON-serialisable dict:
+    inbetweening / distribution / physical / config (plus ``examples``: a few motions for the report)."""
+    t0 = time.perf_counter()
+    evaluator = load_evaluator(evaluator_path) if evaluator_path is not None else None
+    conventions = model if model is not None else evaluator
+    if conventions is None and not (Path(data) / "meta.json").is_file():
+        raise ConfigError("evaluate: a folder of BVH clips needs a model or an evaluator for its conventions")
+    ds, source = load_test_data(data, conventions)
+    _check_compatible(ds, model, "the model")
+    _check_compatible(ds, evaluator, "the evaluator")
+    s = dict(QUICK if quick else FULL)
+    if samples is not None:
+        s["samples"] = int(samples)
+    if repeats is not None:
+        s["repeats"] = int(repeats)
+    if s["samples"] < 1 or s["repeats"] < 1:
+        raise ConfigError(f"evaluate: samples and repeats must be >= 1, got {s['samples']}, {s['repeats']}")
+    if model is not None:
+        model.denoiser.eval()
+    rng = np.random.default_rng([seed, 7])
+    gen = torch.Generator().manual_seed(seed)
+    L = CONTEXT + max(TRANSITIONS) + 1
+    bench_windows = _windows(ds, L, L, BENCH_STRIDE, s["bench_windows"])
+    if len(bench_windows) == 0:
+        raise DatasetError(f"{data}: no test window has the {L} frames the benchmark needs")
+    real = _windows(ds, ds.window, ds.window, None, s["dist_windows"])
+    stitch = real[:: max(1, int(np.ceil(len(real) / s["stitch_windows"])))] if len(real) else real
+    dist_ok = evaluator is not None and len(real) >= 4
+    planned = 0
+    if model is not None:
+        planned = len(bench_windows) * len(TRANSITIONS) * s["samples"] + len(stitch)
+        if dist_ok:
+            per_set = len(real) + min(s["mm_conditions"], len(real)) * (s["samples"] - 1)
+            planned += s["repeats"] * len(KEY_COUNTS) * per_set
+    stats_split = "train" if source == "dataset" and len(ds.windows("train")) else "test"
+    stats = position_stats(ds, stats_split, CONTEXT - 1, s["stats_windows"])
+    result = {"inbetweening": {}, "distribution": {}, "physical": {}}
+    examples: list = []
+    seconds = {}
+    with tqdm(total=max(planned, 1), desc="evaluate", unit="sample", disable=not progress) as bar:
+        t = time.perf_counter()
+        _benchmark(model, ds, bench_windows, stats, s, config, gen, bar, result, examples)
+        seconds["inbetweening"] = time.perf_counter() - t
+        t = time.perf_counter()
+        if dist_ok:
+            _distribution(model, evaluator, ds, real, s, config, gen, bar, rng, result)
+        else:
+            why = "no evaluator given" if evaluator is None else f"only {len(real)} full-length test windows (need 4)"
+            result["distribution"] = {"skipped": why}
+        seconds["distribution"] = time.perf_counter() - t
+        t = time.perf_counter()
+        if len(stitch):
+            _stitches(model, ds, stitch, config, gen, bar, result)
+        seconds["stitches"] = time.perf_counter() - t
+        bar.update(max(planned, 1) - bar.n)
+    seconds["total"] = time.perf_counter() - t0
+    result["config"] = {
+        "kinetween_version": kinetween.__version__, "data": str(data), "source": source,
+        "model": None if model is None else {"window": model.window, "fps": model.fps, "info": model.info},
+        "evaluator": None if evaluator is None else {"path": str(evaluator_path),
+                                                     "validation": evaluator.info.get("validation")},
+        "quick": quick, "seed": seed, "samples": s["samples"], "repeats": s["repeats"],
+        "sampler": config.sampler, "num_steps": config.num_steps, "eta": config.eta, "impute": config.impute,
+        "blend_frames": config.blend_frames, "fps": ds.fps, "window": ds.window, "context_frames": CONTEXT,
+        "transitions": list(TRANSITIONS), "key_counts": list(KEY_COUNTS), "benchmark_windows": len(bench_windows),
+        "benchmark_stride": BENCH_STRIDE, "distribution_windows": len(real), "stitch_windows": len(stitch),
+        "position_stats": ("the dataset's training split" if stats_split == "train" else
+                           "the test clips themselves (no training split given)"),
+        "units": "centimetres (metres and m/s in physical)", "seconds": seconds}
+    result["examples"] = {"fps": ds.fps, "skeleton": skeleton_to_json(ds.skeleton), "layout": ds.layout.to_json(),
+                          "items": examples}
+    return _clean(result)
