@@ -107,11 +107,11 @@ def _check_compatible(ds: Dataset, other, what: str) -> None:
                           f"{len(ds.layout.feature_joints)} at {ds.fps:g} fps, {ds.window}-frame windows")
 
 
-def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit: int | None):
+def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit: int | None, split: str = "test"):
     """Test windows of at least ``min_length`` frames, cut into ``crop``-frame pieces every ``stride`` frames
     (None: one piece from the start), canonical at their first frame; evenly thinned to ``limit``. -> (N, crop, F)."""
     pieces = []
-    for b in iterate_windows(ds, "test", batch_size=64):
+    for b in iterate_windows(ds, split, batch_size=64):
         x = canonicalize_window(b.features.double(), b.yaw.double(), 0)
         for i, n in enumerate(b.lengths.tolist()):
             if n >= min_length:
@@ -333,10 +333,12 @@ def _clean(x):
 
 
 def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, quick: bool = False, seed: int = 0,
-             config: SampleConfig = SampleConfig(), repeats: int | None = None, progress: bool = True) -> dict:
+             config: SampleConfig = SampleConfig(), repeats: int | None = None, progress: bool = True,
+             split: str = "test") -> dict:
     """Score the baselines and ``model`` (None: baselines only) on ``data`` (a prepared dataset's test split, or a
     folder of BVH clips, all test clips). ``evaluator_path`` (None: the distribution metrics are skipped).
-    ``quick`` shrinks windows, samples and repeats to run in about a minute. Returns a JSON-serialisable dict:
+    ``quick`` shrinks windows, samples and repeats to run in about a minute. ``split="val"`` scores a prepared
+    dataset's validation split instead, for choosing settings (never choose them on the test split). Returns a JSON-serialisable dict:
     inbetweening / distribution / physical / config (plus ``examples``: a few motions for the report)."""
     t0 = time.perf_counter()
     evaluator = load_evaluator(evaluator_path) if evaluator_path is not None else None
@@ -344,6 +346,8 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
     if conventions is None and not (Path(data) / "meta.json").is_file():
         raise ConfigError("evaluate: a folder of BVH clips needs a model or an evaluator for its conventions")
     ds, source = load_test_data(data, conventions)
+    if split != "test" and source != "dataset":
+        raise ConfigError(f"evaluate: --split {split} needs a prepared dataset; a folder of BVH clips is all test clips")
     _check_compatible(ds, model, "the model")
     _check_compatible(ds, evaluator, "the evaluator")
     s = dict(QUICK if quick else FULL)
@@ -358,10 +362,10 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
     rng = np.random.default_rng([seed, 7])
     gen = torch.Generator().manual_seed(seed)
     L = CONTEXT + max(TRANSITIONS) + 1
-    bench_windows = _windows(ds, L, L, BENCH_STRIDE, s["bench_windows"])
+    bench_windows = _windows(ds, L, L, BENCH_STRIDE, s["bench_windows"], split)
     if len(bench_windows) == 0:
         raise DatasetError(f"{data}: no test window has the {L} frames the benchmark needs")
-    real = _windows(ds, ds.window, ds.window, None, s["dist_windows"])
+    real = _windows(ds, ds.window, ds.window, None, s["dist_windows"], split)
     stitch = real[:: max(1, int(np.ceil(len(real) / s["stitch_windows"])))] if len(real) else real
     dist_ok = evaluator is not None and len(real) >= 4
     planned = 0
@@ -393,7 +397,7 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         bar.update(max(planned, 1) - bar.n)
     seconds["total"] = time.perf_counter() - t0
     result["config"] = {
-        "kinetween_version": kinetween.__version__, "data": str(data), "source": source,
+        "kinetween_version": kinetween.__version__, "data": str(data), "source": source, "split": split,
         "model": None if model is None else {"window": model.window, "fps": model.fps, "info": model.info},
         "evaluator": None if evaluator is None else {"path": str(evaluator_path),
                                                      "validation": evaluator.info.get("validation")},
