@@ -46,7 +46,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-MIXTURE_USERS = {"random": 0.25, "transition": 0.4, "ends": 0.15, "sparse": 0.1, "single": 0.1}
+MIXTURE_USERS = {"random": 0.15, "transition": 0.55, "ends": 0.2, "sparse": 0.05, "single": 0.05}
 
 PRESETS: dict[str, Config] = {
     "paper": Config(MODEL_PRESETS["paper"], DiffusionConfig(), TrainConfig()),

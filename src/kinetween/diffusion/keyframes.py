@@ -61,8 +61,10 @@ def _draw_one(pattern: str, length: int, rng: np.random.Generator, max_keys: int
         k = int(rng.integers(1, max(2, min(max_keys, length // 2) + 1)))
         mask[rng.choice(length, size=k, replace=False)] = True
     elif pattern == "transition":
-        past = int(rng.integers(1, min(10, length - 2) + 1))
-        gap = int(rng.integers(1, length - past))  # frames to generate before the target
+        # Half the time the LaFAN1 set-up proper (10 past frames, a gap of up to 30); otherwise any block and gap.
+        lafan = rng.random() < 0.5 and length >= 13
+        past = min(10, length - 3) if lafan else int(rng.integers(1, min(10, length - 2) + 1))
+        gap = int(rng.integers(1, (min(31, length - past) if lafan else length - past)))  # frames before the target
         start = int(rng.integers(0, length - past - gap))
         mask[start:start + past] = True
         mask[start + past + gap] = True

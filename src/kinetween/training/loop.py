@@ -146,6 +146,8 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
         step, best_val, t_spent = info["step"], info["best_val"], info.get("train_seconds", 0.0)
         if np_state is not None and world == 1:
             rng = np_rng_from_state(np_state)
+        elif world > 1:  # only rank 0's generator is saved; the others continue on a stream of their own
+            rng = np.random.default_rng([tcfg.seed, rank, step])
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     shard = np.arange(len(dataset.windows("train")))[rank::world]
     if tcfg.batch_size % world:
@@ -161,7 +163,7 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
             csv.writer(f).writerow(fields)
 
     stop = {"flag": False}
-    previous = signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True)) if rank == 0 else None
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
 
     def info(extra=None):
         return {"step": step, "best_val": best_val, "train_seconds": t_spent, "world_size": world,
@@ -192,6 +194,10 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
             window_steps += 1
             if stop_after is not None and step >= stop_after:
                 stop["flag"] = True
+            if world > 1:  # every rank stops at the same step, or the others would wait on it forever
+                flag = torch.tensor([float(stop["flag"])], device=dev)
+                dist.all_reduce(flag)
+                stop["flag"] = bool(flag.item() > 0)
             bar.update(1)
             now = time.time()
             row = None
@@ -227,7 +233,7 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
             t0 = time.time()
             save("last", with_state=True)
             _plot(csv_path, out_dir / "loss.png")
-            signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, previous)
         if world > 1:
             dist.barrier()
     return TrainResult(step, best_val, stop["flag"], out_dir)

@@ -1,0 +1,61 @@
+"""Copy a trained checkpoint into the package as the shipped model: fp16 safetensors, config, a model card and
+checksums.
+
+    python scripts/ship_model.py runs/small/best --eval runs/eval/test.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+
+from safetensors.torch import load_file
+
+from kinetween.api import SHIPPED_MODEL
+from kinetween.training.checkpoint import read_config, save_checkpoint
+from kinetween.config import config_from_json
+
+ATTRIBUTION = ("Bandai Namco Research Motion Dataset, (c) 2022 Bandai Namco Research Inc., licensed under CC BY-NC 4.0, "
+               "https://github.com/BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("checkpoint")
+    ap.add_argument("--eval", help="evaluate --json output of the test split, quoted in the model card")
+    ap.add_argument("--out", default=str(SHIPPED_MODEL))
+    args = ap.parse_args()
+    src, out = Path(args.checkpoint), Path(args.out)
+    meta = read_config(src)
+    cfg = config_from_json(meta["config"])
+    save_checkpoint(out, config=cfg, data=meta["data"], ema_state=load_file(str(src / "model.safetensors")),
+                    info=meta["info"], half=True)
+    card = [f"# kinetween shipped model ({meta['info'].get('parameters', 0) / 1e6:.2f} M parameters)", "",
+            "**Licence: CC BY-NC 4.0 (non-commercial).** Trained on the Bandai Namco Research Motion Dataset.",
+            f"Attribution: \"{ATTRIBUTION}\".", "",
+            "## Training", "",
+            f"- config: `small` preset, as saved in `config.json` (model {json.dumps(meta['config']['model'])})",
+            f"- steps: {meta['info']['step']} (global batch {cfg.train.batch_size}, {meta['info'].get('world_size', 1)} "
+            f"processes), training time {meta['info']['train_seconds'] / 60:.0f} min on 2 CPU cores",
+            f"- best validation loss (EMA weights): {meta['info']['best_val']:.4f}",
+            f"- data: `kinetween prepare ../shared/data/bandai_namco --out datasets/bandai15` (data hash "
+            f"{meta['data'].get('data_hash')})", "- weights: fp16 safetensors of the EMA weights", ""]
+    if args.eval:
+        res = json.loads(Path(args.eval).read_text())
+        card += ["## Test-split benchmark (LaFAN1 protocol at 15 fps, L2P)", "",
+                 "| method | 5 | 15 | 30 |", "|---|---|---|---|"]
+        for method, row in res["inbetweening"].items():
+            card.append(f"| {method} | " + " | ".join(f"{row[k]['l2p']:.3f}" for k in ("5", "15", "30")) + " |")
+        card += ["", f"Command: `kinetween evaluate --data datasets/bandai15 --json ...` "
+                     f"(sampler {res['config']['sampler']}, {res['config']['num_steps']} steps)", ""]
+    (out / "MODEL_CARD.md").write_text("\n".join(card))
+    sums = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())
+            if p.is_file() and p.name != "SHA256SUMS"}
+    (out / "SHA256SUMS").write_text("".join(f"{h}  {n}\n" for n, h in sums.items()))
+    print(f"shipped {src} -> {out} ({sum(p.stat().st_size for p in out.iterdir()) / 1e6:.1f} MB)")
+
+
+if __name__ == "__main__":
+    main()
