@@ -30,7 +30,7 @@ METHODS = ("model", "interpolation", "zero-velocity")
 @dataclass(frozen=True)
 class SampleConfig:
     sampler: str = "ddim"
-    num_steps: int | None = 20  # None = the schedule's T
+    num_steps: int | None = 10  # None = the schedule's T; 10 DDIM steps measured on the validation split
     eta: float = 0.0  # DDIM stochasticity
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
     blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (no pop)
