@@ -119,7 +119,7 @@ def cmd_evaluate(args) -> int:
                               "`kinetween train-evaluator --data DATASET --out PATH`)")
     cfg = SampleConfig(sampler=args.sampler, num_steps=args.steps or None, eta=args.eta, blend_frames=args.blend)
     result = evaluate(model, args.data, evaluator_path=evaluator, samples=args.samples, quick=args.quick,
-                      seed=args.seed, config=cfg, progress=True, split=args.split)
+                      seed=args.seed, config=cfg, progress=True, split=args.split, repeats=args.repeats)
     print(format_summary(result))
     if args.json:
         write_json(result, args.json)
@@ -369,6 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--method-only", default=None, choices=["baselines"], help="score only the baselines (no model)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--repeats", type=int, default=None, help="repeats of the distribution metrics for the ± "
+                   "(default: 20, quick: 3)")
     p.add_argument("--split", default="test", choices=["test", "val"],
                    help="split of a prepared dataset to score (choose settings on val, report test)")
     p.set_defaults(func=cmd_evaluate)
