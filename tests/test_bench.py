@@ -32,6 +32,7 @@ def test_minimal_bench_returns_the_documented_figures_and_the_cli_writes_them(tm
     m = result["machine"]
     assert m["cpu"] and m["cpus"] >= 1 and m["torch_threads"] >= 1 and m["torch"]
     assert len(m["loadavg_start"]) == 3 and len(m["loadavg_end"]) == 3
+    assert all(0 <= m[k] <= 1 for k in ("busy_start", "busy_end") if m[k] is not None)
 
     [s] = result["sampling"]
     assert set(s) == SAMPLING_KEYS

@@ -65,7 +65,7 @@ class BenchPlan:
 
 QUICK = BenchPlan(sample_models=("shipped",), steps=(20, 5), bf16_batches=(1,), train_configs=("tiny", "small"),
                   train_procs=(1,), train_batch={"tiny": 16, "small": 16}, train_steps=3, train_budget_s=4.0,
-                  cell_budget_s=3.0, parse_mb=2.0, parse_runs=3, repeats=3)
+                  cell_budget_s=6.0, parse_mb=2.0, parse_runs=3, repeats=3)
 
 
 def check_plan(plan: BenchPlan) -> BenchPlan:
@@ -108,7 +108,22 @@ def machine_info() -> dict:
     isa = [f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in info.get("flags", "").split()]
     return {"cpu": info.get("model name") or platform.processor() or platform.machine(), "cpus": os.cpu_count(),
             "isa": isa, "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-            "python": platform.python_version(), "loadavg_start": list(os.getloadavg())}
+            "python": platform.python_version(), "loadavg_start": list(os.getloadavg()), "busy_start": cpu_busy()}
+
+
+def cpu_busy(interval: float = 1.0) -> float | None:
+    """Fraction of all CPUs busy during ``interval`` while this process sleeps, i.e. used by other processes
+    (the load average lags by minutes); None where /proc/stat is missing."""
+    def sample():
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        return sum(fields), fields[3] + fields[4]  # total, idle + iowait
+
+    try:
+        (t0, i0), _ = sample(), time.sleep(interval)
+        t1, i1 = sample()
+    except (OSError, ValueError, IndexError):
+        return None
+    return 1.0 - (i1 - i0) / max(t1 - t0, 1)
 
 
 def timed(fn, runs: int) -> dict[str, float]:
@@ -379,9 +394,10 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
     t0 = time.perf_counter()
     result = {"machine": machine_info(), "plan": dataclasses.asdict(plan), "notes": []}
     notes = result["notes"]
-    if result["machine"]["loadavg_start"][0] > 0.5:
-        notes.append(f"load average {result['machine']['loadavg_start'][0]:.2f} at the start: other processes "
-                     "were using the CPU, so these figures are not idle-machine figures")
+    busy = result["machine"]["busy_start"]
+    if busy is not None and busy > 0.1:
+        notes.append(f"other processes kept {busy:.0%} of the CPUs busy at the start: these are not "
+                     "idle-machine figures")
     with tempfile.TemporaryDirectory(prefix="kinetween-bench-") as tmp:
         tmp = Path(tmp)
         if {"sampling", "training"} & set(plan.sections):
@@ -398,9 +414,13 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
             notes.append(result["parse"]["note"])
     if "prepare" in plan.sections:
         result["prepare"] = prepare_speed(runs=plan.repeats)
-    result["machine"]["loadavg_end"] = list(os.getloadavg())
+    result["machine"].update(loadavg_end=list(os.getloadavg()), busy_end=cpu_busy())
     result["seconds"] = time.perf_counter() - t0
     return result
+
+
+def _pct(x) -> str:
+    return "?" if x is None else f"{x:.0%}"
 
 
 def _fmt(x: float) -> str:
@@ -410,8 +430,9 @@ def _fmt(x: float) -> str:
 def format_report(result: dict) -> str:
     m = result["machine"]
     lines = [f"kinetween bench on {m['cpu']} ({m['cpus']} CPUs, {' '.join(m['isa']) or 'no AVX2'}), torch "
-             f"{m['torch']} with {m['torch_threads']} threads, Python {m['python']}; load average "
-             f"{m['loadavg_start'][0]:.2f} at the start, {m.get('loadavg_end', [0])[0]:.2f} at the end"]
+             f"{m['torch']} with {m['torch_threads']} threads, Python {m['python']}; CPUs busy with other work "
+             f"{_pct(m['busy_start'])} at the start, {_pct(m.get('busy_end'))} at the end (load average "
+             f"{m['loadavg_start'][0]:.2f}, {m.get('loadavg_end', [0])[0]:.2f})"]
     rows = result.get("sampling")
     if rows:
         steps = sorted({r["steps"] for r in rows}, reverse=True)
