@@ -16,7 +16,7 @@ MINIMAL = bench.BenchPlan(sample_models=("tiny",), samplers=("ddim",), steps=(5,
 SAMPLING_KEYS = {"model", "label", "params", "dtype", "batch", "sampler", "steps", "estimated", "seconds", "runs",
                  "gflop", "gflops"}
 TRAINING_KEYS = {"config", "params", "dtype", "procs", "threads", "batch", "steps_per_s", "windows_per_s",
-                 "seconds_per_step", "runs", "gflop_per_step", "gflops"}
+                 "warmup_only", "seconds_per_step", "runs", "gflop_per_step", "gflops"}
 
 
 def _positive(row, keys):
@@ -42,7 +42,8 @@ def test_minimal_bench_returns_the_documented_figures_and_the_cli_writes_them(tm
     assert s["gflops"] == pytest.approx(s["gflop"] / s["seconds"])
 
     [t] = result["training"]
-    assert set(t) == TRAINING_KEYS and (t["config"], t["procs"], t["batch"], t["runs"]) == ("tiny", 1, 4, 1)
+    assert set(t) == TRAINING_KEYS
+    assert (t["config"], t["procs"], t["batch"], t["runs"], t["warmup_only"]) == ("tiny", 1, 4, 1, False)
     _positive(t, ["params", "threads", "steps_per_s", "windows_per_s", "seconds_per_step", "gflop_per_step"])
     assert t["windows_per_s"] == pytest.approx(4 * t["steps_per_s"])
 

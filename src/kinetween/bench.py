@@ -54,9 +54,9 @@ class BenchPlan:
     train_configs: tuple = ("tiny", "small", "paper")
     train_dtypes: tuple = ("fp32", "bf16")
     train_procs: tuple = (1, 2)
-    train_batch: dict = field(default_factory=lambda: {"tiny": 16, "small": 64, "paper": 32})
+    train_batch: dict = field(default_factory=lambda: {"tiny": 16, "small": 64, "paper": 16})
     train_steps: int = 5  # timed steps per cell at most, after one warm-up step
-    train_budget_s: float = 30.0  # fewer timed steps (at least 1) when the warm-up step says they would take longer
+    train_budget_s: float = 30.0  # fewer timed steps when the warm-up says they would take longer (see train_cell)
     repeats: int = 3
     cell_budget_s: float = 20.0
     parse_mb: float = 5.0
@@ -300,7 +300,8 @@ def bench_sampling(plan: BenchPlan, dataset, checkpoint, notes: list, print_fn=N
 def train_cell(dataset, name: str, dtype: str, batch: int, steps: int, budget_s: float = float("inf"),
                rank: int = 0, world: int = 1) -> dict:
     """Time up to ``steps`` training steps (batch_losses + backward + AdamW) after one warm-up step, as many as
-    the warm-up's time says fit in ``budget_s`` (at least one). ``batch`` is the global batch; under DDP
+    the warm-up's time says fit in ``budget_s``; a warm-up longer than the budget is the measurement itself
+    (``warmup_only``: first-call costs are small next to such a step). ``batch`` is the global batch; under DDP
     (world > 1) each rank takes its share, and the all-reduce makes the ranks wait for each other."""
     import torch.distributed as dist
 
@@ -337,13 +338,16 @@ def train_cell(dataset, name: str, dtype: str, batch: int, steps: int, budget_s:
             warm = torch.tensor([time.perf_counter() - t0], dtype=torch.float64)
             if world > 1:
                 dist.all_reduce(warm, op=dist.ReduceOp.MAX)  # every rank must run the same number of steps
-            steps = max(1, min(steps, int(budget_s / float(warm))))
+            steps = min(steps, int(budget_s / float(warm)))
+            if steps == 0:
+                times.append(float(warm))
         i += 1
     sec = statistics.median(times)
     gflop = 3 * model.flops_per_forward(batch, dataset.window) / 1e9
     return {"config": name, "params": model.num_parameters(), "dtype": dtype, "procs": world,
             "threads": torch.get_num_threads(), "batch": batch, "steps_per_s": 1 / sec, "windows_per_s": batch / sec,
-            "seconds_per_step": sec, "runs": len(times), "gflop_per_step": gflop, "gflops": gflop / sec}
+            "seconds_per_step": sec, "runs": len(times), "warmup_only": steps == 0, "gflop_per_step": gflop,
+            "gflops": gflop / sec}
 
 
 def _train_ddp(data_dir: Path, cells: list, steps: int, budget_s: float, tmp: Path) -> list[dict]:
@@ -451,12 +455,14 @@ def format_report(result: dict) -> str:
             params = next(iter(cells.values()))["params"] / 1e6
             lines.append(f"{label:34s}{params:7.1f}M {dtype:6}{batch:>6}  {sampler:10}{text}{best:>9}")
     if result.get("training"):
-        lines += ["", "Training: batch_losses + backward + AdamW (median of the timed steps; GFLOP = 3 x forward)",
+        lines += ["", "Training: batch_losses + backward + AdamW (median of the timed steps after a warm-up; * = the "
+                  "warm-up step alone, too slow to repeat; GFLOP = 3 x forward)",
                   f"{'config':8}{'params':>8}  {'dtype':6}{'procs':>6}{'threads':>8}{'batch':>6}{'steps/s':>9}"
                   f"{'windows/s':>11}{'GFLOP/step':>12}{'GFLOP/s':>9}"]
         for r in result["training"]:
             lines.append(f"{r['config']:8}{r['params'] / 1e6:7.2f}M  {r['dtype']:6}{r['procs']:>6}{r['threads']:>8}"
-                         f"{r['batch']:>6}{_fmt(r['steps_per_s']):>9}{_fmt(r['windows_per_s']):>11}"
+                         f"{r['batch']:>6}{('*' if r['warmup_only'] else '') + _fmt(r['steps_per_s']):>9}"
+                         f"{_fmt(r['windows_per_s']):>11}"
                          f"{_fmt(r['gflop_per_step']):>12}{_fmt(r['gflops']):>9}")
     p = result.get("parse")
     if p:
