@@ -18,7 +18,7 @@ def real_clips() -> list[Path]:
 
 @pytest.fixture(scope="session")
 def sample_dataset(tmp_path_factory, real_clips) -> Path:
-    from kinetween.data.dataset import prepare
+    from kinetween.data.prepare import prepare
 
     out = tmp_path_factory.mktemp("dataset") / "samples15"
     prepare([REAL], out, workers=1, progress=False)

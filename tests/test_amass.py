@@ -12,7 +12,7 @@ from kinetween.api import load_motion
 from kinetween.data.amass import (NEUTRAL_JOINTS_M, SMPL_JOINT_NAMES, SMPL_PARENTS, NeutralSkeletonWarning,
                                   load_amass)
 from kinetween.data.bvh import load_bvh, save_bvh
-from kinetween.data.dataset import prepare
+from kinetween.data.prepare import prepare
 from kinetween.data.kinematics import global_positions
 from kinetween.errors import AMASSError, KinetweenError
 

@@ -11,8 +11,9 @@ import torch
 
 from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, save_bvh
-from kinetween.data.dataset import (SPLITS, canonicalize_window, draw_batch, iterate_windows, load_dataset, prepare,
-                                    rotate_about_up)
+from kinetween.data.dataset import SPLITS, canonicalize_window, draw_batch, iterate_windows, load_dataset
+from kinetween.data.features import rotate_about_up
+from kinetween.data.prepare import prepare
 from kinetween.data.features import CanonicalFrame, canonical_frame, motion_to_features, std_floor
 from kinetween.errors import DatasetError
 

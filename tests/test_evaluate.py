@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from kinetween.cli import main
-from kinetween.data.dataset import canonicalize_window, iterate_windows, load_dataset, rotate_about_up
+from kinetween.data.dataset import canonicalize_window, iterate_windows, load_dataset
+from kinetween.data.features import rotate_about_up
 from kinetween.data.features import features_to_motion
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.errors import CheckpointError, ConfigError

@@ -186,7 +186,7 @@ def parse_speed(path=None, runs: int = 7, target_mb: float = 5.0, bvhio: bool = 
 
 def prepare_speed(sources=CLIPS, runs: int = 3) -> dict:
     """Seconds ``prepare`` (one worker) takes per minute of motion kept, median of ``runs``."""
-    from kinetween.data.dataset import prepare
+    from kinetween.data.prepare import prepare
 
     times, summary = [], None
     with tempfile.TemporaryDirectory() as tmp:
@@ -392,7 +392,8 @@ def bench_training(plan: BenchPlan, data_dir: Path, tmp: Path, notes: list, prin
 def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> dict:
     """Measure every section of ``plan``; returns {"machine", "plan", "notes", "sampling", "training", "parse",
     "prepare", "seconds"} (sections not in the plan are absent). ``print_fn`` gets progress lines."""
-    from kinetween.data.dataset import load_dataset, prepare
+    from kinetween.data.dataset import load_dataset
+    from kinetween.data.prepare import prepare
 
     check_plan(plan)
     t0 = time.perf_counter()

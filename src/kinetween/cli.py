@@ -61,7 +61,7 @@ def cmd_render(args) -> int:
 
 
 def cmd_prepare(args) -> int:
-    from kinetween.data.dataset import prepare
+    from kinetween.data.prepare import prepare
 
     summary = prepare(args.data_dirs, args.out, fps=args.fps, window=args.window, stride=args.stride,
                       seed=args.seed, workers=args.workers, min_frames=args.min_frames)

@@ -334,10 +334,11 @@ def _clean(x):
 
 def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, quick: bool = False, seed: int = 0,
              config: SampleConfig = SampleConfig(), repeats: int | None = None, progress: bool = True,
-             split: str = "test") -> dict:
+             split: str = "test", bench_windows: int | None = None) -> dict:
     """Score the baselines and ``model`` (None: baselines only) on ``data`` (a prepared dataset's test split, or a
     folder of BVH clips, all test clips). ``evaluator_path`` (None: the distribution metrics are skipped).
-    ``quick`` shrinks windows, samples and repeats to run in about a minute. ``split="val"`` scores a prepared
+    ``quick`` shrinks windows, samples and repeats to run in about a minute; ``bench_windows`` thins the
+    in-betweening windows to that many (evenly spread; None: the plan's). ``split="val"`` scores a prepared
     dataset's validation split instead, for choosing settings (never choose them on the test split). Returns a JSON-serialisable dict:
     inbetweening / distribution / physical / config (plus ``examples``: a few motions for the report)."""
     t0 = time.perf_counter()
@@ -355,6 +356,8 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         s["samples"] = int(samples)
     if repeats is not None:
         s["repeats"] = int(repeats)
+    if bench_windows is not None:
+        s["bench_windows"] = int(bench_windows)
     if s["samples"] < 1 or s["repeats"] < 1:
         raise ConfigError(f"evaluate: samples and repeats must be >= 1, got {s['samples']}, {s['repeats']}")
     if model is not None:

@@ -12,9 +12,8 @@ the previous clip would be after the transition at its final ground velocity (th
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from kinetween.data.features import (CanonicalFrame, canonical_frame, facing_yaw, features_to_motion,
+from kinetween.data.features import (CanonicalFrame, facing_yaw, features_to_motion,
                                      motion_to_features, reframe)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion

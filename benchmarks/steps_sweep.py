@@ -1,0 +1,123 @@
+"""Quality against the number of sampling steps: L2P (LaFAN1 transitions of 5 / 15 / 30 frames) and FID (|c| = 10
+and 20 random keys) of one checkpoint for each sampler and step count, on a prepared dataset's split, next to the
+full 300-step DDPM sampler. Every setting uses the same seed, windows, key frames and FID splits, so the
+differences between rows are the sampler's, not the draw's.
+
+    python benchmarks/steps_sweep.py --data datasets/bandai15 --split test --out docs/results/steps_sweep
+
+Each setting is written to OUT/<sampler>_<steps>.json as it finishes; a rerun skips the settings already there, so
+an interrupted sweep resumes. ``--table`` only prints the table (Markdown) of what OUT holds.
+One sample per window and 2 FID repeats keep the full sweep near an hour on 2 CPU cores; the 300-step settings
+dominate (about 0.007 s per sample and step here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+from kinetween.api import load_model
+from kinetween.evaluation.evaluate import DEFAULT_EVALUATOR, evaluate
+from kinetween.sampling.inbetween import SampleConfig
+
+REFERENCE = ("ddpm", 300)
+# the reference first, then cheap to dear, so an interrupted sweep still answers "10 steps vs 300"
+SETTINGS = [REFERENCE] + [(s, n) for n in (5, 10, 20) for s in ("ddim", "dpmsolver", "ddpm", "paper")] + \
+           [(s, n) for n in (50,) for s in ("ddim", "dpmsolver", "ddpm", "paper")] + \
+           [("ddim", 100), ("ddpm", 100), ("paper", 100), ("ddim", 300), ("paper", 300)]
+
+
+def parse_setting(text: str) -> tuple[str, int]:
+    sampler, _, steps = text.partition(":")
+    return sampler, int(steps)
+
+
+def run(args) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = load_model(args.checkpoint)
+    settings = [parse_setting(s) for s in args.settings] if args.settings else SETTINGS
+    for sampler, steps in settings:
+        path = out / f"{sampler}_{steps}.json"
+        if path.exists():
+            continue
+        cfg = SampleConfig(sampler=sampler, num_steps=steps, blend_frames=args.blend)
+        t = time.perf_counter()
+        r = evaluate(model, args.data, evaluator_path=DEFAULT_EVALUATOR, samples=1, repeats=args.repeats,
+                     seed=args.seed, config=cfg, progress=args.progress, split=args.split,
+                     bench_windows=args.windows)
+        r.pop("examples", None)
+        r["config"]["checkpoint"] = args.checkpoint or "shipped"
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(r, indent=1))
+        os.replace(tmp, path)  # atomic: a killed sweep leaves no half-written setting behind
+        print(f"{sampler:9s} {steps:4d} steps: {time.perf_counter() - t:7.1f} s  " + _row(r), flush=True)
+
+
+def _figures(r) -> dict:
+    b, d = r["inbetweening"]["model"], r["distribution"]["model"]
+    return {"l2p5": b["5"]["l2p"], "l2p15": b["15"]["l2p"], "l2p30": b["30"]["l2p"],
+            "fid10": d["10"]["fid"]["mean"], "fid20": d["20"]["fid"]["mean"]}
+
+
+def _row(r) -> str:
+    f = _figures(r)
+    return "L2P@5/15/30 {l2p5:.3f} {l2p15:.3f} {l2p30:.3f}  FID10/20 {fid10:.2f} {fid20:.2f}".format(**f)
+
+
+def table(out: Path) -> str:
+    found = {tuple(p.stem.rsplit("_", 1)): json.loads(p.read_text()) for p in sorted(out.glob("*.json"))}
+    found = {(s, int(n)): r for (s, n), r in found.items()}
+    if not found:
+        return f"{out}: no results yet"
+    ref = _figures(found[REFERENCE]) if REFERENCE in found else None
+    any_r = next(iter(found.values()))
+    interp = any_r["inbetweening"]["interpolation"]
+    lines = ["| sampler | steps | L2P@5 | L2P@15 | L2P@30 | FID \\|c\\|=10 | FID \\|c\\|=20 |",
+             "|---|---|---|---|---|---|---|"]
+    for (s, n), r in sorted(found.items(), key=lambda kv: (kv[0][0], -kv[0][1])):
+        f = _figures(r)
+        cells = []
+        for k in ("l2p5", "l2p15", "l2p30", "fid10", "fid20"):
+            cell = f"{f[k]:.3f}" if k.startswith("l2p") else f"{f[k]:.2f}"
+            if ref is not None and (s, n) != REFERENCE:
+                cell += f" ({f[k] / ref[k] - 1:+.1%})"
+            cells.append(cell)
+        lines.append(f"| {s} | {n} | " + " | ".join(cells) + " |")
+    real = any_r["distribution"]["real"]["fid"]["mean"]
+    lines.append(f"| interpolation | - | {interp['5']['l2p']:.3f} | {interp['15']['l2p']:.3f} | "
+                 f"{interp['30']['l2p']:.3f} | {any_r['distribution']['interpolation']['10']['fid']['mean']:.2f} | "
+                 f"{any_r['distribution']['interpolation']['20']['fid']['mean']:.2f} |")
+    lines.append(f"| real (FID of two halves) | - | - | - | - | {real:.2f} | {real:.2f} |")
+    c = any_r["config"]
+    lines.append(f"\n{c['split']} split, {c['benchmark_windows']} in-betweening windows, "
+                 f"{c['distribution_windows']} full-length windows, 1 sample, {c['repeats']} FID repeats, "
+                 f"blend {c['blend_frames']}, seed {c['seed']}; percentages relative to {REFERENCE[0]} "
+                 f"{REFERENCE[1]} steps.")
+    return "\n".join(lines)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the shipped model)")
+    ap.add_argument("--data", default="datasets/bandai15")
+    ap.add_argument("--split", default="test", choices=["test", "val"])
+    ap.add_argument("--out", default="docs/results/steps_sweep")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--windows", type=int, default=None, help="thin the in-betweening windows to this many")
+    ap.add_argument("--blend", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--settings", nargs="*", help="sampler:steps pairs (default: the full sweep)")
+    ap.add_argument("--progress", action="store_true")
+    ap.add_argument("--table", action="store_true", help="only print the table of what --out holds")
+    args = ap.parse_args()
+    if not args.table:
+        run(args)
+    print(table(Path(args.out)))
+
+
+if __name__ == "__main__":
+    main()
