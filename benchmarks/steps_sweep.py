@@ -60,7 +60,7 @@ def run(args) -> None:
 def _figures(r) -> dict:
     b, d = r["inbetweening"]["model"], r["distribution"]["model"]
     return {"l2p5": b["5"]["l2p"], "l2p15": b["15"]["l2p"], "l2p30": b["30"]["l2p"],
-            "fid10": d["10"]["fid"]["mean"], "fid20": d["20"]["fid"]["mean"]}
+            "fid10": d["10"]["fid"]["mean"], "fid20": d["20"]["fid"]["mean"], "div10": d["10"]["diversity"]["mean"]}
 
 
 def _row(r) -> str:
@@ -76,22 +76,24 @@ def table(out: Path) -> str:
     ref = _figures(found[REFERENCE]) if REFERENCE in found else None
     any_r = next(iter(found.values()))
     interp = any_r["inbetweening"]["interpolation"]
-    lines = ["| sampler | steps | L2P@5 | L2P@15 | L2P@30 | FID \\|c\\|=10 | FID \\|c\\|=20 |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| sampler | steps | L2P@5 | L2P@15 | L2P@30 | FID \\|c\\|=10 | FID \\|c\\|=20 | Diversity \\|c\\|=10 |",
+             "|---|---|---|---|---|---|---|---|"]
     for (s, n), r in sorted(found.items(), key=lambda kv: (kv[0][0], -kv[0][1])):
         f = _figures(r)
         cells = []
-        for k in ("l2p5", "l2p15", "l2p30", "fid10", "fid20"):
+        for k in ("l2p5", "l2p15", "l2p30", "fid10", "fid20", "div10"):
             cell = f"{f[k]:.3f}" if k.startswith("l2p") else f"{f[k]:.2f}"
             if ref is not None and (s, n) != REFERENCE:
                 cell += f" ({f[k] / ref[k] - 1:+.1%})"
             cells.append(cell)
         lines.append(f"| {s} | {n} | " + " | ".join(cells) + " |")
-    real = any_r["distribution"]["real"]["fid"]["mean"]
+    dist = any_r["distribution"]
+    real, di = dist["real"], dist["interpolation"]
     lines.append(f"| interpolation | - | {interp['5']['l2p']:.3f} | {interp['15']['l2p']:.3f} | "
-                 f"{interp['30']['l2p']:.3f} | {any_r['distribution']['interpolation']['10']['fid']['mean']:.2f} | "
-                 f"{any_r['distribution']['interpolation']['20']['fid']['mean']:.2f} |")
-    lines.append(f"| real (FID of two halves) | - | - | - | - | {real:.2f} | {real:.2f} |")
+                 f"{interp['30']['l2p']:.3f} | {di['10']['fid']['mean']:.2f} | {di['20']['fid']['mean']:.2f} | "
+                 f"{di['10']['diversity']['mean']:.2f} |")
+    lines.append(f"| real (two halves) | - | - | - | - | {real['fid']['mean']:.2f} | {real['fid']['mean']:.2f} | "
+                 f"{real['diversity']['mean']:.2f} |")
     c = any_r["config"]
     lines.append(f"\n{c['split']} split, {c['benchmark_windows']} in-betweening windows, "
                  f"{c['distribution_windows']} full-length windows, 1 sample, {c['repeats']} FID repeats, "

@@ -130,6 +130,9 @@ def test_baselines_golden_values_and_published_relations(sample_dataset):
     assert bench["interpolation"]["15"]["l2p"] == pytest.approx(2.5203447, rel=1e-4)
     assert bench["zero_velocity"]["15"]["l2p"] == pytest.approx(4.5010868, rel=1e-4)
     assert r["distribution"] == {"skipped": "no evaluator given"}
+    one = evaluate(None, sample_dataset, quick=True, progress=False, bench_windows=1)
+    assert one["config"]["benchmark_windows"] == 1
+    assert one["inbetweening"]["interpolation"]["15"]["l2p"] != bench["interpolation"]["15"]["l2p"]
 
 
 def _check_schema(r, with_model=True):
