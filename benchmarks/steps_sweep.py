@@ -46,7 +46,7 @@ def run(args) -> None:
             continue
         cfg = SampleConfig(sampler=sampler, num_steps=steps, blend_frames=args.blend)
         t = time.perf_counter()
-        r = evaluate(model, args.data, evaluator_path=DEFAULT_EVALUATOR, samples=1, repeats=args.repeats,
+        r = evaluate(model, args.data, evaluator_path=DEFAULT_EVALUATOR, samples=args.samples, repeats=args.repeats,
                      seed=args.seed, config=cfg, progress=args.progress, split=args.split,
                      bench_windows=args.windows)
         r.pop("examples", None)
@@ -60,7 +60,8 @@ def run(args) -> None:
 def _figures(r) -> dict:
     b, d = r["inbetweening"]["model"], r["distribution"]["model"]
     return {"l2p5": b["5"]["l2p"], "l2p15": b["15"]["l2p"], "l2p30": b["30"]["l2p"],
-            "fid10": d["10"]["fid"]["mean"], "fid20": d["20"]["fid"]["mean"], "div10": d["10"]["diversity"]["mean"]}
+            "fid10": d["10"]["fid"]["mean"], "fid20": d["20"]["fid"]["mean"], "div10": d["10"]["diversity"]["mean"],
+            "mm10": (d["10"]["multimodality"] or {}).get("mean", float("nan"))}
 
 
 def _row(r) -> str:
@@ -76,12 +77,12 @@ def table(out: Path) -> str:
     ref = _figures(found[REFERENCE]) if REFERENCE in found else None
     any_r = next(iter(found.values()))
     interp = any_r["inbetweening"]["interpolation"]
-    lines = ["| sampler | steps | L2P@5 | L2P@15 | L2P@30 | FID \\|c\\|=10 | FID \\|c\\|=20 | Diversity \\|c\\|=10 |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| sampler | steps | L2P@5 | L2P@15 | L2P@30 | FID \\|c\\|=10 | FID \\|c\\|=20 | Diversity \\|c\\|=10 | Multimodality \\|c\\|=10 |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for (s, n), r in sorted(found.items(), key=lambda kv: (kv[0][0], -kv[0][1])):
         f = _figures(r)
         cells = []
-        for k in ("l2p5", "l2p15", "l2p30", "fid10", "fid20", "div10"):
+        for k in ("l2p5", "l2p15", "l2p30", "fid10", "fid20", "div10", "mm10"):
             cell = f"{f[k]:.3f}" if k.startswith("l2p") else f"{f[k]:.2f}"
             if ref is not None and (s, n) != REFERENCE:
                 cell += f" ({f[k] / ref[k] - 1:+.1%})"
@@ -91,12 +92,12 @@ def table(out: Path) -> str:
     real, di = dist["real"], dist["interpolation"]
     lines.append(f"| interpolation | - | {interp['5']['l2p']:.3f} | {interp['15']['l2p']:.3f} | "
                  f"{interp['30']['l2p']:.3f} | {di['10']['fid']['mean']:.2f} | {di['20']['fid']['mean']:.2f} | "
-                 f"{di['10']['diversity']['mean']:.2f} |")
+                 f"{di['10']['diversity']['mean']:.2f} | - |")
     lines.append(f"| real (two halves) | - | - | - | - | {real['fid']['mean']:.2f} | {real['fid']['mean']:.2f} | "
-                 f"{real['diversity']['mean']:.2f} |")
+                 f"{real['diversity']['mean']:.2f} | - |")
     c = any_r["config"]
     lines.append(f"\n{c['split']} split, {c['benchmark_windows']} in-betweening windows, "
-                 f"{c['distribution_windows']} full-length windows, 1 sample, {c['repeats']} FID repeats, "
+                 f"{c['distribution_windows']} full-length windows, {c['samples']} sample(s), {c['repeats']} FID repeats, "
                  f"blend {c['blend_frames']}, seed {c['seed']}; percentages relative to {REFERENCE[0]} "
                  f"{REFERENCE[1]} steps.")
     return "\n".join(lines)
@@ -109,6 +110,7 @@ def main():
     ap.add_argument("--split", default="test", choices=["test", "val"])
     ap.add_argument("--out", default="docs/results/steps_sweep")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--samples", type=int, default=1, help="samples per window (2 or more adds Multimodality)")
     ap.add_argument("--windows", type=int, default=None, help="thin the in-betweening windows to this many")
     ap.add_argument("--blend", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)

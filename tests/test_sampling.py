@@ -150,3 +150,15 @@ def test_checkpoint_and_skeleton_errors(tiny_checkpoint, tiny_model, tmp_path, c
         inbetween_clip(tiny_model, other, [0, 10], config=FAST)
     with pytest.raises(KeyframeError, match="poses"):
         inbetween_poses(tiny_model, clip.slice(0, 2), [0, 10, 20], config=FAST)
+
+
+def test_cli_sampling_defaults_are_the_library_defaults():
+    from kinetween.cli import build_parser
+
+    p = build_parser()
+    default = SampleConfig()
+    for argv in (["inbetween", "--clip", "x.bvh", "--keyframes", "0,10", "--out", "o.bvh"],
+                 ["stitch", "a.bvh", "b.bvh", "--transition", "20", "--out", "o.bvh"], ["evaluate", "--data", "d"]):
+        args = p.parse_args(argv)
+        assert (args.sampler, args.steps) == (default.sampler, default.num_steps), argv[0]
+    assert (default.sampler, default.num_steps) == ("ddpm", 5)  # chosen on the validation split (README)

@@ -8,7 +8,12 @@ import json
 import sys
 
 from kinetween.diffusion.keyframes import parse_frame_spec
+from kinetween.diffusion.samplers import SAMPLERS
 from kinetween.errors import KinetweenError
+from kinetween.sampling.inbetween import SampleConfig
+
+_DEFAULT = SampleConfig()  # the CLI's sampling defaults are the library's
+SAMPLER_NAMES = list(SAMPLERS)
 
 
 # --- subcommands -----------------------------------------------------------------------------------------
@@ -105,7 +110,6 @@ def cmd_evaluate(args) -> int:
     from kinetween.errors import CheckpointError
     from kinetween.evaluation.evaluate import DEFAULT_EVALUATOR, evaluate
     from kinetween.evaluation.report import format_summary, write_json, write_report
-    from kinetween.sampling.inbetween import SampleConfig
 
     model = None
     if args.method_only != "baselines":
@@ -141,8 +145,6 @@ def cmd_train_evaluator(args) -> int:
 
 
 def _sample_config(args):
-    from kinetween.sampling.inbetween import SampleConfig
-
     return SampleConfig(sampler=args.sampler, num_steps=args.steps, eta=args.eta, impute=args.impute,
                         blend_frames=args.blend, bf16=args.bf16)
 
@@ -270,8 +272,8 @@ def cmd_bench(args) -> int:
 def _add_sampling_options(p):
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
     p.add_argument("--method", default="model", choices=["model", "interpolation", "zero-velocity"])
-    p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm", "paper", "dpmsolver"])
-    p.add_argument("--steps", type=int, default=10, help="sampling steps (ddpm/paper: 0 = all T)")
+    p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
+    p.add_argument("--steps", type=int, default=_DEFAULT.num_steps, help="sampling steps (0 = all T)")
     p.add_argument("--eta", type=float, default=0.0, help="DDIM stochasticity")
     p.add_argument("--impute", action="store_true", help="also impose the noised key poses at every step")
     p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
@@ -362,8 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", default=None, metavar="OUT.md", help="write a Markdown report with PNG plots beside it")
     p.add_argument("--quick", action="store_true", help="fewer windows, samples and repeats (about a minute)")
     p.add_argument("--samples", type=int, default=None, help="samples per condition (default: 10, quick: 3)")
-    p.add_argument("--sampler", default="ddim", choices=["ddim", "ddpm", "paper", "dpmsolver"])
-    p.add_argument("--steps", type=int, default=10, help="sampling steps (0 = all T)")
+    p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
+    p.add_argument("--steps", type=int, default=_DEFAULT.num_steps, help="sampling steps (0 = all T)")
     p.add_argument("--eta", type=float, default=0.0, help="DDIM stochasticity")
     p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
     p.add_argument("--seed", type=int, default=0)

@@ -29,8 +29,11 @@ METHODS = ("model", "interpolation", "zero-velocity")
 
 @dataclass(frozen=True)
 class SampleConfig:
-    sampler: str = "ddim"
-    num_steps: int | None = 10  # None = the schedule's T; 10 DDIM steps measured on the validation split
+    # DDPM, 5 trailing steps: the best 1-20-step setting on the validation split (lowest mean L2P, FID within 1%
+    # of the others, less pop and seam jerk); on the test split it is within 1% of the 300-step sampler's FID
+    # and 4-14% lower on L2P (benchmarks/steps_sweep.py, README "Sampling steps")
+    sampler: str = "ddpm"
+    num_steps: int | None = 5  # None = the schedule's T
     eta: float = 0.0  # DDIM stochasticity
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
     blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (no pop)
