@@ -161,4 +161,4 @@ def test_cli_sampling_defaults_are_the_library_defaults():
                  ["stitch", "a.bvh", "b.bvh", "--transition", "20", "--out", "o.bvh"], ["evaluate", "--data", "d"]):
         args = p.parse_args(argv)
         assert (args.sampler, args.steps) == (default.sampler, default.num_steps), argv[0]
-    assert (default.sampler, default.num_steps) == ("ddpm", 5)  # chosen on the validation split (README)
+    assert (default.sampler, default.num_steps) == ("ddim", 5)  # chosen on the validation split (README)

@@ -29,10 +29,11 @@ METHODS = ("model", "interpolation", "zero-velocity")
 
 @dataclass(frozen=True)
 class SampleConfig:
-    # DDPM, 5 trailing steps: the best 1-20-step setting on the validation split (lowest mean L2P, FID within 1%
-    # of the others, less pop and seam jerk); on the test split it is within 1% of the 300-step sampler's FID
-    # and 4-14% lower on L2P (benchmarks/steps_sweep.py, README "Sampling steps")
-    sampler: str = "ddpm"
+    # DDIM, 5 trailing steps, chosen on the validation split (benchmarks/steps_sweep.py, README "Sampling steps"):
+    # as varied as DDIM 10 (Multimodality 0.48; few-step DDPM loses 20% of it), L2P within 1.5% of the best
+    # few-step setting, the lowest FID of them, less seam jerk, half the time. On the test split: FID within 1%
+    # of the 300-step DDPM sampler's and L2P 4-14% lower.
+    sampler: str = "ddim"
     num_steps: int | None = 5  # None = the schedule's T
     eta: float = 0.0  # DDIM stochasticity
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
