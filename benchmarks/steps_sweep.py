@@ -83,8 +83,11 @@ def table(out: Path) -> str:
         f = _figures(r)
         cells = []
         for k in ("l2p5", "l2p15", "l2p30", "fid10", "fid20", "div10", "mm10"):
+            if f[k] != f[k]:  # NaN: Multimodality needs --samples >= 2
+                cells.append("-")
+                continue
             cell = f"{f[k]:.3f}" if k.startswith("l2p") else f"{f[k]:.2f}"
-            if ref is not None and (s, n) != REFERENCE:
+            if ref is not None and (s, n) != REFERENCE and ref[k] == ref[k]:
                 cell += f" ({f[k] / ref[k] - 1:+.1%})"
             cells.append(cell)
         lines.append(f"| {s} | {n} | " + " | ".join(cells) + " |")
