@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
 from kinetween.api import load_model
 from kinetween.evaluation.evaluate import DEFAULT_EVALUATOR, evaluate
+from kinetween.evaluation.report import write_json
 from kinetween.sampling.inbetween import SampleConfig
 
 REFERENCE = ("ddpm", 300)
@@ -49,11 +49,8 @@ def run(args) -> None:
         r = evaluate(model, args.data, evaluator_path=DEFAULT_EVALUATOR, samples=args.samples, repeats=args.repeats,
                      seed=args.seed, config=cfg, progress=args.progress, split=args.split,
                      bench_windows=args.windows)
-        r.pop("examples", None)
         r["config"]["checkpoint"] = args.checkpoint or "shipped"
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(r, indent=1))
-        os.replace(tmp, path)  # atomic: a killed sweep leaves no half-written setting behind
+        write_json(r, path)  # atomic, without the example motions: a killed sweep leaves no half-written setting
         print(f"{sampler:9s} {steps:4d} steps: {time.perf_counter() - t:7.1f} s  " + _row(r), flush=True)
 
 

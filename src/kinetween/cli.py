@@ -269,16 +269,21 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _add_sampler_args(p):
+    """The sampling settings shared by inbetween, stitch and evaluate; defaults are the library's."""
+    p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
+    p.add_argument("--steps", type=int, default=_DEFAULT.num_steps, help="sampling steps (0 = all T)")
+    p.add_argument("--eta", type=float, default=_DEFAULT.eta, help="DDIM stochasticity")
+    p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
+    p.add_argument("--seed", type=int, default=0)
+
+
 def _add_sampling_options(p):
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
     p.add_argument("--method", default="model", choices=["model", "interpolation", "zero-velocity"])
-    p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
-    p.add_argument("--steps", type=int, default=_DEFAULT.num_steps, help="sampling steps (0 = all T)")
-    p.add_argument("--eta", type=float, default=0.0, help="DDIM stochasticity")
+    _add_sampler_args(p)
     p.add_argument("--impute", action="store_true", help="also impose the noised key poses at every step")
-    p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fps", type=float, default=None, help="write the output resampled to this rate")
     p.add_argument("--gif", action="store_true", help="also write a GIF preview (key poses in red)")
     p.add_argument("--mp4", action="store_true", help="also write an MP4 preview")
@@ -364,11 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", default=None, metavar="OUT.md", help="write a Markdown report with PNG plots beside it")
     p.add_argument("--quick", action="store_true", help="fewer windows, samples and repeats (about a minute)")
     p.add_argument("--samples", type=int, default=None, help="samples per condition (default: 10, quick: 3)")
-    p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
-    p.add_argument("--steps", type=int, default=_DEFAULT.num_steps, help="sampling steps (0 = all T)")
-    p.add_argument("--eta", type=float, default=0.0, help="DDIM stochasticity")
-    p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
-    p.add_argument("--seed", type=int, default=0)
+    _add_sampler_args(p)
     p.add_argument("--method-only", default=None, choices=["baselines"], help="score only the baselines (no model)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--repeats", type=int, default=None, help="repeats of the distribution metrics for the ± "
