@@ -7,8 +7,8 @@ differences between rows are the sampler's, not the draw's.
 
 Each setting is written to OUT/<sampler>_<steps>.json as it finishes; a rerun skips the settings already there, so
 an interrupted sweep resumes. ``--table`` only prints the table (Markdown) of what OUT holds.
-One sample per window and 2 FID repeats keep the full sweep near an hour on 2 CPU cores; the 300-step settings
-dominate (about 0.007 s per sample and step here).
+With one sample per window and 2 FID repeats the default sweep takes about 2 hours on 2 CPU cores; the 300-step
+settings dominate (about 0.007 s per sample and step here).
 """
 
 from __future__ import annotations
