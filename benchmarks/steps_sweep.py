@@ -44,7 +44,7 @@ def run(args) -> None:
         path = out / f"{sampler}_{steps}.json"
         if path.exists():
             continue
-        cfg = SampleConfig(sampler=sampler, num_steps=steps, blend_frames=args.blend)
+        cfg = SampleConfig(sampler=sampler, num_inference_steps=steps, blend_frames=args.blend_frames)
         t = time.perf_counter()
         r = evaluate(model, args.data, evaluator_path=DEFAULT_EVALUATOR, samples=args.samples, repeats=args.repeats,
                      seed=args.seed, config=cfg, progress=args.progress, split=args.split,
@@ -112,7 +112,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--samples", type=int, default=1, help="samples per window (2 or more adds Multimodality)")
     ap.add_argument("--windows", type=int, default=None, help="thin the in-betweening windows to this many")
-    ap.add_argument("--blend", type=int, default=2)
+    ap.add_argument("--blend-frames", type=int, default=SampleConfig().blend_frames)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--settings", nargs="*", help="sampler:steps pairs (default: the full sweep)")
     ap.add_argument("--progress", action="store_true")

@@ -111,7 +111,7 @@ def test_real_layout_is_six_channels_zxy_everywhere():
     m = load_bvh(REAL[0])
     assert m.skeleton.num_joints == 22 and m.fps == 30.0
     assert set(m.skeleton.channels) == {("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")}
-    # The position channels of non-root joints equal the offsets (reference.md section 2).
+    # The position channels of non-root joints equal the offsets (docs/reference.md section 2).
     np.testing.assert_allclose(m.local_positions[:, 2:], np.broadcast_to(m.skeleton.offsets[2:], (m.num_frames, 20, 3)),
                                atol=1e-3)
 

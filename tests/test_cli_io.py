@@ -65,13 +65,16 @@ def test_convert_to_15_fps_keeps_every_second_frame(tmp_path):
 
 def test_resample_to_half_the_rate_selects_frames_exactly():
     m = load_bvh(REAL[0])
+    rotations, positions = m.local_rotations.copy(), m.local_positions.copy()
     half = m.resample(15)
     assert half.fps == 15 and half.num_frames == (m.num_frames + 1) // 2
     np.testing.assert_array_equal(half.local_rotations, m.local_rotations[::2])
     np.testing.assert_array_equal(half.local_positions, m.local_positions[::2])
     odd = m.resample(15, phase=1)
     np.testing.assert_array_equal(odd.local_rotations, m.local_rotations[1::2])
-    assert m.local_rotations.shape[0] == m.num_frames  # the input is untouched
+    assert m.fps == 30  # the input is untouched
+    np.testing.assert_array_equal(m.local_rotations, rotations)
+    np.testing.assert_array_equal(m.local_positions, positions)
 
 
 @pytest.mark.parametrize("path,joints,end_sites", [(REAL[0], 22, None), (SYNTH_ROOT, 7, 3)],

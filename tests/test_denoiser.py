@@ -130,7 +130,7 @@ def test_bf16_autocast_close_to_fp32():
 
 
 def test_paper_preset_size_matches_reference():
-    # reference.md section 4: the paper-size model (2 x 6 layers, d 512) has about 38.6 M parameters
+    # docs/reference.md section 4: the paper-size model (2 x 6 layers, d 512) has about 38.6 M parameters
     model = Denoiser(dataclasses.replace(MODEL_PRESETS["paper"], feature_dim=D_PAPER))
     assert model.num_parameters() == pytest.approx(38.6e6, rel=0.005)
     # analytic FLOPs: dominated by 12 layers x 75 frames x 2 x (4 d^2 + 2 d ff) multiply-adds
@@ -154,9 +154,9 @@ def test_tiny_model_overfits_fixed_mapping():
     model = make_model(MODEL_PRESETS["tiny"], D=D, seed=0).train()
     x_t, t, kf, km, base = make_inputs(B=4, T=T, D=D, seed=3)
     target = torch.randn(4, T, D, generator=torch.Generator().manual_seed(4))
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
     losses = []
-    for _ in range(200):
+    for _ in range(40):  # about 0.15 s; the loss falls about 30x in these steps, 10x is asserted
         loss = torch.nn.functional.mse_loss(model(x_t, t, kf, km, base), target)
         opt.zero_grad(set_to_none=True)
         loss.backward()

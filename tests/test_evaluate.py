@@ -25,6 +25,15 @@ from kinetween.sampling.baselines import interpolation
 
 REAL = Path(__file__).parent / "fixtures" / "real"
 METHODS = ("zero_velocity", "interpolation", "model", "model_best_of_n")
+# evaluate(None, sample_dataset, quick=True)["inbetweening"]: L2Q, L2P, NPSS at transitions 5, 15, 30
+GOLDEN = {
+    "zero_velocity": {"5": {"l2q": 0.57909255, "l2p": 2.6584555, "npss": 0.0053866419},
+                      "15": {"l2q": 0.85700415, "l2p": 4.5010868, "npss": 0.036893484},
+                      "30": {"l2q": 1.3385891, "l2p": 8.4658849, "npss": 0.11148448}},
+    "interpolation": {"5": {"l2q": 0.29955392, "l2p": 1.5572821, "npss": 0.0039004939},
+                      "15": {"l2q": 0.53811390, "l2p": 2.5203447, "npss": 0.029381607},
+                      "30": {"l2q": 0.66113032, "l2p": 3.7880750, "npss": 0.096397076}},
+}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -126,9 +135,10 @@ def test_baselines_golden_values_and_published_relations(sample_dataset):
         assert bench["zero_velocity"][T]["l2p"] > bench["interpolation"][T]["l2p"]
         assert bench["zero_velocity"][T]["l2q"] > bench["interpolation"][T]["l2q"]
     assert r["config"]["benchmark_windows"] == 2
-    # Golden baseline (LaFAN1 style): L2P at 15 frames on the sample dataset's test windows.
-    assert bench["interpolation"]["15"]["l2p"] == pytest.approx(2.5203447, rel=1e-4)
-    assert bench["zero_velocity"]["15"]["l2p"] == pytest.approx(4.5010868, rel=1e-4)
+    # Golden baselines: the full LaFAN1-protocol table on the sample dataset's test windows.
+    assert bench == {m: {T: pytest.approx(cell, rel=1e-4) for T, cell in by_t.items()} for m, by_t in GOLDEN.items()}
+    assert r["config"]["data_hash"] == load_dataset(sample_dataset).meta["data_hash"]
+    assert not Path(r["config"]["data"]).is_absolute()
     assert r["distribution"] == {"skipped": "no evaluator given"}
     one = evaluate(None, sample_dataset, quick=True, progress=False, bench_windows=1)
     assert one["config"]["benchmark_windows"] == 1
@@ -166,7 +176,8 @@ def test_quick_evaluate_on_a_bvh_folder_with_distribution_and_report(tiny_model,
     d = r["distribution"]
     assert d["sizes"]["real_windows"] >= 4 and d["sizes"]["repeats"] == 2
     for k in ("10", "20"):
-        assert d["model"][k]["fid"]["mean"] >= 0 and d["model"][k]["multimodality"]["mean"] > 0
+        # FID is clamped at 0, so ">= 0" cannot fail; two small sets of different motions are never at 0.
+        assert d["model"][k]["fid"]["mean"] > 0 and d["model"][k]["multimodality"]["mean"] > 0
         assert d["interpolation"][k]["diversity"]["mean"] > 0
     assert d["real"]["fid"]["ci95"] is not None
     assert "test clips" in r["config"]["position_stats"]
@@ -189,7 +200,7 @@ def test_a_bvh_folder_without_model_or_evaluator_is_a_clean_error():
 def test_cli_evaluate_writes_json(tiny_checkpoint, sample_dataset, evaluator_dir, tmp_path, capsys):
     out = tmp_path / "e.json"
     code = main(["evaluate", "--checkpoint", str(tiny_checkpoint), "--data", str(sample_dataset), "--evaluator",
-                 str(evaluator_dir[0]), "--json", str(out), "--quick", "--samples", "2", "--steps", "5"])
+                 str(evaluator_dir[0]), "--json", str(out), "--quick", "--samples", "2", "--num-inference-steps", "5"])
     assert code == 0
     r = json.loads(out.read_text())
     assert r["config"]["num_steps"] == 5 and "examples" not in r

@@ -18,7 +18,7 @@ from kinetween.sampling.inbetween import SampleConfig
 WALK = REAL / "dataset-1_walk_happy_002.bvh"
 KICK = REAL / "dataset-1_kick_normal_001.bvh"
 RUN = REAL / "dataset-2_run_active_001.bvh"
-FAST = SampleConfig(sampler="ddim", num_steps=5)
+FAST = SampleConfig(sampler="ddim", num_inference_steps=5)
 
 
 def _key_error_cm(out, clip15, keys):
@@ -31,9 +31,33 @@ def test_key_poses_are_kept_through_a_written_file(tiny_model, tmp_path):
     [out] = inbetween_clip(tiny_model, clip, keys, config=FAST)
     save_bvh(out, tmp_path / "out.bvh")
     back = load_bvh(tmp_path / "out.bvh")
-    assert back.num_frames == tiny_model.window and back.fps == tiny_model.fps
+    assert back.num_frames == 41 and back.fps == tiny_model.fps  # by default the output ends at the last key
     assert _key_error_cm(back, clip.resample(tiny_model.fps), keys) < 1e-3
     assert back.skeleton.names == clip.skeleton.names and back.skeleton.channels == clip.skeleton.channels
+
+
+def test_length_past_the_last_key_extrapolates_only_when_asked(tiny_model):
+    clip = load_bvh(WALK)
+    [short] = inbetween_clip(tiny_model, clip, [0, 1, 30], config=FAST)
+    [longer] = inbetween_clip(tiny_model, clip, [0, 1, 30], length=50, config=FAST)
+    assert (short.num_frames, longer.num_frames) == (31, 50)
+    assert np.isfinite(global_positions(longer)).all()
+
+
+def test_key_envelope_meets_key_poses_before_any_overwrite(tiny_model):
+    """With the key envelope the model's own output equals the key poses at their frames (no final overwrite)."""
+    import torch
+
+    from kinetween.sampling.inbetween import generate
+
+    assert tiny_model.config.model.key_envelope > 0
+    known = torch.randn(3, 75, tiny_model.layout.feature_dim) * 0.1
+    known[..., 3:] = torch.tensor([1.0, 0, 0, 1, 0, 0]).repeat(tiny_model.layout.feature_dim // 6)
+    mask = torch.zeros(75, dtype=torch.bool)
+    mask[[0, 1, 2, 40]] = True
+    pre = generate(tiny_model, known, mask, torch.arange(75) > 40, FAST, torch.Generator().manual_seed(0))
+    assert torch.allclose(pre[:, mask], known[:, mask], atol=1e-4)
+    assert (pre[:, 5:35] - known[:, 5:35]).abs().max() > 1e-3  # and it did generate the rest
 
 
 def test_same_seed_same_motion_other_seed_other_motion(tiny_model):
@@ -49,7 +73,7 @@ def test_same_seed_same_motion_other_seed_other_motion(tiny_model):
 @pytest.mark.parametrize("sampler,steps", [("ddim", 4), ("ddpm", 0), ("paper", 0), ("dpmsolver", 4)])
 def test_every_sampler_runs_and_keeps_keys(tiny_model, sampler, steps):
     clip = load_bvh(WALK)
-    cfg = SampleConfig(sampler=sampler, num_steps=steps or None, impute=sampler == "ddpm")
+    cfg = SampleConfig(sampler=sampler, num_inference_steps=steps or None, impute=sampler == "ddpm")
     outs = inbetween_clip(tiny_model, clip, [0, 1, 30], num_samples=2, config=cfg)
     assert len(outs) == 2
     for out in outs:
@@ -80,11 +104,11 @@ def test_blend_reduces_the_pop_at_key_frames(tiny_model):
 
     clip = load_bvh(WALK)
     keys = [0, 20, 40, 60]
-    mask = np.zeros((1, 75), dtype=bool)
+    mask = np.zeros((1, 61), dtype=bool)
     mask[0, keys] = True
     pops = {}
     for blend in (0, 3):
-        [out] = inbetween_clip(tiny_model, clip, keys, config=SampleConfig(num_steps=5, blend_frames=blend))
+        [out] = inbetween_clip(tiny_model, clip, keys, config=SampleConfig(num_inference_steps=5, blend_frames=blend))
         pops[blend] = velocity_pop(global_positions(out)[None], mask, fps=tiny_model.fps)
     assert pops[3] < pops[0]
 
@@ -103,7 +127,7 @@ def test_stitch_has_no_jump_larger_than_the_clips_own(tiny_model):
 
 def test_cli_forms(tiny_checkpoint, tmp_path):
     ck = str(tiny_checkpoint)
-    common = ["--checkpoint", ck, "--steps", "4"]
+    common = ["--checkpoint", ck, "--num-inference-steps", "4"]
     assert main(["inbetween", "--clip", str(WALK), "--keyframes", "0-9,40", "--out", str(tmp_path / "a.bvh"),
                  "--samples", "2", *common]) == 0
     assert (tmp_path / "a_0.bvh").exists() and (tmp_path / "a_1.bvh").exists()
@@ -153,12 +177,18 @@ def test_checkpoint_and_skeleton_errors(tiny_checkpoint, tiny_model, tmp_path, c
 
 
 def test_cli_sampling_defaults_are_the_library_defaults():
+    import dataclasses
+
     from kinetween.cli import build_parser
 
     p = build_parser()
     default = SampleConfig()
+    cli_only = {"overlap"}  # not a CLI setting
     for argv in (["inbetween", "--clip", "x.bvh", "--keyframes", "0,10", "--out", "o.bvh"],
                  ["stitch", "a.bvh", "b.bvh", "--transition", "20", "--out", "o.bvh"], ["evaluate", "--data", "d"]):
-        args = p.parse_args(argv)
-        assert (args.sampler, args.steps) == (default.sampler, default.num_steps), argv[0]
-    assert (default.sampler, default.num_steps) == ("ddim", 5)  # chosen on the validation split (README)
+        args = vars(p.parse_args(argv))
+        for f in dataclasses.fields(SampleConfig):
+            if f.name in cli_only or (f.name not in args and argv[0] == "evaluate" and f.name in ("impute", "bf16")):
+                continue
+            assert args[f.name] == getattr(default, f.name), (argv[0], f.name)
+    assert (default.sampler, default.num_inference_steps, default.blend_frames) == ("ddim", 5, 0)

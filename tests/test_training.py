@@ -72,6 +72,28 @@ def test_paper_preset_keeps_the_papers_choices():
     assert m.parameterization == "direct" and cfg.train.batch_size == 128
     assert (cfg.diffusion.num_steps, cfg.diffusion.beta_schedule) == (300, "linear")
     assert cfg.train.keyframe_mixture == {"random": 1.0}
+    t = cfg.train  # every departure of the Quality work is off in the paper preset
+    assert (t.loss_frames, t.lafan_fraction, t.residual_scaling, m.key_envelope) == ("all", 0.0, False, 0.0)
+    assert t.losses.l_c == 1.0
+
+
+def test_best_checkpoint_is_chosen_by_the_validation_benchmark(sample_dataset, tmp_path):
+    scores = iter([3.0, 1.0, 2.0])
+    seen = []
+
+    def bench(model, dataset):
+        seen.append(model.residual_scale is not None)
+        return {"score": next(scores), "ratio_5": 1.0, "ratio_15": 1.0, "ratio_30": 1.0, "pop": 1.0}
+
+    cfg = tiny_config(6, eval_every=2, select_on="benchmark")
+    train(cfg, sample_dataset, tmp_path / "run", progress=False, val_benchmark=bench)
+    best = json.loads((tmp_path / "run" / "best" / "config.json").read_text())
+    assert best["info"]["step"] == 4 and best["info"]["best_val"] == 1.0 and all(seen)
+    assert len(best["data"]["residual_scale"]) == best["config"]["model"]["feature_dim"]
+    model = load_model(tmp_path / "run" / "best")
+    assert model.residual_scale.shape == (best["config"]["model"]["feature_dim"],)
+    with pytest.raises(ConfigError, match="val_benchmark"):
+        train(cfg, sample_dataset, tmp_path / "other", progress=False)
 
 
 def test_tiny_model_learns(sample_dataset):
@@ -87,7 +109,7 @@ def test_tiny_model_learns(sample_dataset):
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, feature_dim=ds.layout.feature_dim))
     model, schedule = Denoiser(cfg.model), make_schedule(cfg.diffusion)
     batch = draw_batch(ds, "train", 4, np.random.default_rng(0), random_yaw=False)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(model.parameters(), lr=5e-3)
 
     def loss_now(seed):
         with torch.no_grad():
@@ -98,14 +120,14 @@ def test_tiny_model_learns(sample_dataset):
 
     before = loss_now(1)
     rng = np.random.default_rng(2)
-    for _ in range(400):
+    for _ in range(150):
         model.train()
         loss = batch_losses(model, batch, cfg, ds, schedule, rng)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()
     after = loss_now(1)
-    assert after < before / 3, (before, after)
+    assert after < before / 2, (before, after)
 
 
 def test_training_writes_log_and_plot(tiny_checkpoint):

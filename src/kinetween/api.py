@@ -13,7 +13,7 @@ from pathlib import Path
 
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.motion import Motion
-from kinetween.diffusion.keyframes import check_keyframes
+from kinetween.diffusion.keyframes import check_keyframes, output_length
 from kinetween.errors import CheckpointError, KeyframeError, KinetweenError
 from kinetween.sampling.inbetween import SampleConfig, inbetween
 from kinetween.sampling.stitch import stitch
@@ -63,12 +63,11 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     output frames ``keyframes``; the clip need only reach the last key frame."""
     clip = _as_motion(clip)
     if not 0 <= start_frame < clip.num_frames:
-        raise KeyframeError(f"--start-frame: {start_frame} is outside the clip's 0..{clip.num_frames - 1}")
+        raise KeyframeError(f"start_frame: {start_frame} is outside the clip's 0..{clip.num_frames - 1}")
     source = clip.slice(start_frame).resample(model.fps)
-    length = kwargs.get("length") or max(model.window, max(keyframes) + 1)
-    keys = check_keyframes(list(keyframes), length, what="--keyframes")
+    keys = check_keyframes(list(keyframes), output_length(keyframes, kwargs.get("length")), what="keyframes")
     if keys[-1] >= source.num_frames:
-        raise KeyframeError(f"--keyframes: frame {keys[-1]} is past the end of the clip ({source.num_frames} frames "
+        raise KeyframeError(f"keyframes: frame {keys[-1]} is past the end of the clip ({source.num_frames} frames "
                             f"at {model.fps:g} fps from source frame {start_frame})")
     poses = Motion(source.skeleton, model.fps, source.local_rotations[keys], source.local_positions[keys])
     return inbetween(model, poses, keys, **kwargs)
@@ -78,5 +77,69 @@ def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
     """Every frame of ``poses`` is a key pose, placed at the output frame given in ``at``."""
     poses = _as_motion(poses)
     if len(at) != poses.num_frames:
-        raise KeyframeError(f"--at: {len(at)} frames given for the {poses.num_frames} poses in the file")
+        raise KeyframeError(f"at: {len(at)} frames given for the {poses.num_frames} poses in the file")
     return inbetween(model, poses, list(at), **kwargs)
+
+
+JOB_KEYS = ("clip", "start_frame", "keyframes", "poses", "at", "out", "length", "seed")
+
+
+def read_jobs(path) -> list[dict]:
+    """A JSON job list for ``kinetween inbetween --jobs``: every job checked (keys, types, one source, an output,
+    no output twice) before any runs. Raises KinetweenError naming the file and the job."""
+    import json
+
+    try:
+        jobs = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, RecursionError, ValueError) as err:
+        raise KinetweenError(f"{path}: cannot read the job list ({str(err)[:200]})") from None
+    if not isinstance(jobs, list) or not all(isinstance(j, dict) for j in jobs):
+        raise KinetweenError(f"{path}: expected a JSON list of objects")
+    outs = set()
+    for i, job in enumerate(jobs, start=1):
+        where = f"{path}: job {i}"
+        unknown = sorted(set(job) - set(JOB_KEYS))
+        if unknown:
+            raise KinetweenError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; expected {', '.join(JOB_KEYS)}")
+        if bool(job.get("clip")) == bool(job.get("poses")):
+            raise KinetweenError(f"{where}: give exactly one of clip (with keyframes) or poses (with at)")
+        need = "keyframes" if job.get("clip") else "at"
+        if job.get(need) is None:
+            raise KinetweenError(f"{where}: {need} is required with {'clip' if need == 'keyframes' else 'poses'}")
+        for key in ("clip", "poses", "out"):
+            if job.get(key) is not None and not isinstance(job[key], str):
+                raise KinetweenError(f"{where}: {key} must be a path string")
+        for key in ("start_frame", "length", "seed"):
+            if job.get(key) is not None and (isinstance(job[key], bool) or not isinstance(job[key], int)):
+                raise KinetweenError(f"{where}: {key} must be an integer, got {job[key]!r}")
+        for key in ("keyframes", "at"):
+            v = job.get(key)
+            if v is not None and not (isinstance(v, str) or (isinstance(v, list) and all(
+                    isinstance(f, int) and not isinstance(f, bool) for f in v))):
+                raise KinetweenError(f"{where}: {key} must be a frame list like \"0-9,40\" or a list of integers")
+        if not job.get("out"):
+            raise KinetweenError(f"{where}: out is required")
+        if job["out"] in outs:
+            raise KinetweenError(f"{where}: out {job['out']!r} is written by an earlier job too")
+        outs.add(job["out"])
+    return jobs
+
+
+def run_inbetween_job(model, job: dict, *, defaults: dict | None = None, **kwargs) -> tuple[list[Motion], list[int]]:
+    """One job ({clip, keyframes[, start_frame]} or {poses, at}, plus optional length and seed over ``defaults``)
+    -> (motions, the output frames of the key poses). ``kwargs`` go to ``inbetween``."""
+    from kinetween.diffusion.keyframes import parse_frame_spec
+
+    defaults = defaults or {}
+    kw = dict(kwargs, length=job.get("length", defaults.get("length")), seed=job.get("seed", defaults.get("seed", 0)))
+    if job.get("poses"):
+        if job.get("at") is None:
+            raise KinetweenError(f"{job['poses']}: poses need at (the output frame of each pose)")
+        at = parse_frame_spec(job["at"]) if isinstance(job["at"], str) else list(job["at"])
+        return inbetween_poses(model, job["poses"], at, **kw), at
+    if job.get("clip") is None or job.get("keyframes") is None:
+        raise KinetweenError("inbetween: give clip with keyframes, or poses with at")
+    keys = job["keyframes"]
+    at = parse_frame_spec(keys) if isinstance(keys, str) else list(keys)
+    start = job.get("start_frame") or 0
+    return inbetween_clip(model, job["clip"], at, start_frame=int(start), **kw), at

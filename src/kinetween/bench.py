@@ -24,11 +24,11 @@ from pathlib import Path
 import torch
 
 from kinetween.errors import ConfigError
+from kinetween.fileio import write_text_atomic
 
 PACKAGE = Path(__file__).resolve().parent
 CLIPS = PACKAGE / "assets" / "clips"
 PARSE_SAMPLE = CLIPS / "dataset-1_kick_normal_001.bvh"
-TRAIN_DATA = PACKAGE.parents[1] / "tests" / "fixtures" / "real"  # a source checkout; else the shipped clips
 SECTIONS = ("sampling", "training", "parse", "prepare")
 WINDOW = 75
 KEYS = list(range(10)) + list(range(WINDOW - 10, WINDOW))  # 10 context frames each side, as in LaFAN1 tests
@@ -203,7 +203,7 @@ def random_model(preset: str, dataset):
     from kinetween.config import get_preset
     from kinetween.diffusion.schedule import make_schedule
     from kinetween.model.denoiser import Denoiser
-    from kinetween.training.checkpoint import KinetweenModel
+    from kinetween.diffusion.conditioning import KinetweenModel
 
     cfg = get_preset(preset)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, feature_dim=dataset.layout.feature_dim,
@@ -259,7 +259,7 @@ def bench_sampling(plan: BenchPlan, dataset, checkpoint, notes: list, print_fn=N
             for batch in plan.batches if dtype == "fp32" else [b for b in plan.batches if b in plan.bf16_batches]:
 
                 def run(sampler, steps):
-                    cfg = SampleConfig(sampler=sampler, num_steps=steps, bf16=dtype == "bf16")
+                    cfg = SampleConfig(sampler=sampler, num_inference_steps=steps, bf16=dtype == "bf16")
                     with torch.inference_mode():
                         inbetween_clip(model, clip, KEYS, length=WINDOW, num_samples=batch, seed=0, config=cfg)
 
@@ -310,8 +310,7 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
     with tempfile.TemporaryDirectory(prefix="kinetween-bench-") as tmp:
         tmp = Path(tmp)
         if {"sampling", "training"} & set(plan.sections):
-            source = TRAIN_DATA if TRAIN_DATA.is_dir() else CLIPS
-            prepare([source], tmp / "data", workers=1, progress=False)
+            prepare([CLIPS], tmp / "data", workers=1, progress=False)
             dataset = load_dataset(tmp / "data")
         if "sampling" in plan.sections:
             result["sampling"] = bench_sampling(plan, dataset, checkpoint, notes, print_fn)
@@ -386,8 +385,4 @@ def format_report(result: dict) -> str:
 
 
 def write_json(result: dict, path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(result, indent=1))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(result, indent=1))

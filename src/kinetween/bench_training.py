@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinetween.data.bvh import atomic_write
+from kinetween.bench import PACKAGE
 from kinetween.errors import KinetweenError
+from kinetween.fileio import atomic_open
 
-PACKAGE = Path(__file__).resolve().parent
 
 def train_cell(dataset, name: str, dtype: str, batch: int, steps: int, budget_s: float = float("inf"),
                rank: int = 0, world: int = 1) -> dict:
@@ -126,7 +126,8 @@ def _worker(spec_path: str, out_path: str) -> None:
     dataset = load_dataset(spec["data"])
     rows = [train_cell(dataset, c, d, b, spec["steps"], spec["budget_s"], rank, world) for c, d, b in spec["cells"]]
     if rank == 0:
-        atomic_write(out_path, lambda f: json.dump(rows, f))
+        with atomic_open(out_path) as f:
+            json.dump(rows, f)
     dist.barrier()
     dist.destroy_process_group()
 

@@ -75,29 +75,13 @@ def cmd_prepare(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from kinetween.config import apply_overrides, get_preset
-    from kinetween.training.loop import train
+    from kinetween.evaluation.evaluate import validation_benchmark
+    from kinetween.training.loop import resolve_config, train
 
-    if args.resume:
-        from pathlib import Path
-
-        from kinetween.config import config_from_json
-        from kinetween.training.checkpoint import read_config
-
-        # A resumed run keeps its own settings; only what is given again on the command line changes.
-        cfg = apply_overrides(config_from_json(read_config(Path(args.out) / "last")["config"]), args.set)
-    else:
-        cfg = apply_overrides(get_preset(args.config), args.set)
-    tr = cfg.train
-    changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size), ("lr", args.lr),
-                                 ("seed", args.seed)) if v is not None}
-    if args.bf16 is not None:
-        changes["bf16"] = args.bf16
-    if changes:
-        import dataclasses
-
-        cfg = dataclasses.replace(cfg, train=dataclasses.replace(tr, **changes))
-    result = train(cfg, args.data, args.out, resume=args.resume, device=args.device)
+    cfg = resolve_config(args.config, args.set, resume_from=args.out if args.resume else None,
+                         steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, bf16=args.bf16)
+    result = train(cfg, args.data, args.out, resume=args.resume, device=args.device,
+                   val_benchmark=validation_benchmark)
     state = "interrupted; resume with --resume" if result.interrupted else "done"
     print(f"{state}: step {result.step}, best validation loss {result.best_val:.4f}, checkpoints in {result.out_dir}")
     return 130 if result.interrupted else 0
@@ -121,7 +105,7 @@ def cmd_evaluate(args) -> int:
     if not (evaluator / "config.json").is_file():
         raise CheckpointError(f"evaluate: no evaluator at {evaluator}; pass --evaluator PATH (train one with "
                               "`kinetween train-evaluator --data DATASET --out PATH`)")
-    cfg = SampleConfig(sampler=args.sampler, num_steps=args.steps or None, eta=args.eta, blend_frames=args.blend)
+    cfg = _sample_config(args)
     result = evaluate(model, args.data, evaluator_path=evaluator, samples=args.samples, quick=args.quick,
                       seed=args.seed, config=cfg, progress=True, split=args.split, repeats=args.repeats)
     print(format_summary(result))
@@ -138,15 +122,18 @@ def cmd_train_evaluator(args) -> int:
 
     info = train_evaluator(args.data, args.out, steps=args.steps, seed=args.seed, progress=True)
     v = info["validation"]
+    acc = ", ".join(f"{k} {a:.0%}" for k, a in (v.get("accuracy") or {}).items())
     print(f"wrote {args.out}: {info['parameters']} parameters, {info['steps']} steps in {info['seconds']:.0f} s; "
-          f"{v['split']} reconstruction RMSE {v['rmse_normalised']:.3f} (normalised features), "
-          f"{v['rmse_cm']:.2f} cm (FK joint positions), {v['rmse_body_cm']:.2f} cm (relative to the root)")
+          f"{v['split']} reconstruction RMSE {v['rmse_normalised']:.3f} (normalised input), "
+          f"{v['rmse_cm']:.2f} cm (joint positions), {v['rmse_body_cm']:.2f} cm (relative to the root); "
+          f"real-vs-corruption accuracy: {acc}")
     return 0
 
 
 def _sample_config(args):
-    return SampleConfig(sampler=args.sampler, num_steps=args.steps, eta=args.eta, impute=args.impute,
-                        blend_frames=args.blend, bf16=args.bf16)
+    return SampleConfig(sampler=args.sampler, num_inference_steps=args.num_inference_steps or None, eta=args.eta,
+                        impute=getattr(args, "impute", False), blend_frames=args.blend_frames,
+                        bf16=getattr(args, "bf16", False))
 
 
 def _load(args):
@@ -176,44 +163,21 @@ def _write_outputs(motions, out, args, highlight=()):
     return paths
 
 
-def _inbetween_job(model, job: dict, args):
-    from kinetween.api import inbetween_clip, inbetween_poses
-
-    kw = dict(length=job.get("length", args.length), num_samples=args.samples, seed=job.get("seed", args.seed),
-              config=_sample_config(args), method=args.method, device=args.device)
-    if job.get("poses"):
-        if job.get("at") is None:
-            raise KinetweenError(f"{job['poses']}: --poses needs --at (the output frame of each pose)")
-        at = parse_frame_spec(job["at"]) if isinstance(job["at"], str) else list(job["at"])
-        motions = inbetween_poses(model, job["poses"], at, **kw)
-    else:
-        if job.get("clip") is None or job.get("keyframes") is None:
-            raise KinetweenError("inbetween: give --clip with --keyframes, or --poses with --at, or --jobs")
-        keys = job["keyframes"]
-        at = parse_frame_spec(keys) if isinstance(keys, str) else list(keys)
-        motions = inbetween_clip(model, job["clip"], at, start_frame=int(job.get("start_frame", 0)), **kw)
-    if not job.get("out"):
-        raise KinetweenError("inbetween: --out is required")
-    return _write_outputs(motions, job["out"], args, highlight=at)
-
-
 def cmd_inbetween(args) -> int:
-    if args.jobs:
-        from pathlib import Path
+    from kinetween.api import read_jobs, run_inbetween_job
 
-        try:
-            jobs = json.loads(Path(args.jobs).read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise KinetweenError(f"{args.jobs}: cannot read the job list ({err})") from None
-        if not isinstance(jobs, list) or not all(isinstance(j, dict) for j in jobs):
-            raise KinetweenError(f"{args.jobs}: expected a JSON list of objects")
-    else:
-        jobs = [{"clip": args.clip, "start_frame": args.start_frame, "keyframes": args.keyframes, "poses": args.poses,
-                 "at": args.at, "out": args.out}]
+    jobs = read_jobs(args.jobs) if args.jobs else [
+        {"clip": args.clip, "start_frame": args.start_frame, "keyframes": args.keyframes, "poses": args.poses,
+         "at": args.at, "out": args.out, "length": args.length, "seed": args.seed}]
+    if not args.jobs and not args.out:
+        raise KinetweenError("inbetween: --out is required")
     model = _load(args)
     for i, job in enumerate(jobs):
         try:
-            paths = _inbetween_job(model, job, args)
+            motions, at = run_inbetween_job(model, job, defaults=dict(length=args.length, seed=args.seed),
+                                            num_samples=args.samples, config=_sample_config(args),
+                                            method=args.method, device=args.device)
+            paths = _write_outputs(motions, job["out"], args, highlight=at)
         except KinetweenError as err:
             raise KinetweenError(f"job {i + 1}: {err}" if args.jobs else str(err)) from None
         print("wrote " + ", ".join(map(str, paths)))
@@ -244,13 +208,14 @@ def cmd_stitch(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from kinetween.demo import run_demo
+    from pathlib import Path
+
+    from kinetween.demo import format_summary, run_demo
 
     result = run_demo(args.out, checkpoint=args.checkpoint, seed=args.seed, render=not args.no_render)
-    e = result["errors_cm"]
-    print(f"In-betweening a {result['gap_frames']}-frame (2 s) gap of a kick, mean joint position error against "
-          f"the real motion:\n  kinetween      {e['model']:6.2f} cm\n  interpolation  {e['interpolation']:6.2f} cm")
-    print("wrote " + ", ".join(result["files"].values()))
+    print(format_summary(result))
+    written = [f for r in result["clips"] for f in r["files"].values()] + list(result["files"].values())
+    print(f"wrote {len(written)} files to {args.out}: " + ", ".join(Path(f).name for f in written))
     print(f"done in {result['seconds']:.1f} s")
     return 0
 
@@ -272,9 +237,11 @@ def cmd_bench(args) -> int:
 def _add_sampler_args(p):
     """The sampling settings shared by inbetween, stitch and evaluate; defaults are the library's."""
     p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
-    p.add_argument("--steps", type=int, default=_DEFAULT.num_steps, help="sampling steps (0 = all T)")
-    p.add_argument("--eta", type=float, default=_DEFAULT.eta, help="DDIM stochasticity")
-    p.add_argument("--blend", type=int, default=2, help="frames over which the key-pose correction is spread")
+    p.add_argument("--num-inference-steps", type=int, default=_DEFAULT.num_inference_steps,
+                   help="sampling steps (0 = all of the model's diffusion steps)")
+    p.add_argument("--eta", type=float, default=_DEFAULT.eta, help="DDIM stochasticity (ddim only)")
+    p.add_argument("--blend-frames", type=int, default=_DEFAULT.blend_frames,
+                   help="frames over which the final key-pose correction is spread")
     p.add_argument("--seed", type=int, default=0)
 
 
@@ -351,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default="small", help="preset: tiny, small or paper")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value, e.g. model.d_model=128 (repeatable)")
-    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: the preset's)")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--seed", type=int, default=None)
@@ -382,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     p.add_argument("--data", required=True, help="a folder written by `kinetween prepare`")
     p.add_argument("--out", required=True, help="evaluator folder to write")
-    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--steps", type=int, default=2000, help="training steps of the evaluator")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train_evaluator)
 
@@ -394,7 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--at", help="output frame of each --poses frame, e.g. 0,30,55")
     p.add_argument("--jobs", help="a JSON list of {clip, start_frame, keyframes, out} or {poses, at, out} jobs")
     p.add_argument("--out", help="OUT.bvh (with --samples N: OUT_0.bvh ...)")
-    p.add_argument("--length", type=int, default=None, help="output frames (default: the window, or to the last key)")
+    p.add_argument("--length", type=int, default=None,
+                   help="output frames (default: up to the last key frame; longer extrapolates past it)")
     p.add_argument("--samples", type=int, default=1)
     _add_sampling_options(p)
     p.set_defaults(func=cmd_inbetween)

@@ -12,7 +12,17 @@ from dataclasses import dataclass, field
 from kinetween.diffusion.schedule import DiffusionConfig
 from kinetween.errors import ConfigError
 from kinetween.model.denoiser import MODEL_PRESETS, ModelConfig
-from kinetween.training.losses import LossWeights
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the paper's five loss terms (``training/losses.py``)."""
+
+    l_g: float = 1.0
+    l_r: float = 1.0
+    l_c: float = 1.0
+    l_r_vel: float = 1.0
+    l_p_vel: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -37,6 +47,19 @@ class TrainConfig:
     max_keyframes: int = 0  # 0 = window // 2 (the paper's L <= B/2)
     random_yaw: bool = True  # rotate each window about the vertical axis when drawn
     losses: LossWeights = field(default_factory=LossWeights)
+    # Which frames the loss scores: "all" non-padding frames (the paper) or "task" (training/losses.py).
+    loss_frames: str = "all"
+    extrapolation_weight: float = 0.1  # "task": weight of frames outside the keys, where extrapolating is the job
+    # Share of batches that are the benchmarked task exactly (LaFAN1: 10 past frames, a gap of 1..lafan_max_gap,
+    # one target; 10 + lafan_max_gap + 1 frames, so such a batch also costs less). 0 = the mixture only (paper).
+    lafan_fraction: float = 0.0
+    lafan_max_gap: int = 30
+    # Residual models: scale the diffused residual to unit std per dimension (statistics saved in the checkpoint).
+    residual_scaling: bool = False
+    # best/ is the checkpoint with the lowest validation "loss" (the mixture's five terms), or the best
+    # "benchmark" score: the mean LaFAN1 L2P ratio to interpolation at 5/15/30 frames on validation windows.
+    select_on: str = "loss"
+    val_windows: int = 64  # windows of the validation benchmark (select_on="benchmark")
 
 
 @dataclass(frozen=True)
@@ -47,15 +70,20 @@ class Config:
 
 
 MIXTURE_USERS = {"random": 0.15, "transition": 0.55, "ends": 0.2, "sparse": 0.05, "single": 0.05}
+MIXTURE_TASK = {"random": 0.25, "transition": 0.3, "ends": 0.25, "sparse": 0.1, "single": 0.1}
+# The recipe of the Quality work (README "Training recipe"): loss on the task's frames, half the batches the
+# benchmarked task, unit-std residual, key envelope, best/ chosen on the validation benchmark.
+TASK_TRAINING = dict(loss_frames="task", lafan_fraction=0.5, residual_scaling=True, select_on="benchmark",
+                     keyframe_mixture=MIXTURE_TASK, losses=LossWeights(l_c=0.0))
 
 PRESETS: dict[str, Config] = {
     "paper": Config(MODEL_PRESETS["paper"], DiffusionConfig(), TrainConfig()),
     "small": Config(MODEL_PRESETS["small"], DiffusionConfig(),
-                    TrainConfig(batch_size=64, lr=4e-4, warmup_steps=200, steps=3000, eval_every=250, ema_decay=0.998,
-                                keyframe_mixture=MIXTURE_USERS)),
+                    TrainConfig(batch_size=64, lr=4e-4, warmup_steps=200, steps=6000, eval_every=250, ema_decay=0.998,
+                                **TASK_TRAINING)),
     "tiny": Config(MODEL_PRESETS["tiny"], DiffusionConfig(num_steps=50),
                    TrainConfig(batch_size=16, lr=1e-3, warmup_steps=10, steps=200, eval_every=50, eval_batches=2,
-                               ema_decay=0.9, keyframe_mixture=MIXTURE_USERS, log_every=5)),
+                               ema_decay=0.9, log_every=5, **dict(TASK_TRAINING, select_on="loss"))),
 }
 
 
@@ -121,7 +149,7 @@ def config_to_json(cfg: Config) -> dict:
 def config_from_json(d: dict) -> Config:
     try:
         train = dict(d["train"])
-        train["losses"] = LossWeights(**train.get("losses", {}))
+        train["losses"] = LossWeights(**train.get("losses", {}))  # fields added since default to the old behaviour
         return Config(ModelConfig(**d["model"]), DiffusionConfig(**d["diffusion"]), TrainConfig(**train))
     except (KeyError, TypeError) as err:
         raise ConfigError(f"config: cannot read ({err})") from None

@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import pygltflib as gl
 
-from kinetween.data.bvh import atomic_write
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.rotations import quat_fix_sign_flips
 from kinetween.errors import GLTFError
+from kinetween.fileio import write_bytes_atomic
 
 __all__ = ["save_gltf", "gltf_bytes"]
 
@@ -162,6 +162,6 @@ def save_gltf(motion: Motion, path, *, scale: float = CM_TO_M) -> None:
     except GLTFError as err:
         raise GLTFError(f"{path}: {err}") from None
     try:
-        atomic_write(path, lambda f: f.write(data), mode="wb")
+        write_bytes_atomic(path, data)
     except OSError as err:
         raise GLTFError(f"{path}: cannot write file: {err.strerror or err}") from None

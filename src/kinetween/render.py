@@ -8,8 +8,6 @@ smoothed copy of the trajectory joint so that the figure stays centred while the
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +20,7 @@ from matplotlib.transforms import Affine2D
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.errors import KinetweenError, KeyframeError
+from kinetween.fileio import atomic_path
 
 ANIMATION_EXTENSIONS = (".gif", ".mp4")
 EXTENSIONS = ANIMATION_EXTENSIONS + (".png",)
@@ -216,28 +215,11 @@ def _grab(canvas: FigureCanvasAgg) -> np.ndarray:
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def _atomic_write(out_path, write) -> None:
-    """Call ``write(tmp_path)`` on a temp file next to ``out_path``, then move it into place."""
-    out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.stem}.", suffix=out.suffix.lower())
-    os.close(fd)
-    try:
-        write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp makes 0600; give the file ordinary permissions
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _write_frames(out_path, ext: str, frames: list[np.ndarray], fps: float) -> None:
     import imageio.v3 as iio
 
-    def write(tmp):
+    with atomic_path(out_path, suffix=ext) as tmp:  # the writers go by the suffix
+        tmp = str(tmp)
         if ext == ".gif":
             _write_gif(tmp, frames, fps)
         elif ext == ".mp4":
@@ -247,8 +229,6 @@ def _write_frames(out_path, ext: str, frames: list[np.ndarray], fps: float) -> N
                         output_params=["-preset", "veryfast"])
         else:
             iio.imwrite(tmp, frames[0], extension=".png")
-
-    _atomic_write(out_path, write)
 
 
 def _write_gif(path, frames: list[np.ndarray], fps: float) -> None:

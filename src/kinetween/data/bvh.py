@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import io
 import math
-import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +20,7 @@ from kinetween.data.motion import Motion
 from kinetween.data.rotations import quat_to_euler
 from kinetween.data.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, Skeleton
 from kinetween.errors import BVHError
+from kinetween.fileio import write_text_atomic
 
 KNOWN_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
 _COUNT_RE = re.compile(r"[0-9]+\Z")  # ASCII digits only: str.isdigit() admits "²", which int() rejects
@@ -391,21 +390,6 @@ def _full_order(chans) -> str:
     return axes + "".join(a for a in "XYZ" if a not in axes)
 
 
-def atomic_write(path, write_fn, mode="w"):
-    """Write through a temp file in the same folder, then rename: no partial file on error."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as f:
-            write_fn(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def bvh_text(motion: Motion) -> str:
     out = io.StringIO()
     _write_hierarchy(out, motion.skeleton)
@@ -420,6 +404,6 @@ def save_bvh(motion: Motion, path) -> None:
         raise BVHError(path, None, "refusing to write non-finite values")
     text = bvh_text(motion)
     try:
-        atomic_write(path, lambda f: f.write(text))
+        write_text_atomic(path, text)
     except OSError as err:
         raise BVHError(path, None, f"cannot write file: {err.strerror or err}") from None

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from kinetween.data.features import FeatureLayout, Normalizer, _ops, rotate_about_up
-from kinetween.data.skeleton import Skeleton
+from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.errors import DatasetError
 
 FORMAT_NAME = "kinetween-dataset"
@@ -70,20 +70,6 @@ def _like(a: np.ndarray, x):
     if isinstance(x, torch.Tensor):
         return torch.as_tensor(a, dtype=x.dtype, device=x.device)
     return a.astype(x.dtype)
-
-
-# --------------------------------------------------------------------------------------- skeleton JSON
-
-def skeleton_to_json(sk: Skeleton) -> dict:
-    return {"names": list(sk.names), "parents": list(sk.parents), "offsets": sk.offsets.tolist(),
-            "channels": [list(c) for c in sk.channels],
-            "end_sites": {str(j): np.asarray(o, dtype=float).tolist() for j, o in sorted(sk.end_sites.items())}}
-
-
-def skeleton_from_json(d: dict) -> Skeleton:
-    return Skeleton(tuple(d["names"]), tuple(int(p) for p in d["parents"]), np.asarray(d["offsets"], dtype=np.float64),
-                    tuple(tuple(c) for c in d["channels"]),
-                    {int(j): np.asarray(o, dtype=np.float64) for j, o in d.get("end_sites", {}).items()})
 
 
 def _gather(arrays, rows, T, offsets=None):

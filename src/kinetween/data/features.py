@@ -283,6 +283,38 @@ def reframe(features, yaw, origin):
                            -yaw[..., None])[0]
 
 
+@dataclass(frozen=True)
+class ReferenceFrame:
+    """Per-window canonical frame, batched: yaw (B,) radians of the reference facing, origin (B, 3) with a zero up
+    part. ``to_frame`` expresses features in it, ``from_frame`` brings them back."""
+
+    yaw: torch.Tensor
+    origin: torch.Tensor
+
+
+def reference_frame(features: torch.Tensor, layout: FeatureLayout, parents, index) -> ReferenceFrame:
+    """(B, T, F) un-normalised features, ``index`` an int or (B,) frame per window -> its ReferenceFrame."""
+    B = features.shape[0]
+    idx = torch.as_tensor(index, dtype=torch.long).expand(B)
+    ref = features[torch.arange(B), idx].double()  # (B, F)
+    yaw = features_facing(ref, layout, parents)  # (B,)
+    origin = ref[:, :3].clone()
+    origin[:, UP_AXIS] = 0.0
+    return ReferenceFrame(yaw, origin)
+
+
+def to_frame(features: torch.Tensor, frame: ReferenceFrame) -> torch.Tensor:
+    """(B, T, F) -> the same motions expressed in ``frame`` (one per window)."""
+    return reframe(features, frame.yaw.to(features.dtype), frame.origin.to(features.dtype))
+
+
+def from_frame(features: torch.Tensor, frame: ReferenceFrame) -> torch.Tensor:
+    """Inverse of ``to_frame``: undo the rotation, then the translation."""
+    origin = frame.origin.to(features.dtype)
+    out = reframe(features, -frame.yaw.to(features.dtype), torch.zeros_like(origin))
+    return torch.cat([out[..., :3] + origin[:, None, :], out[..., 3:]], dim=-1)
+
+
 def features_facing(features: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:
     """(..., T, F) un-normalised features -> (..., T) facing yaw, measured as ``facing_yaw`` does."""
     if layout.hip_joints is not None:

@@ -19,13 +19,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from kinetween.data.bvh import atomic_write, load_bvh
+from kinetween.data.bvh import load_bvh
 from kinetween.data.dataset import (FORMAT_NAME, FORMAT_VERSION, SPLIT_FRACTIONS, SPLITS, _gather,
-                                    canonicalize_window, data_hash, skeleton_to_json)
+                                    canonicalize_window, data_hash)
 from kinetween.data.features import (CanonicalFrame, Normalizer, facing_yaw, make_layout, motion_to_features)
 from kinetween.data.kinematics import forward_kinematics
-from kinetween.data.skeleton import Skeleton
+from kinetween.data.skeleton import Skeleton, skeleton_to_json
 from kinetween.errors import BVHError, ConfigError, DatasetError
+from kinetween.fileio import atomic_open, write_text_atomic
 
 __all__ = ["prepare", "PrepareSummary"]
 
@@ -287,8 +288,9 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
             "unreadable": unreadable, "skeleton": skeleton_to_json(clips[0][1].skeleton), "layout": layout.to_json(),
             "stats": normalizer.to_json(), "counts": counts, "data_hash": digest}
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / "arrays.npz", lambda f: np.savez(f, **arrays), mode="wb")
-    atomic_write(out / "meta.json", lambda f: f.write(json.dumps(meta, indent=1)))
+    with atomic_open(out / "arrays.npz", "wb") as f:
+        np.savez(f, **arrays)
+    write_text_atomic(out / "meta.json", json.dumps(meta, indent=1))
     return PrepareSummary(out, len(found), fps, window, stride, clip_count, seq_count, minutes, counts["windows"],
                           dropped, refused, unreadable, min_frames, time.perf_counter() - t0,
                           (out / "arrays.npz").stat().st_size / 1e6, digest)

@@ -162,12 +162,3 @@ def quat_fix_sign_flips(quat, dim: int = 0):
         flip = (t[i] * t[i - 1]).sum(-1, keepdim=True) < 0
         t[i] = torch.where(flip, -t[i], t[i])
     return _back(t.movedim(0, dim), was_numpy)
-
-
-def yaw_to_quat(angle_rad, up_axis: int = 1):
-    """(...) angle in radians about the vertical axis -> (..., 4) XYZW."""
-    t, was_numpy = _as_torch(angle_rad)
-    q = torch.zeros(*t.shape, 4, dtype=t.dtype)
-    q[..., up_axis] = torch.sin(t / 2)
-    q[..., 3] = torch.cos(t / 2)
-    return _back(q, was_numpy)

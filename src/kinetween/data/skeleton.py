@@ -1,4 +1,4 @@
-"""The skeleton: joint names, hierarchy, rest offsets and each joint's BVH channel layout."""
+"""The skeleton: joint names, hierarchy, rest offsets and each joint's BVH channel layout, and its JSON form."""
 
 from __future__ import annotations
 
@@ -46,9 +46,6 @@ class Skeleton:
         order = "".join(c[0] for c in self.channels[j] if c in ROTATION_CHANNELS)
         return order if len(order) == 3 else "ZXY"
 
-    def has_positions(self, j: int) -> bool:
-        return any(c in POSITION_CHANNELS for c in self.channels[j])
-
     def children(self, j: int) -> list[int]:
         return [k for k, p in enumerate(self.parents) if p == j]
 
@@ -64,3 +61,15 @@ class Skeleton:
         far = np.abs(self.offsets - other.offsets).max(axis=1) > atol
         diffs += [f"offset of {self.names[j]}" for j in np.flatnonzero(far)]
         return diffs
+
+
+def skeleton_to_json(sk: Skeleton) -> dict:
+    return {"names": list(sk.names), "parents": list(sk.parents), "offsets": sk.offsets.tolist(),
+            "channels": [list(c) for c in sk.channels],
+            "end_sites": {str(j): np.asarray(o, dtype=float).tolist() for j, o in sorted(sk.end_sites.items())}}
+
+
+def skeleton_from_json(d: dict) -> Skeleton:
+    return Skeleton(tuple(d["names"]), tuple(int(p) for p in d["parents"]), np.asarray(d["offsets"], dtype=np.float64),
+                    tuple(tuple(c) for c in d["channels"]),
+                    {int(j): np.asarray(o, dtype=np.float64) for j, o in d.get("end_sites", {}).items()})

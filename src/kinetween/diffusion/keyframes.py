@@ -1,4 +1,4 @@
-"""Key frames: parsing frame lists, drawing training key-frame masks, imposing known poses.
+"""Key frames: parsing frame lists, checking them, and drawing training key-frame masks.
 
 Training draws key frames from a mixture of patterns, because users need more than the paper's random sets:
 - ``random``: the paper's choice, 1 to T/2 poses at random indices;
@@ -6,6 +6,8 @@ Training draws key frames from a mixture of patterns, because users need more th
 - ``ends``: a block at each end with a gap between (stitching two clips);
 - ``sparse``: evenly spread single poses (an animator's key poses);
 - ``single``: one pose.
+Besides the mixture, ``lafan_masks`` draws the benchmarked task exactly (10 past frames, a gap, one target frame,
+nothing after it), which training gives a share of its batches of its own (``TrainConfig.lafan_fraction``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ import torch
 from kinetween.errors import KeyframeError
 
 KEYFRAME_PATTERNS = ("random", "transition", "ends", "sparse", "single")
+# Patterns whose users also want the frames outside the key frames (before the first / after the last) generated;
+# in the others those frames are only scored by the paper's all-frame loss.
+EXTRAPOLATING_PATTERNS = ("random", "ends", "sparse", "single")
 
 
 def parse_frame_spec(text: str) -> list[int]:
@@ -36,6 +41,16 @@ def parse_frame_spec(text: str) -> list[int]:
     if not frames:
         raise KeyframeError(f"frame list {text!r} is empty")
     return frames
+
+
+def output_length(keyframes, length: int | None = None) -> int:
+    """The output length: ``length`` when given, else up to the last key frame (nothing past the last key pose is
+    invented unless asked for)."""
+    if length is None:
+        length = max(int(f) for f in keyframes) + 1
+    if length < 1:
+        raise KeyframeError(f"length: must be >= 1, got {length}")
+    return int(length)
 
 
 def check_keyframes(frames, length: int, max_keyframes: int | None = None, what: str = "--keyframes") -> list[int]:
@@ -90,20 +105,31 @@ def _draw_one(pattern: str, length: int, rng: np.random.Generator, max_keys: int
 
 
 def draw_keyframe_mask(lengths, window: int, mixture: dict[str, float], rng: np.random.Generator,
-                       max_keys: int | None = None) -> torch.Tensor:
-    """(B, window) bool key-frame masks, one pattern per window drawn from ``mixture`` (weights)."""
+                       max_keys: int | None = None, return_patterns: bool = False):
+    """(B, window) bool key-frame masks, one pattern per window drawn from ``mixture`` (weights); with
+    ``return_patterns`` also the list of pattern names drawn."""
     names = [n for n, w in mixture.items() if w > 0]
     weights = np.array([mixture[n] for n in names], dtype=np.float64)
     if not names:
         raise KeyframeError("key-frame mixture has no pattern with positive weight")
     max_keys = max_keys or window // 2
     out = np.zeros((len(lengths), window), dtype=bool)
+    drawn = []
     for b, n in enumerate(lengths):
         pattern = names[rng.choice(len(names), p=weights / weights.sum())]
+        drawn.append(pattern)
         out[b, :int(n)] = _draw_one(pattern, int(n), rng, max_keys)
-    return torch.from_numpy(out)
+    return (torch.from_numpy(out), drawn) if return_patterns else torch.from_numpy(out)
 
 
-def impose_keyframes(x: torch.Tensor, known: torch.Tensor, keyframe_mask: torch.Tensor) -> torch.Tensor:
-    """(B, T, D): ``known`` at key frames, ``x`` elsewhere."""
-    return torch.where(keyframe_mask[..., None], known, x)
+def lafan_masks(lengths, context: int, max_gap: int, rng: np.random.Generator, min_gap: int = 1):
+    """The LaFAN1 set-up on windows of ``context + max_gap + 1`` frames: key frames 0..context-1 and the target
+    context + gap (gap uniform in min_gap..max_gap, and short enough for each window's length in ``lengths``),
+    padding after the target. -> (keyframe_mask, pad_mask), each (B, W) bool."""
+    W = context + max_gap + 1
+    room = np.clip(np.asarray(lengths, dtype=np.int64) - context - 1, min_gap, max_gap)
+    gaps = np.floor(rng.random(len(room)) * (room - min_gap + 1)).astype(np.int64) + min_gap
+    frames = np.arange(W)[None, :]
+    target = context + gaps[:, None]
+    keys = (frames < context) | (frames == target)
+    return torch.from_numpy(keys), torch.from_numpy(frames > target)

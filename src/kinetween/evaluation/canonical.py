@@ -20,20 +20,12 @@ import numpy as np
 import torch
 
 from kinetween.data.dataset import canonicalize_window, iterate_windows
-from kinetween.data.features import FeatureLayout, body_subtree, features_facing, reframe
+from kinetween.data.features import FeatureLayout, ReferenceFrame, body_subtree, reference_frame, reframe
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.rotations import quat_to_rotmat, rot6d_to_rotmat, rotmat_to_quat
 
 __all__ = ["ScoredMotion", "ReferenceFrame", "reference_frame", "global_poses", "canonicalize",
            "remove_quat_discontinuities", "position_stats"]
-
-
-@dataclass(frozen=True)
-class ReferenceFrame:
-    """Per-window re-centring: yaw (B,) radians of the reference facing, origin (B, 3) with a zero up part."""
-
-    yaw: torch.Tensor
-    origin: torch.Tensor
 
 
 @dataclass(frozen=True)
@@ -53,17 +45,6 @@ class ScoredMotion:
     def body_positions(self) -> np.ndarray:
         """(B, T, Jm, 3) positions of the moving joints only."""
         return self.positions[:, :, list(self.moving)]
-
-
-def reference_frame(features: torch.Tensor, layout: FeatureLayout, parents, index) -> ReferenceFrame:
-    """(B, T, F) un-normalised features, ``index`` an int or (B,) frame per window -> its ReferenceFrame."""
-    B = features.shape[0]
-    idx = torch.as_tensor(index, dtype=torch.long).expand(B)
-    ref = features[torch.arange(B), idx].double()  # (B, F)
-    yaw = features_facing(ref, layout, parents)  # (B,)
-    origin = ref[:, :3].clone()
-    origin[:, 1] = 0.0
-    return ReferenceFrame(yaw, origin)
 
 
 def global_poses(features: torch.Tensor, layout: FeatureLayout, skeleton) -> tuple[torch.Tensor, torch.Tensor]:

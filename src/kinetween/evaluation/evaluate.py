@@ -1,6 +1,6 @@
 """``evaluate``: the in-betweening benchmark (LaFAN1 protocol), the distribution metrics of the paper's table 1 and
 physical measures, for the baselines and (when given) a model, on a prepared dataset's test split or a folder of
-BVH clips. Everything is scored through ``canonical.canonicalize``; see /work/shared/docs/reference.md section 3.
+BVH clips. Everything is scored through ``canonical.canonicalize``; see docs/reference.md section 3.
 
 In-betweening: sub-windows of 10 + 30 + 1 frames every 20 frames of each test window (LaFAN1 cuts every 40 frames
 at 30 fps); for T in 5, 15, 30 the keys are frames 0-9 and 10 + T, and only the T transition frames are scored,
@@ -25,15 +25,17 @@ from tqdm import tqdm
 
 import kinetween
 from kinetween.data.bvh import load_bvh
-from kinetween.data.dataset import (Dataset, canonicalize_window, iterate_windows, load_dataset, skeleton_to_json)
-from kinetween.data.features import CanonicalFrame, facing_yaw, motion_to_features, reframe
+from kinetween.data.dataset import (Dataset, canonicalize_window, iterate_windows, load_dataset)
+from kinetween.data.features import CanonicalFrame, facing_yaw, motion_to_features, reference_frame, reframe
 from kinetween.data.kinematics import forward_kinematics
+from kinetween.data.skeleton import skeleton_to_json
 from kinetween.errors import ConfigError, DatasetError
 from kinetween.evaluation import metrics as M
-from kinetween.evaluation.canonical import ScoredMotion, canonicalize, position_stats, reference_frame
+from kinetween.evaluation.canonical import ScoredMotion, canonicalize, position_stats
 from kinetween.evaluation.evaluator import load_evaluator
+from kinetween.fileio import display_path
 from kinetween.sampling.baselines import interpolation, zero_velocity
-from kinetween.sampling.inbetween import SampleConfig, blend_keyframes, check_skeleton, generate_window
+from kinetween.sampling.inbetween import SampleConfig, check_skeleton, generate, impose_keys
 
 __all__ = ["evaluate", "DEFAULT_EVALUATOR", "load_test_data", "score_transition", "CONTEXT", "TRANSITIONS",
            "KEY_COUNTS"]
@@ -126,29 +128,20 @@ def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit:
 # --------------------------------------------------------------------------------------- generation
 
 def _generate(model, method: str, known, kmask, pad, cfg: SampleConfig, gen, bar, chunk: int = 64):
-    """known (N, W, F) canonical features, kmask / pad (N, W) -> (N, W, F) before any overwrite of the keys.
-    Each row is canonicalised at its first key frame for the model, as in training, and turned back after."""
+    """known (N, W, F) canonical features, kmask / pad (N, W) -> (N, W, F) before any overwrite of the keys,
+    through ``sampling.inbetween.generate``: the call every ``kinetween inbetween`` window goes through."""
     if method in BASELINES:
         return BASELINES[method](known, kmask)
     out = []
     for a in range(0, len(known), chunk):
-        k, m, p = known[a:a + chunk], kmask[a:a + chunk], pad[a:a + chunk]
-        frame = reference_frame(k, model.layout, model.skeleton.parents, m.float().argmax(1))
-        yaw, origin = frame.yaw.float(), frame.origin.float()
-        # generate_window broadcasts (S, W) masks as well as (W,): every row has its own key frames
-        g = generate_window(model, reframe(k, yaw, origin), m, p, cfg, gen)
-        g = reframe(g, -yaw, torch.zeros_like(origin))
-        g[..., :3] += origin[:, None, :]
-        out.append(g)
-        bar.update(len(k))
+        out.append(generate(model, known[a:a + chunk], kmask[a:a + chunk], pad[a:a + chunk], cfg, gen))
+        bar.update(len(out[-1]))
     return torch.cat(out)
 
 
 def _overwrite(pre, known, kmask, blend: int):
-    """Impose the keys on every row (each with its own mask), spreading the correction over ``blend`` frames."""
-    if blend <= 0:
-        return torch.where(kmask[..., None], known, pre)
-    return torch.cat([blend_keyframes(pre[i:i + 1], known[i:i + 1], kmask[i], blend) for i in range(len(pre))])
+    """Impose the keys on every row (each with its own mask), as ``inbetween`` does."""
+    return impose_keys(pre, known, kmask, blend)
 
 
 def _frame0(x, layout, parents):
@@ -180,7 +173,7 @@ def _benchmark(model, ds, windows, stats, s, cfg, gen, bar, result, examples):
     lay, sk = ds.layout, ds.skeleton
     methods = list(BASELINES) + (["model", "model_best_of_n"] if model is not None else [])
     bench = {m: {} for m in methods}
-    kf_err = {}
+    kf_err, pops = {}, {}
     for T in TRANSITIONS:
         L = CONTEXT + T + 1
         W = max(L, model.window if model is not None else ds.window)
@@ -200,7 +193,7 @@ def _benchmark(model, ds, windows, stats, s, cfg, gen, bar, result, examples):
             N, B = s["samples"], len(windows)
             rep = lambda x: x.repeat(N, *([1] * (x.dim() - 1)))  # noqa: E731  sample-major rows
             pre = _generate(model, "model", rep(known), kmask.expand(N * B, W), pad.expand(N * B, W), cfg, gen, bar)
-            post = blend_keyframes(pre, rep(known), kmask, cfg.blend_frames)
+            post = impose_keys(pre, rep(known), kmask, cfg.blend_frames)
             scored = [canonicalize(post[i * B:(i + 1) * B, :L], lay, sk, frame=frame) for i in range(N)]
             per = [score_transition(sc, truth, tr, *stats) for sc in scored]
             bench["model"][str(T)] = {k: float(np.mean([p[k] for p in per])) for k in per[0]}
@@ -214,12 +207,18 @@ def _benchmark(model, ds, windows, stats, s, cfg, gen, bar, result, examples):
             kf_err[f"lafan_{T}"] = M.keyframe_error(pre_s.body_positions, truth.body_positions,
                                                     np.broadcast_to(kmask[:L].numpy(), (B, L)), UNIT_TO_M)
             outs["model"] = post
+            keys = np.broadcast_to(kmask[:L].numpy(), (B, L))  # the pop at the last context frame
+            for name, sc in (("real", truth), ("interpolation", canonicalize(outs["interpolation"][:, :L], lay, sk,
+                                                                             frame=frame)), ("model", scored[0])):
+                pops.setdefault(name, {})[str(T)] = M.velocity_pop(sc.body_positions, keys, UNIT_TO_M, ds.fps)
         if T == max(TRANSITIONS):
             for i in range(min(s["examples"], len(windows))):
                 examples.append({"label": f"benchmark window {i}, transition {T}",
                                  "keyframes": list(range(CONTEXT)) + [L - 1],
                                  "motions": {"truth": windows[i, :L]} | {k: v[i, :L] for k, v in outs.items()}})
     result["inbetweening"] = bench
+    if pops:
+        result["physical"]["lafan_velocity_pop_mps"] = pops
     if kf_err:
         result["physical"]["keyframe_error_m"] = {"model": kf_err}
 
@@ -237,7 +236,7 @@ def _distribution(model, evaluator, ds, real, s, cfg, gen, bar, rng, result):
     N, W = real.shape[:2]
     half = N // 2
     rows = {"real": {"fid": [], "diversity": []}}
-    methods = ["interpolation"] + (["model"] if model is not None else [])
+    methods = ["zero_velocity", "interpolation"] + (["model"] if model is not None else [])
     for m in methods:
         rows[m] = {str(k): {"fid": [], "diversity": [], "multimodality": []} for k in KEY_COUNTS}
     phys = result["physical"]
@@ -309,10 +308,41 @@ def _stitches(model, ds, real, cfg, gen, bar, result):
     out = {"real": jerk(real), "interpolation": jerk(interpolation(real, kmask.expand(N, W)))}
     if model is not None:
         pre = _generate(model, "model", real, kmask.expand(N, W), torch.zeros(N, W, dtype=torch.bool), cfg, gen, bar)
-        out["model"] = jerk(blend_keyframes(pre, real, kmask, 0))
-        out["model_blend2"] = jerk(blend_keyframes(pre, real, kmask, 2))
+        out["model"] = jerk(impose_keys(pre, real, kmask, cfg.blend_frames))
+        out["model_blend2"] = jerk(impose_keys(pre, real, kmask, 2))
     out["seams"], out["windows"] = seams, N
     result["physical"]["seam_jerk"] = out
+
+
+# --------------------------------------------------------------------------------------- validation
+
+_STATS: dict = {}
+
+
+def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: int | None = None, seed: int = 0,
+                         config: SampleConfig = SampleConfig()) -> dict:
+    """The LaFAN1 benchmark on ``split`` with one sample per window at the default sampler, for choosing
+    checkpoints and settings: {"score", "ratio_5", "ratio_15", "ratio_30", "pop"} where ratio_T is the model's L2P
+    over interpolation's, pop the model's velocity pop at the last context frame over real motion's, and
+    score = mean ratio + 0.1 * max(0, pop - 1.5) (a pop within 1.5x real motion's costs nothing)."""
+    L = CONTEXT + max(TRANSITIONS) + 1
+    if not len(dataset.windows(split)):
+        split = "train"
+    w = _windows(dataset, L, L, BENCH_STRIDE, windows or model.config.train.val_windows, split)
+    if len(w) == 0:
+        raise DatasetError(f"{dataset.path}: no {split} window has the {L} frames the validation benchmark needs")
+    key = (id(dataset), dataset.meta.get("data_hash"))
+    if key not in _STATS:
+        _STATS[key] = position_stats(dataset, "train", CONTEXT - 1, 256)
+    result = {"physical": {}}
+    with tqdm(disable=True) as bar:
+        _benchmark(model, dataset, w, _STATS[key], dict(QUICK, samples=1, examples=0), config,
+                   torch.Generator().manual_seed(seed), bar, result, [])
+    b, pops = result["inbetweening"], result["physical"]["lafan_velocity_pop_mps"]
+    out = {f"ratio_{T}": b["model"][str(T)]["l2p"] / b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS}
+    out["pop"] = float(np.mean([pops["model"][str(T)] / max(pops["real"][str(T)], 1e-6) for T in TRANSITIONS]))
+    out["score"] = float(np.mean([out[f"ratio_{T}"] for T in TRANSITIONS]) + 0.1 * max(0.0, out["pop"] - 1.5))
+    return out
 
 
 # --------------------------------------------------------------------------------------- entry point
@@ -400,12 +430,13 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         bar.update(max(planned, 1) - bar.n)
     seconds["total"] = time.perf_counter() - t0
     result["config"] = {
-        "kinetween_version": kinetween.__version__, "data": str(data), "source": source, "split": split,
+        "kinetween_version": kinetween.__version__, "data": display_path(data),
+        "data_hash": ds.meta.get("data_hash"), "source": source, "split": split,
         "model": None if model is None else {"window": model.window, "fps": model.fps, "info": model.info},
-        "evaluator": None if evaluator is None else {"path": str(evaluator_path),
+        "evaluator": None if evaluator is None else {"path": display_path(evaluator_path),
                                                      "validation": evaluator.info.get("validation")},
         "quick": quick, "seed": seed, "samples": s["samples"], "repeats": s["repeats"],
-        "sampler": config.sampler, "num_steps": config.num_steps, "eta": config.eta, "impute": config.impute,
+        "sampler": config.sampler, "num_inference_steps": config.num_inference_steps, "eta": config.eta, "impute": config.impute,
         "blend_frames": config.blend_frames, "fps": ds.fps, "window": ds.window, "context_frames": CONTEXT,
         "transitions": list(TRANSITIONS), "key_counts": list(KEY_COUNTS), "benchmark_windows": len(bench_windows),
         "benchmark_stride": BENCH_STRIDE, "distribution_windows": len(real), "stitch_windows": len(stitch),

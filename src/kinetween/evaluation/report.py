@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from kinetween.data.bvh import atomic_write
+from kinetween.fileio import write_bytes_atomic, write_text_atomic
 
 __all__ = ["write_json", "write_report", "format_report", "format_summary"]
 
@@ -28,7 +28,7 @@ def write_json(result: dict, path, include_examples: bool = False) -> None:
     unless ``include_examples`` (they are large and only feed the report's pictures)."""
     out = {k: v for k, v in result.items() if include_examples or k != "examples"}
     text = json.dumps(out, indent=1, allow_nan=False)
-    atomic_write(path, lambda f: f.write(text + "\n"))
+    write_text_atomic(path, text + "\n")
 
 
 def _f(x, digits: int = 3) -> str:
@@ -161,7 +161,7 @@ def _save_figure(fig: Figure, path: Path) -> None:
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
-    atomic_write(path, lambda f: f.write(buf.getvalue()), mode="wb")
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def _transition_plot(result: dict, path: Path) -> None:
@@ -181,7 +181,7 @@ def _transition_plot(result: dict, path: Path) -> None:
 
 
 def _example_strips(result: dict, stem: Path) -> list[Path]:
-    from kinetween.data.dataset import skeleton_from_json
+    from kinetween.data.skeleton import skeleton_from_json
     from kinetween.data.features import FeatureLayout, features_to_motion
     from kinetween.render import render_comparison
 
@@ -211,5 +211,5 @@ def write_report(result: dict, path_md) -> list[Path]:
     _transition_plot(result, images[0])
     images += _example_strips(result, stem)
     text = format_report(result, [str(p) for p in images])
-    atomic_write(path_md, lambda f: f.write(text))
+    write_text_atomic(path_md, text)
     return images + [path_md]

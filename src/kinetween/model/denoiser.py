@@ -44,6 +44,9 @@ class ModelConfig:
     context_baseline: bool = False  # also feed the baseline to the context encoder (not in the paper)
     norm_first: bool = True  # pre-LN: trains stably without warm-up; the paper does not say which it used
     step_in_context: bool = True  # paper: the step enters stack 1 too; False makes the context cacheable per request
+    # residual only: frames over which the correction fades in from each key frame, 1 - exp(-d / key_envelope);
+    # 0 = off (the paper has no such factor). See diffusion/conditioning.py.
+    key_envelope: float = 0.0
 
     def __post_init__(self):
         if self.parameterization not in PARAMETERIZATIONS:
@@ -57,6 +60,8 @@ class ModelConfig:
         if self.d_model % self.num_heads or self.d_model % 2:
             raise ConfigError(f"model.d_model: {self.d_model} must be even and divisible by "
                               f"model.num_heads={self.num_heads}")
+        if not self.key_envelope >= 0.0:
+            raise ConfigError(f"model.key_envelope: must be >= 0, got {self.key_envelope}")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"model.dropout: must be in [0, 1), got {self.dropout}")
 
@@ -65,10 +70,10 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     # every choice the paper states: 2 x 6 layers, d 512, ff 2048, 8 heads, dropout 0.1, x0 of the motion
     "paper": ModelConfig(),
     # CPU-sized; residual over interpolation learns far faster at small budgets (reference.md section 5)
-    "small": ModelConfig(d_model=192, ff_dim=768, num_heads=4, context_layers=3, denoiser_layers=3,
-                         dropout=0.1, parameterization="residual", context_baseline=True),
+    "small": ModelConfig(d_model=128, ff_dim=512, num_heads=4, context_layers=3, denoiser_layers=3,
+                         dropout=0.1, parameterization="residual", context_baseline=True, key_envelope=2.0),
     "tiny": ModelConfig(d_model=32, ff_dim=64, num_heads=2, context_layers=1, denoiser_layers=1,
-                        dropout=0.0, parameterization="residual"),
+                        dropout=0.0, parameterization="residual", key_envelope=2.0),
 }
 
 

@@ -1,54 +1,7 @@
-"""The baselines every method is measured against, on canonical features (B, T, F).
+"""The baseline methods by name (``--method``); the operations themselves live in ``data/interpolation.py``."""
 
-``interpolation``: LERP of the trajectory joint's position, SLERP of every rotation, between the key frames
-that surround each frame; before the first and after the last key frame the nearest key pose is held.
-``zero_velocity``: every frame after a key frame holds it (before the first, the first is held).
-The same functions give the ``residual`` model its starting point.
-"""
+from kinetween.data.interpolation import interpolation, zero_velocity
 
-from __future__ import annotations
+BASELINES = {"interpolation": interpolation, "zero-velocity": zero_velocity}
 
-import torch
-
-from kinetween.data.rotations import quat_slerp, quat_to_rot6d, rot6d_to_quat
-
-
-def surrounding_keys(keyframe_mask: torch.Tensor):
-    """(B, T) bool -> (prev, next) (B, T) long: the key frame at or before / at or after each frame
-    (-1 / T where there is none)."""
-    B, T = keyframe_mask.shape
-    idx = torch.arange(T, device=keyframe_mask.device).expand(B, T)
-    prev = torch.where(keyframe_mask, idx, torch.full_like(idx, -1)).cummax(dim=1).values
-    nxt = torch.where(keyframe_mask, idx, torch.full_like(idx, T)).flip(1).cummin(dim=1).values.flip(1)
-    return prev, nxt
-
-
-def interpolation(features: torch.Tensor, keyframe_mask: torch.Tensor) -> torch.Tensor:
-    """(B, T, F) canonical features, (B, T) key frames -> (B, T, F) interpolated between the key frames."""
-    B, T, F = features.shape
-    prev, nxt = surrounding_keys(keyframe_mask)
-    has_prev, has_next = prev >= 0, nxt < T
-    p = torch.where(has_prev, prev, nxt).clamp(0, T - 1)
-    n = torch.where(has_next, nxt, prev).clamp(0, T - 1)
-    t = torch.arange(T, device=features.device, dtype=features.dtype).expand(B, T)
-    span = (n - p).to(features.dtype)
-    w = torch.where(span > 0, (t - p.to(features.dtype)) / span.clamp(min=1), torch.zeros_like(t))
-    x_p = torch.gather(features, 1, p[..., None].expand(B, T, F))
-    x_n = torch.gather(features, 1, n[..., None].expand(B, T, F))
-    root = x_p[..., :3] * (1 - w[..., None]) + x_n[..., :3] * w[..., None]
-    J = (F - 3) // 6
-    q_p = rot6d_to_quat(x_p[..., 3:].reshape(B, T, J, 6))
-    q_n = rot6d_to_quat(x_n[..., 3:].reshape(B, T, J, 6))
-    q = quat_slerp(q_p, q_n, w[..., None].expand(B, T, J))
-    rot = quat_to_rot6d(q).reshape(B, T, J * 6).to(features.dtype)
-    out = torch.cat([root, rot], dim=-1)
-    # Key frames themselves come back exactly (6D -> quat -> 6D is not bit-exact).
-    return torch.where(keyframe_mask[..., None], features, out)
-
-
-def zero_velocity(features: torch.Tensor, keyframe_mask: torch.Tensor) -> torch.Tensor:
-    """(B, T, F): each frame holds the last key pose before it (the first key pose before any)."""
-    B, T, F = features.shape
-    prev, nxt = surrounding_keys(keyframe_mask)
-    src = torch.where(prev >= 0, prev, nxt).clamp(0, T - 1)
-    return torch.gather(features, 1, src[..., None].expand(B, T, F))
+__all__ = ["BASELINES", "interpolation", "zero_velocity"]

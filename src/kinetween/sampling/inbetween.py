@@ -16,30 +16,47 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from kinetween.data.features import (CanonicalFrame, canonical_frame, features_facing, features_to_motion,
-                                     motion_to_features, reframe)
+from kinetween.data.features import (CanonicalFrame, canonical_frame, features_to_motion, from_frame,
+                                     motion_to_features, reference_frame, to_frame)
 from kinetween.data.motion import Motion
-from kinetween.diffusion.keyframes import check_keyframes
-from kinetween.diffusion.samplers import make_sampler, sample_loop
-from kinetween.errors import CheckpointError, KeyframeError
-from kinetween.sampling.baselines import interpolation, zero_velocity
+from kinetween.diffusion.conditioning import (encode_context, known_target, make_condition, predict_target,
+                                             x0_from_target)
+from kinetween.diffusion.keyframes import check_keyframes, output_length
+from kinetween.diffusion.samplers import SAMPLERS, make_sampler, sample_loop
+from kinetween.errors import CheckpointError, ConfigError, KeyframeError
+from kinetween.sampling.baselines import BASELINES
 
-METHODS = ("model", "interpolation", "zero-velocity")
+METHODS = ("model", *BASELINES)
 
 
 @dataclass(frozen=True)
 class SampleConfig:
+    """Every sampling default, in one place: the CLI, ``evaluate``, the demo and the benchmarks read them here."""
+
     # DDIM, 5 trailing steps, chosen on the validation split (benchmarks/steps_sweep.py, README "Sampling steps"):
     # as varied as DDIM 10 (Multimodality 0.48; few-step DDPM loses 20% of it), L2P within 1.5% of the best
     # few-step setting, the lowest FID of them, less seam jerk, half the time. On the test split: FID within 1%
     # of the 300-step DDPM sampler's and L2P 4-14% lower.
     sampler: str = "ddim"
-    num_steps: int | None = 5  # None = the schedule's T
-    eta: float = 0.0  # DDIM stochasticity
+    num_inference_steps: int | None = 5  # sampling steps; None = all T of the schedule (diffusion.num_steps)
+    eta: float = 0.0  # stochasticity of the DDIM update (0 = deterministic); only DDIM has this knob
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
-    blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (no pop)
+    blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
+    # makes the correction vanish at key poses by construction, so no blend is needed: README "Key poses")
     overlap: int = 15  # frames shared by consecutive windows of a long output
     bf16: bool = False
+
+    def __post_init__(self):
+        if self.sampler not in SAMPLERS:
+            raise ConfigError(f"sampler: unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
+        if self.num_inference_steps is not None and self.num_inference_steps < 1:
+            raise ConfigError(f"num_inference_steps: must be >= 1 (or None for all), got {self.num_inference_steps}")
+        if not 0.0 <= self.eta <= 1.0:
+            raise ConfigError(f"eta: must be in [0, 1], got {self.eta}")
+        if self.eta and self.sampler != "ddim":
+            raise ConfigError(f"eta: {self.eta} has no meaning for the {self.sampler!r} sampler (only ddim has eta)")
+        if self.blend_frames < 0 or self.overlap < 0:
+            raise ConfigError(f"blend_frames and overlap must be >= 0, got {self.blend_frames}, {self.overlap}")
 
 
 def check_skeleton(model, motion: Motion, what: str):
@@ -75,7 +92,10 @@ def _order_windows(starts, window, first_key):
 
 
 def _sampler_for(model, cfg: SampleConfig):
-    steps = cfg.num_steps or model.schedule.num_steps
+    steps = cfg.num_inference_steps or model.schedule.num_steps
+    if steps > model.schedule.num_steps:
+        raise ConfigError(f"num_inference_steps: {steps} is more than the model's {model.schedule.num_steps} "
+                          "diffusion steps")
     kwargs = {"num_inference_steps": steps}
     if cfg.sampler == "ddim":
         kwargs["eta"] = cfg.eta
@@ -83,47 +103,76 @@ def _sampler_for(model, cfg: SampleConfig):
 
 
 @torch.no_grad()
-def generate_window(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor,
-                    cfg: SampleConfig, generator: torch.Generator, method: str = "model") -> torch.Tensor:
-    """One window. known (S, W, F) un-normalised canonical features (valid at key frames), keyframe_mask (W,),
-    pad_mask (W,) -> (S, W, F) un-normalised features, before any final overwrite of the key poses."""
-    S, W, F = known.shape
-    mask = keyframe_mask.expand(S, W)
-    if method == "interpolation":
-        return interpolation(known, mask)
-    if method == "zero-velocity":
-        return zero_velocity(known, mask)
-    norm, den = model.normalizer, model.denoiser
-    x_known = norm.normalize(known)
-    residual = model.config.model.parameterization == "residual"
-    needs_base = residual or model.config.model.context_baseline
-    baseline = norm.normalize(interpolation(known, mask)) if needs_base else None
-    keyframes = x_known * mask[..., None]
-    pad = pad_mask.expand(S, W) if pad_mask.any() else None
-    target_known = torch.zeros_like(x_known) if residual else x_known
-    cached = None
+def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask, cfg: SampleConfig,
+                      generator: torch.Generator) -> torch.Tensor:
+    """Rows already canonical at their first key frame -> un-normalised canonical features (N, W, F)."""
+    N, W, F = canon.shape
+    cond = make_condition(model.config.model, model.normalizer, canon, keyframe_mask, pad_mask, model.residual_scale)
+    context = None
     if not model.config.model.step_in_context:
-        cached = den.encode_context(None, keyframes, mask, baseline, pad)  # step-independent: once per request
+        context = encode_context(model.denoiser, cond)  # step-independent: once per request
 
     def model_fn(x_t, t):
-        with torch.autocast(x_t.device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
-            if cached is not None:
-                out = den.denoise(x_t, t, cached, pad)
-            else:
-                out = den(x_t, t, keyframes, mask, baseline=baseline, pad_mask=pad)
-        return out.float()
+        return predict_target(model.denoiser, cond, x_t, t, bf16=cfg.bf16, context=context)
 
     def impute(x_t, t):
         noise = torch.randn(x_t.shape, generator=generator, device=x_t.device)
-        noised = model.schedule.add_noise(target_known, noise, torch.full((S,), t, device=x_t.device))
-        return torch.where(mask[..., None], noised, x_t)
+        noised = model.schedule.add_noise(known_target(cond), noise, torch.full((N,), t, device=x_t.device))
+        return torch.where(keyframe_mask[..., None], noised, x_t)
 
-    sampler = _sampler_for(model, cfg)
-    x0 = sample_loop(model_fn, sampler, (S, W, F), generator=generator, impute=impute if cfg.impute else None,
-                     device=known.device)
-    if residual:
-        x0 = x0 + baseline
-    return norm.denormalize(x0)
+    z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator,
+                    impute=impute if cfg.impute else None, device=canon.device)
+    return model.normalizer.denormalize(x0_from_target(cond, z))
+
+
+@torch.no_grad()
+def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
+             config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
+             method: str = "model", chunk: int = 64) -> torch.Tensor:
+    """known (N, W, F) un-normalised features (read at key frames only), keyframe_mask (N, W) or (W,), pad_mask
+    likewise (True = padding) -> (N, W, F) in the same frame as ``known``, before any final overwrite of the keys.
+
+    Each row is canonicalised at its first key frame, as in training, generated and brought back."""
+    N, W, F = known.shape
+    mask = keyframe_mask.expand(N, W)
+    if method in BASELINES:
+        return BASELINES[method](known, mask)
+    if method != "model":
+        raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    if not mask.any(dim=1).all():
+        raise KeyframeError("key frames: a window without any key frame cannot be generated")
+    pad = None if pad_mask is None or not pad_mask.any() else pad_mask.expand(N, W)
+    generator = generator if generator is not None else torch.Generator().manual_seed(0)
+    device = next(model.denoiser.parameters()).device
+    out = []
+    for a in range(0, N, chunk):
+        k, m = known[a:a + chunk], mask[a:a + chunk]
+        p = None if pad is None else pad[a:a + chunk].to(device)
+        frame = reference_frame(k, model.layout, model.skeleton.parents, m.float().argmax(1))
+        canon = to_frame(k.float(), frame)
+        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator).cpu()
+        out.append(from_frame(g, frame))
+    return torch.cat(out)
+
+
+def impose_keys(features: torch.Tensor, known: torch.Tensor, keyframe_mask: torch.Tensor,
+                blend_frames: int = 0) -> torch.Tensor:
+    """(N, T, F): ``known`` at key frames (keyframe_mask (T,) or (N, T)), ``features`` elsewhere; with
+    ``blend_frames`` each key's correction is spread over that many neighbours with a linear falloff."""
+    mask = keyframe_mask.expand(features.shape[:2])
+    if blend_frames <= 0:
+        return torch.where(mask[..., None], known, features)
+    return torch.cat([blend_keyframes(features[i:i + 1], known[i:i + 1], mask[i], blend_frames)
+                      for i in range(len(features))])
+
+
+def inbetween_windows(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
+                      config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
+                      method: str = "model") -> torch.Tensor:
+    """``generate`` then ``impose_keys``: the path every in-between takes (``inbetween`` window by window, and
+    ``evaluate``), so what is scored is what users get."""
+    pre = generate(model, known, keyframe_mask, pad_mask, config, generator, method)
+    return impose_keys(pre, known, keyframe_mask, config.blend_frames)
 
 
 def blend_keyframes(features: torch.Tensor, known: torch.Tensor, keyframe_mask: torch.Tensor,
@@ -154,23 +203,21 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     Returns a list of Motions on ``poses``' skeleton, in ``poses``' world coordinates, every key pose exact.
     """
     if method not in METHODS:
-        raise KeyframeError(f"--method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
+        raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
     at = [int(a) for a in at]
     if len(at) != poses.num_frames:
-        raise KeyframeError(f"--at: {len(at)} frame indices for {poses.num_frames} key poses")
-    if length is None:
-        length = max(model.window, max(at) + 1)
-    if length < 1:
-        raise KeyframeError(f"--length: must be >= 1, got {length}")
+        raise KeyframeError(f"at: {len(at)} frame indices for {poses.num_frames} key poses")
+    length = output_length(at, length)
     order = np.argsort(at)
     at_sorted = check_keyframes(at, length, what="key frames")
     per_window = model.max_keyframes
     check_skeleton(model, poses, "key poses")
     layout = model.layout
-    first = int(order[0])
-    frame = canonical_frame(poses, layout, first)
+    frame = canonical_frame(poses, layout, int(order[0]))  # outputs come back in the input's world frame
     key_feats = torch.as_tensor(motion_to_features(poses, layout, frame)[order], dtype=torch.float32)
     W, F, S = model.window, layout.feature_dim, num_samples
+    if S < 1:
+        raise KeyframeError(f"num_samples: must be >= 1, got {S}")
     generator = torch.Generator(device=device).manual_seed(seed)
     out = torch.zeros(S, length, F)
     done = torch.zeros(length, dtype=torch.bool)
@@ -178,7 +225,6 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     user_mask[at_sorted] = True
     out[:, at_sorted] = key_feats
     starts = _window_starts(length, W, config.overlap)
-    parents = model.skeleton.parents
     for wi in _order_windows(starts, W, at_sorted[0]):
         s = starts[wi]
         e = min(s + W, length)
@@ -194,25 +240,13 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
         known[:, :e - s] = out[:, s:e]
         kmask = torch.zeros(W, dtype=torch.bool)
         kmask[:e - s] = mask
-        pad = torch.zeros(W, dtype=torch.bool)
-        pad[e - s:] = True
-        # Canonicalise the window at its first key frame, as in training.
-        ref = int(torch.nonzero(kmask)[0, 0])
-        yaw = features_facing(known[:, ref].double(), layout, parents).float()  # (S,)
-        origin = known[:, ref, :3].clone()
-        origin[:, 1] = 0
-        canon = reframe(known, yaw, origin)
-        gen = generate_window(model, canon.to(device), kmask.to(device), pad.to(device), config, generator,
-                              method).cpu()
-        gen = reframe(gen, -yaw, torch.zeros_like(origin))  # undo the rotation, then the translation
-        gen[..., :3] += origin[:, None, :]
-        new = ~(user_mask | done)[s:e]
-        region = torch.zeros(length, dtype=torch.bool)
-        region[s:e] = new
-        # Impose (with an optional blend) only the key poses given by the user; overlap frames are exact copies.
-        window_keys = (user_mask | done)[s:e]
-        blended = blend_keyframes(gen[:, :e - s], out[:, s:e], window_keys, config.blend_frames)
-        out[:, region] = blended[:, new]
+        pad = torch.arange(W) >= e - s
+        pre = generate(model, known, kmask, pad, config, generator, method)[:, :e - s]
+        # Impose (with an optional blend) every frame already fixed: the user's key poses and the overlap with a
+        # window generated before, which stays an exact copy.
+        fixed = (user_mask | done)[s:e]
+        window_out = impose_keys(pre, out[:, s:e], fixed, config.blend_frames)
+        out[:, s:e] = torch.where(fixed[None, :, None], out[:, s:e], window_out)
         done[s:e] = True
     if return_features:
         return out, frame

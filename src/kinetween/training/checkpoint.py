@@ -12,10 +12,6 @@ No pickle anywhere.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,63 +20,23 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from kinetween.config import Config, config_from_json, config_to_json
-from kinetween.data.dataset import skeleton_from_json, skeleton_to_json
 from kinetween.data.features import FeatureLayout, Normalizer
-from kinetween.diffusion.schedule import NoiseSchedule, make_schedule
+from kinetween.data.skeleton import skeleton_from_json, skeleton_to_json
+from kinetween.diffusion.conditioning import KinetweenModel
+from kinetween.diffusion.schedule import make_schedule
 from kinetween.errors import CheckpointError, ConfigError
+from kinetween.fileio import write_dir_atomic
 from kinetween.model.denoiser import Denoiser
 
 FORMAT_VERSION = 1
 
 
-@dataclass
-class KinetweenModel:
-    """Everything sampling needs: the denoiser (EMA weights), its schedule, and the data conventions."""
-
-    denoiser: Denoiser
-    schedule: NoiseSchedule
-    config: Config
-    skeleton: object
-    layout: FeatureLayout
-    normalizer: Normalizer
-    fps: float
-    window: int
-    info: dict  # training summary (steps, time, data hash, ...)
-
-    @property
-    def max_keyframes(self) -> int:
-        return self.config.train.max_keyframes or self.window // 2
-
-    def to(self, device):
-        self.denoiser.to(device)
-        self.schedule = self.schedule.to(device)
-        return self
-
-
-def dataset_json(dataset) -> dict:
+def dataset_json(dataset, residual_scale=None) -> dict:
+    """What a model needs from its dataset; ``residual_scale`` (F,) see diffusion/conditioning.py."""
     return {"skeleton": skeleton_to_json(dataset.skeleton), "layout": dataset.layout.to_json(),
             "normalizer": dataset.normalizer.to_json(), "fps": dataset.meta["fps"],
-            "window": dataset.meta["window"], "data_hash": dataset.meta.get("data_hash")}
-
-
-def _write_dir(path: Path, files: dict):
-    """Write {name: writer(path)} into a fresh temp folder, then swap it in place of ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.tmp"))
-    try:
-        for name, write in files.items():
-            write(tmp / name)
-        old = path.with_name(f".{path.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
-        if path.exists():
-            os.replace(path, old)
-        os.replace(tmp, path)
-        if old.exists():
-            shutil.rmtree(old)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+            "window": dataset.meta["window"], "data_hash": dataset.meta.get("data_hash"),
+            "residual_scale": None if residual_scale is None else np.asarray(residual_scale, dtype=float).tolist()}
 
 
 def _json_writer(obj):
@@ -105,7 +61,7 @@ def save_checkpoint(path, *, config: Config, data: dict, ema_state: dict, info: 
         files["train_state.safetensors"] = lambda p: save_file(tensors, str(p))
         files["state.json"] = _json_writer({"param_groups": opt["param_groups"], "info": info,
                                             "np_rng": np_rng.bit_generator.state if np_rng is not None else None})
-    _write_dir(Path(path), files)
+    write_dir_atomic(Path(path), files)
 
 
 def read_config(path) -> dict:
@@ -132,13 +88,14 @@ def load_model(path, device: str = "cpu") -> KinetweenModel:
         skeleton = skeleton_from_json(data["skeleton"])
         layout = FeatureLayout.from_json(data["layout"])
         normalizer = Normalizer.from_json(data["normalizer"])
+        scale = data.get("residual_scale")
+        residual_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        if residual_scale is not None and residual_scale.shape != normalizer.mean.shape:
+            raise ValueError(f"residual_scale has {residual_scale.shape} entries, features {normalizer.mean.shape}")
     except (KeyError, TypeError, ValueError, ConfigError) as err:
         raise CheckpointError(f"{path / 'config.json'}: incomplete or invalid ({err})") from None
     denoiser = Denoiser(config.model)
-    try:
-        state = load_file(str(path / "model.safetensors"))
-    except (SafetensorError, OSError, FileNotFoundError) as err:
-        raise CheckpointError(f"{path / 'model.safetensors'}: cannot read weights ({err})") from None
+    state = load_ema(path)
     try:
         denoiser.load_state_dict({k: v.float() for k, v in state.items()})
     except RuntimeError as err:
@@ -146,8 +103,17 @@ def load_model(path, device: str = "cpu") -> KinetweenModel:
                               f"({str(err).splitlines()[0]})") from None
     denoiser.eval()
     model = KinetweenModel(denoiser, make_schedule(config.diffusion), config, skeleton, layout, normalizer,
-                           float(data["fps"]), int(data["window"]), meta.get("info", {}))
+                           float(data["fps"]), int(data["window"]), meta.get("info", {}), residual_scale)
     return model.to(device)
+
+
+def load_ema(path) -> dict:
+    """The EMA weights (``model.safetensors``) of a checkpoint folder, as stored (fp16 in a shipped model)."""
+    path = Path(path)
+    try:
+        return load_file(str(path / "model.safetensors"))
+    except (SafetensorError, OSError, FileNotFoundError) as err:
+        raise CheckpointError(f"{path / 'model.safetensors'}: cannot read weights ({err})") from None
 
 
 def load_train_state(path, model, optimizer):

@@ -20,16 +20,20 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from kinetween.config import Config
+from kinetween.config import Config, apply_overrides, config_from_json, get_preset
 from kinetween.data.dataset import canonicalize_window, draw_batch, load_dataset
 from kinetween.data.features import features_to_positions
-from kinetween.diffusion.keyframes import draw_keyframe_mask
+from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale, make_condition, predict_target,
+                                             target_from_x0, x0_from_target)
+from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
 from kinetween.diffusion.schedule import make_schedule
 from kinetween.errors import ConfigError
 from kinetween.model.denoiser import Denoiser
-from kinetween.sampling.baselines import interpolation
-from kinetween.training.checkpoint import dataset_json, load_train_state, np_rng_from_state, save_checkpoint
-from kinetween.training.losses import LOSS_TERMS, motion_losses, total_loss
+from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_state, np_rng_from_state, read_config,
+                                          save_checkpoint)
+from kinetween.training.losses import LOSS_TERMS, frame_weights, motion_losses, total_loss
+
+LAFAN_CONTEXT = 10  # past frames of the LaFAN1 set-up
 
 
 @dataclass
@@ -48,38 +52,87 @@ def lr_at(step: int, cfg) -> float:
     return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
+def resolve_config(preset: str, overrides=(), *, resume_from=None, **changes) -> Config:
+    """The run's Config: a preset (or, resuming, the run's own saved config) with ``--set`` overrides and the
+    train fields in ``changes`` (steps, batch_size, lr, seed, bf16; None = unchanged). A resumed run keeps its own
+    settings; only what is given again changes."""
+    if resume_from is not None:
+        cfg = apply_overrides(config_from_json(read_config(Path(resume_from) / "last")["config"]), list(overrides))
+    else:
+        cfg = apply_overrides(get_preset(preset), list(overrides))
+    changes = {k: v for k, v in changes.items() if v is not None}
+    return replace(cfg, train=replace(cfg.train, **changes)) if changes else cfg
+
+
 def batch_losses(model, batch, config: Config, dataset, schedule, rng: np.random.Generator,
-                 generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-    """Draw key frames, canonicalise, noise, denoise and score one batch. Returns the loss terms and 'loss'."""
+                 generator: torch.Generator | None = None, residual_scale=None,
+                 lafan: bool = False) -> dict[str, torch.Tensor]:
+    """Draw key frames, canonicalise, noise, denoise and score one batch. Returns the loss terms and 'loss'.
+
+    ``lafan``: the batch is the benchmarked task (``keyframes.lafan_masks``) instead of the mixture's patterns."""
     features, yaw, pad_mask = batch.features, batch.yaw, batch.pad_mask
     B, T, F = features.shape
     device = features.device
-    valid = ~pad_mask
     mcfg, tcfg = config.model, config.train
-    keyframe_mask = draw_keyframe_mask(valid.sum(1).tolist(), T, tcfg.keyframe_mixture, rng,
-                                       tcfg.max_keyframes or T // 2).to(device)
+    if lafan:
+        keyframe_mask, after_target = lafan_masks(batch.lengths.tolist(), LAFAN_CONTEXT, T - LAFAN_CONTEXT - 1, rng)
+        pad_mask = pad_mask | after_target.to(device)
+        keyframe_mask, extrapolate = keyframe_mask.to(device), torch.zeros(B, device=device)
+    else:
+        keyframe_mask, patterns = draw_keyframe_mask((~pad_mask).sum(1).tolist(), T, tcfg.keyframe_mixture, rng,
+                                                     tcfg.max_keyframes or T // 2, return_patterns=True)
+        keyframe_mask = keyframe_mask.to(device)
+        extrapolate = torch.tensor([tcfg.extrapolation_weight if p in EXTRAPOLATING_PATTERNS else 0.0
+                                    for p in patterns], device=device)
+    valid = ~pad_mask
     reference = keyframe_mask.float().argmax(dim=1)  # the first key frame canonicalises the window
     canon = canonicalize_window(features, yaw, reference, dataset.layout)  # (B, T, F) un-normalised
     norm = dataset.normalizer
     x0 = norm.normalize(canon)
-    residual = mcfg.parameterization == "residual"
-    baseline = norm.normalize(interpolation(canon, keyframe_mask)) if (residual or mcfg.context_baseline) else None
-    target = x0 - baseline if residual else x0
+    cond = make_condition(mcfg, norm, canon, keyframe_mask, pad_mask, residual_scale)
+    target = target_from_x0(cond, x0)
     t = schedule.sample_timesteps(B, generator, device=device)
     noise = torch.randn(target.shape, generator=generator, device=device)
     x_t = schedule.add_noise(target, noise, t)
-    keyframes = x0 * keyframe_mask[..., None]
-    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=tcfg.bf16):
-        pred = model(x_t, t, keyframes, keyframe_mask, baseline=baseline, pad_mask=pad_mask)
-    x0_pred = pred.float() + baseline if residual else pred.float()
+    x0_pred = x0_from_target(cond, predict_target(model, cond, x_t, t, bf16=tcfg.bf16))
     pred_feats = norm.denormalize(x0_pred)
     unit = dataset.meta.get("unit_to_m", 0.01)
     parents = dataset.skeleton.parents
     pos_pred = features_to_positions(pred_feats, dataset.layout, parents) * unit
     pos_true = features_to_positions(canon, dataset.layout, parents) * unit
-    terms = motion_losses(x0_pred, x0, pos_pred, pos_true, pred_feats[..., 3:], canon[..., 3:], keyframe_mask, valid)
+    weights = frame_weights(keyframe_mask, valid, tcfg.loss_frames, extrapolate)
+    terms = motion_losses(x0_pred, x0, pos_pred, pos_true, pred_feats[..., 3:], canon[..., 3:], keyframe_mask, valid,
+                          weights)
     terms["loss"] = total_loss(terms, tcfg.losses)
     return terms
+
+
+def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int = 16) -> np.ndarray | None:
+    """Per-dimension std of the residual x0 - interpolation on the frames the loss scores (residual models with
+    ``residual_scaling``), from ``batches`` training batches drawn as training draws them; None otherwise."""
+    mcfg, tcfg = config.model, config.train
+    if mcfg.parameterization != "residual" or not tcfg.residual_scaling:
+        return None
+    residuals, weights = [], []
+    for i in range(batches):
+        lafan = tcfg.lafan_fraction > 0 and i % 2 == 0
+        batch = draw_batch(dataset, "train", 64, rng, window=_window_of(config, lafan), random_yaw=False)
+        if lafan:
+            mask, after = lafan_masks(batch.lengths.tolist(), LAFAN_CONTEXT, tcfg.lafan_max_gap, rng)
+            pad = batch.pad_mask | after
+        else:
+            pad = batch.pad_mask
+            mask = draw_keyframe_mask((~pad).sum(1).tolist(), batch.features.shape[1], tcfg.keyframe_mixture, rng,
+                                      tcfg.max_keyframes or dataset.window // 2)
+        canon = canonicalize_window(batch.features, batch.yaw, mask.float().argmax(dim=1), dataset.layout)
+        cond = make_condition(mcfg, dataset.normalizer, canon, mask, pad)
+        residuals.append(target_from_x0(cond, dataset.normalizer.normalize(canon)).reshape(-1, 1, canon.shape[-1]))
+        weights.append(frame_weights(mask, ~pad, "task", tcfg.extrapolation_weight).reshape(-1, 1))
+    return fit_residual_scale(torch.cat(residuals), torch.cat(weights))
+
+
+def _window_of(config: Config, lafan: bool) -> int | None:
+    return LAFAN_CONTEXT + config.train.lafan_max_gap + 1 if lafan else None
 
 
 def _distributed() -> tuple[int, int]:
@@ -114,9 +167,13 @@ def _plot(csv_path: Path, png_path: Path):
 
 
 def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
-          progress: bool = True, stop_after: int | None = None) -> TrainResult:
+          progress: bool = True, stop_after: int | None = None, val_benchmark=None) -> TrainResult:
     """Train ``config`` on a prepared dataset into ``out_dir``. ``stop_after`` ends this run after that many
-    steps as an interruption would (for tests of resuming)."""
+    steps as an interruption would (for tests of resuming).
+
+    ``val_benchmark(model: KinetweenModel, dataset) -> {"score": float, ...}`` scores the EMA model on the task
+    (``evaluation.evaluate.validation_benchmark``); it is required when ``train.select_on`` is "benchmark" (it is
+    passed in, rather than imported, because evaluation sits above training in the pipeline)."""
     out_dir = Path(out_dir)
     rank, world = _distributed()
     if not resume and (out_dir / "last").exists():
@@ -125,6 +182,11 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     if resume and not (out_dir / "last").exists():
         raise ConfigError(f"--resume: no run to resume in {out_dir} (no {out_dir / 'last'})")
     tcfg = config.train
+    if tcfg.select_on not in ("loss", "benchmark"):
+        raise ConfigError(f"train.select_on: expected 'loss' or 'benchmark', got {tcfg.select_on!r}")
+    if tcfg.select_on == "benchmark" and val_benchmark is None:
+        raise ConfigError("train.select_on='benchmark' needs a val_benchmark function "
+                          "(kinetween.evaluation.evaluate.validation_benchmark)")
     if tcfg.num_threads:
         torch.set_num_threads(tcfg.num_threads)
     dataset = load_dataset(data_dir)
@@ -142,7 +204,9 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     step, best_val, t_spent = 0, float("inf"), 0.0
     if resume:
         info, np_state = load_train_state(out_dir / "last", model, optimizer)
-        ema.load_state_dict(_load_ema(out_dir / "last"))
+        ema.load_state_dict(load_ema(out_dir / "last"))
+        scale = read_config(out_dir / "last")["data"].get("residual_scale")
+        residual_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
         step, best_val, t_spent = info["step"], info["best_val"], info.get("train_seconds", 0.0)
         if np_state is not None and world == 1:
             rng = np_rng_from_state(np_state)
@@ -153,11 +217,15 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     if tcfg.batch_size % world:
         raise ConfigError(f"--batch-size {tcfg.batch_size} is not divisible by the {world} processes")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
-    data = dataset_json(dataset)
+    if not resume:  # the same on every rank: drawn from its own seeded stream
+        residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))
+    data = dataset_json(dataset, residual_scale)
+    sampler_model = KinetweenModel(ema, schedule, config, dataset.skeleton, dataset.layout, dataset.normalizer,
+                                   dataset.fps, dataset.window, {}, residual_scale)
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "log.csv"
-    fields = ["step", "lr", "loss", *LOSS_TERMS, "val_loss", *[f"val_{k}" for k in LOSS_TERMS], "steps_per_s",
-              "elapsed_s"]
+    fields = ["step", "lr", "loss", *LOSS_TERMS, "val_loss", *[f"val_{k}" for k in LOSS_TERMS], "val_score",
+              "val_ratio_5", "val_ratio_15", "val_ratio_30", "val_pop", "steps_per_s", "elapsed_s"]
     if rank == 0 and not csv_path.exists():
         with csv_path.open("w", newline="") as f:
             csv.writer(f).writerow(fields)
@@ -181,8 +249,11 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
             for g in optimizer.param_groups:
                 g["lr"] = lr_at(step, tcfg)
             ddp.train()
-            batch = _to(draw_batch(dataset, "train", rank_batch, rng, random_yaw=tcfg.random_yaw, subset=shard), dev)
-            terms = batch_losses(ddp, batch, config, dataset, schedule, rng)
+            lafan = bool(rng.random() < tcfg.lafan_fraction)
+            batch = _to(draw_batch(dataset, "train", rank_batch, rng, window=_window_of(config, lafan),
+                                   random_yaw=tcfg.random_yaw, subset=shard), dev)
+            terms = batch_losses(ddp, batch, config, dataset, schedule, rng, residual_scale=residual_scale,
+                                 lafan=lafan)
             optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
@@ -209,11 +280,16 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
                        "elapsed_s": f"{t_spent + now - t0:.1f}"}
                 bar.set_postfix(loss=f"{terms['loss'].item():.4f}", sps=f"{rate:.2f}")
             if rank == 0 and (step % tcfg.eval_every == 0 or step == tcfg.steps):
-                val = validate(ema, config, dataset, schedule, dev)
+                val = validate(ema, config, dataset, schedule, dev, residual_scale)
                 row = row or {"step": step}
                 row.update(val_loss=f"{val['loss']:.5f}", **{f"val_{k}": f"{val[k]:.5f}" for k in LOSS_TERMS})
-                if val["loss"] < best_val:
-                    best_val = val["loss"]
+                score = val["loss"]
+                if tcfg.select_on == "benchmark":
+                    bench = val_benchmark(sampler_model, dataset)
+                    score = bench["score"]
+                    row.update({f"val_{k}": f"{v:.4f}" for k, v in bench.items() if f"val_{k}" in fields})
+                if score < best_val:
+                    best_val = score
                     t_spent += time.time() - t0
                     t0 = time.time()
                     save("best", with_state=False)
@@ -245,14 +321,8 @@ def _to(batch, device):
     return batch
 
 
-def _load_ema(path: Path) -> dict:
-    from safetensors.torch import load_file
-
-    return load_file(str(path / "model.safetensors"))
-
-
 @torch.no_grad()
-def validate(model, config: Config, dataset, schedule, device) -> dict[str, float]:
+def validate(model, config: Config, dataset, schedule, device, residual_scale=None) -> dict[str, float]:
     """Mean loss terms on a fixed set of validation batches (same key frames, steps and noise every time)."""
     split = "val" if len(dataset.windows("val")) else "train"
     rng = np.random.default_rng(12345)
@@ -262,7 +332,7 @@ def validate(model, config: Config, dataset, schedule, device) -> dict[str, floa
     n = config.train.eval_batches
     for _ in range(n):
         batch = _to(draw_batch(dataset, split, config.train.batch_size, rng, random_yaw=False), device)
-        terms = batch_losses(model, batch, config, dataset, schedule, rng, gen)
+        terms = batch_losses(model, batch, config, dataset, schedule, rng, gen, residual_scale)
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v.item() / n
     return sums

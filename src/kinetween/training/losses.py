@@ -1,58 +1,84 @@
-"""The paper's five loss terms, as plain functions of tensors.
+"""The paper's five loss terms, as plain functions of tensors, and the frames they are scored on.
 
-Each term is a root-mean-square error over the frames that are not padding:
+Each term is a (weighted) root-mean-square error over frames:
 - ``l_g``     features: x̂0 against x0 (normalised feature space);
 - ``l_r``     forward-kinematics joint positions (metres);
 - ``l_c``     FK positions at the key frames only (metres);
 - ``l_r_vel`` rotation velocity: frame-to-frame change of the 6D rotation features;
 - ``l_p_vel`` position velocity: frame-to-frame change of the FK joint positions (metres per frame).
 Positions are in metres so that the terms are of comparable size.
+
+Which frames count (``TrainConfig.loss_frames``):
+- ``all`` (the paper): every frame that is not padding, key frames included, with weight 1;
+- ``task``: the frames the task asks for. In-between frames (a key frame on each side, not a key frame) weigh 1;
+  frames before the first / after the last key weigh ``extrapolation_weight`` in patterns where generating them is
+  the job, 0 elsewhere; key frames 0 (with a key envelope they are exact by construction). A velocity counts when
+  either of its two frames does (the velocity into and out of a key pose is where a pop shows).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 
+from kinetween.data.interpolation import surrounding_keys
+
 LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel")
+LOSS_FRAMES = ("all", "task")
 
 
-@dataclass(frozen=True)
-class LossWeights:
-    l_g: float = 1.0
-    l_r: float = 1.0
-    l_c: float = 1.0
-    l_r_vel: float = 1.0
-    l_p_vel: float = 1.0
+def frame_weights(keyframe_mask: torch.Tensor, valid: torch.Tensor, mode: str = "all",
+                  extrapolation_weight=0.0) -> torch.Tensor:
+    """(B, T) bool key frames and non-padding frames -> (B, T) float loss weight per frame.
+
+    ``extrapolation_weight``: a float or (B,) tensor (0 for windows whose pattern does not ask for extrapolation)."""
+    if mode == "all":
+        return valid.float()
+    if mode != "task":
+        raise ValueError(f"loss frames: expected one of {LOSS_FRAMES}, got {mode!r}")
+    B, T = keyframe_mask.shape
+    prev, nxt = surrounding_keys(keyframe_mask & valid)
+    free = valid & ~keyframe_mask
+    between = free & (prev >= 0) & (nxt < T)
+    outside = free & ~between
+    w_out = torch.as_tensor(extrapolation_weight, dtype=torch.float32, device=valid.device).expand(B)[:, None]
+    return between.float() + outside.float() * w_out
+
+
+def weighted_rmse(pred: torch.Tensor, true: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """sqrt(weighted mean squared error) with one weight per frame (B, T); trailing dims all count."""
+    se = (pred.float() - true.float()).pow(2)
+    se = se.reshape(*se.shape[:2], -1)
+    w = weights.to(se.dtype)[..., None]
+    count = (w.sum() * se.shape[-1]).clamp(min=1e-6)
+    return ((se * w).sum() / count + 1e-12).sqrt()
 
 
 def masked_rmse(pred: torch.Tensor, true: torch.Tensor, frame_mask: torch.Tensor) -> torch.Tensor:
-    """sqrt(mean squared error) over the frames where ``frame_mask`` (B, T) is True; trailing dims all count."""
-    se = (pred.float() - true.float()).pow(2)
-    se = se.reshape(*se.shape[:2], -1)
-    w = frame_mask.to(se.dtype)[..., None]
-    count = (w.sum() * se.shape[-1]).clamp(min=1.0)
-    return ((se * w).sum() / count + 1e-12).sqrt()
+    """sqrt(mean squared error) over the frames where ``frame_mask`` (B, T) is True."""
+    return weighted_rmse(pred, true, frame_mask.float())
 
 
 def motion_losses(x0_pred: torch.Tensor, x0: torch.Tensor, pos_pred: torch.Tensor, pos_true: torch.Tensor,
                   rot_pred: torch.Tensor, rot_true: torch.Tensor, keyframe_mask: torch.Tensor,
-                  valid: torch.Tensor) -> dict[str, torch.Tensor]:
+                  valid: torch.Tensor, weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The five terms.
 
     x0_pred, x0: (B, T, F) normalised features; pos_*: (B, T, J, 3) FK positions in metres; rot_*: (B, T, R)
-    un-normalised rotation features; keyframe_mask, valid: (B, T) bool (valid = not padding).
+    un-normalised rotation features; keyframe_mask, valid: (B, T) bool (valid = not padding); weights (B, T): the
+    frame weights of ``frame_weights`` (default: every valid frame, the paper's).
     """
-    both = valid[:, 1:] & valid[:, :-1]  # a velocity needs two real frames
+    w = valid.float() if weights is None else weights
+    both = (valid[:, 1:] & valid[:, :-1]).float()  # a velocity needs two real frames
+    w_vel = torch.maximum(w[:, 1:], w[:, :-1]) * both
     return {
-        "l_g": masked_rmse(x0_pred, x0, valid),
-        "l_r": masked_rmse(pos_pred, pos_true, valid),
+        "l_g": weighted_rmse(x0_pred, x0, w),
+        "l_r": weighted_rmse(pos_pred, pos_true, w),
         "l_c": masked_rmse(pos_pred, pos_true, valid & keyframe_mask),
-        "l_r_vel": masked_rmse(rot_pred.diff(dim=1), rot_true.diff(dim=1), both),
-        "l_p_vel": masked_rmse(pos_pred.diff(dim=1), pos_true.diff(dim=1), both),
+        "l_r_vel": weighted_rmse(rot_pred.diff(dim=1), rot_true.diff(dim=1), w_vel),
+        "l_p_vel": weighted_rmse(pos_pred.diff(dim=1), pos_true.diff(dim=1), w_vel),
     }
 
 
-def total_loss(terms: dict[str, torch.Tensor], weights: LossWeights) -> torch.Tensor:
+def total_loss(terms: dict[str, torch.Tensor], weights) -> torch.Tensor:
+    """Weighted sum; ``weights`` a ``config.LossWeights``."""
     return sum(getattr(weights, k) * terms[k] for k in LOSS_TERMS)

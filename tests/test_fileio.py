@@ -1,0 +1,129 @@
+"""kinetween.fileio: atomic file and folder writes, their modes, and what a failure leaves behind."""
+
+import os
+import stat
+
+import pytest
+
+from kinetween.fileio import (atomic_open, atomic_path, display_path, write_bytes_atomic, write_dir_atomic,
+                              write_text_atomic)
+
+
+@pytest.fixture
+def umask022():
+    old = os.umask(0o022)
+    yield
+    os.umask(old)
+
+
+def _mode(path) -> int:
+    return stat.S_IMODE(os.stat(path).st_mode)
+
+
+def test_write_text_and_bytes_replace_the_file(tmp_path):
+    path = tmp_path / "sub" / "a.txt"
+    write_text_atomic(path, "one")
+    write_text_atomic(path, "two ü")
+    assert path.read_text(encoding="utf-8") == "two ü"
+    write_bytes_atomic(path, b"\x00\x01")
+    assert path.read_bytes() == b"\x00\x01"
+    assert sorted(p.name for p in path.parent.iterdir()) == ["a.txt"]
+
+
+@pytest.mark.parametrize("how", ["path", "open"])
+def test_a_failure_mid_write_leaves_the_original_and_no_temp_file(tmp_path, how):
+    path = tmp_path / "a.json"
+    path.write_text("original")
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        if how == "path":
+            with atomic_path(path) as tmp:
+                tmp.write_text("half")
+                raise RuntimeError("disk on fire")
+        else:
+            with atomic_open(path) as f:
+                f.write("half")
+                raise RuntimeError("disk on fire")
+    assert path.read_text() == "original"
+    assert [p.name for p in tmp_path.iterdir()] == ["a.json"]
+
+
+def test_the_temp_path_keeps_the_suffix_writers_go_by(tmp_path):
+    with atomic_path(tmp_path / "clip.GIF", suffix=".gif") as tmp:
+        assert tmp.parent == tmp_path and tmp.name.endswith(".gif") and tmp.name.startswith(".")
+        tmp.write_bytes(b"GIF89a")
+    assert (tmp_path / "clip.GIF").read_bytes() == b"GIF89a"
+
+
+@pytest.mark.parametrize("before", [None, 0o600, 0o644, 0o755])
+def test_file_mode_follows_the_umask_also_when_overwriting(tmp_path, umask022, before):
+    path = tmp_path / "out.bvh"
+    if before is not None:
+        path.write_text("old")
+        os.chmod(path, before)
+    write_text_atomic(path, "new")
+    assert _mode(path) == 0o644
+    os.umask(0o077)
+    write_text_atomic(path, "newer")
+    assert _mode(path) == 0o600
+
+
+def test_folder_mode_follows_the_umask(tmp_path, umask022):
+    write_dir_atomic(tmp_path / "ckpt", {"a.json": lambda p: p.write_text("{}")})
+    assert _mode(tmp_path / "ckpt") == 0o755
+    assert _mode(tmp_path / "ckpt" / "a.json") == 0o644
+
+
+def test_folder_swap_replaces_the_contents(tmp_path):
+    path = tmp_path / "ckpt"
+    write_dir_atomic(path, {"old.txt": lambda p: p.write_text("old"), "both.txt": lambda p: p.write_text("1")})
+    write_dir_atomic(path, {"new.txt": lambda p: p.write_text("new"), "both.txt": lambda p: p.write_text("2")})
+    assert sorted(p.name for p in path.iterdir()) == ["both.txt", "new.txt"]
+    assert (path / "both.txt").read_text() == "2"
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]  # no temp or .old folder left
+
+
+def test_a_failing_folder_writer_leaves_the_old_folder(tmp_path):
+    path = tmp_path / "ckpt"
+    write_dir_atomic(path, {"a.txt": lambda p: p.write_text("keep")})
+
+    def boom(p):
+        p.write_text("half")
+        raise OSError("no space")
+
+    with pytest.raises(OSError, match="no space"):
+        write_dir_atomic(path, {"a.txt": lambda p: p.write_text("lost"), "b.bin": boom})
+    assert [p.name for p in path.iterdir()] == ["a.txt"] and (path / "a.txt").read_text() == "keep"
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]
+
+
+def test_display_path_is_relative_inside_the_working_directory(tmp_path, monkeypatch):
+    (tmp_path / "datasets" / "d15").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    assert display_path(tmp_path / "datasets" / "d15") == "datasets/d15"
+    assert display_path("datasets/d15") == "datasets/d15"
+    monkeypatch.chdir(tmp_path / "datasets" / "d15")
+    assert display_path(tmp_path / "datasets") == "datasets"  # outside: the name only, never an absolute path
+
+
+def test_every_writer_goes_through_the_helper(tmp_path, umask022):
+    """BVH, glTF, PNG strip, evaluation and bench JSON: 0644 under umask 022 even over a 0600 file, no temp left."""
+    from pathlib import Path
+
+    from kinetween import bench
+    from kinetween.data.bvh import load_bvh, save_bvh
+    from kinetween.evaluation.report import write_json
+    from kinetween.gltf import save_gltf
+    from kinetween.render import render_motion
+
+    short = load_bvh(Path(__file__).parent / "fixtures" / "real" / "dataset-2_run_active_001.bvh").slice(0, 3)
+    writers = {"a.bvh": lambda p: save_bvh(short, p), "a.glb": lambda p: save_gltf(short, p),
+               "a.png": lambda p: render_motion(short, p), "r.json": lambda p: write_json({"x": 1}, p),
+               "b.json": lambda p: bench.write_json({"x": 1}, p)}
+    for name, write in writers.items():
+        path = tmp_path / name
+        path.write_text("old")
+        os.chmod(path, 0o600)
+        write(path)
+        assert _mode(path) == 0o644, name
+        assert path.read_bytes() != b"old", name
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(writers)
