@@ -203,7 +203,7 @@ def test_cli_evaluate_writes_json(tiny_checkpoint, sample_dataset, evaluator_dir
                  str(evaluator_dir[0]), "--json", str(out), "--quick", "--samples", "2", "--num-inference-steps", "5"])
     assert code == 0
     r = json.loads(out.read_text())
-    assert r["config"]["num_steps"] == 5 and "examples" not in r
+    assert r["config"]["num_inference_steps"] == 5 and "examples" not in r
     assert set(r["inbetweening"]) == set(METHODS)
     assert "L2P" in capsys.readouterr().out
 

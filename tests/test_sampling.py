@@ -99,18 +99,24 @@ def test_poses_form_places_each_pose(tiny_model, tmp_path):
     assert np.abs(global_positions(outs[0])[[0, 30, 55]] - global_positions(poses)).max() < 1e-3
 
 
-def test_blend_reduces_the_pop_at_key_frames(tiny_model):
-    from kinetween.evaluation.metrics import velocity_pop
+def test_blend_spreads_a_key_correction_so_the_pop_shrinks():
+    """blend_frames spreads the overwrite at a key over its neighbours (for models without the key envelope)."""
+    import torch
 
-    clip = load_bvh(WALK)
-    keys = [0, 20, 40, 60]
-    mask = np.zeros((1, 61), dtype=bool)
-    mask[0, keys] = True
-    pops = {}
-    for blend in (0, 3):
-        [out] = inbetween_clip(tiny_model, clip, keys, config=SampleConfig(num_inference_steps=5, blend_frames=blend))
-        pops[blend] = velocity_pop(global_positions(out)[None], mask, fps=tiny_model.fps)
-    assert pops[3] < pops[0]
+    from kinetween.evaluation.metrics import velocity_pop
+    from kinetween.sampling.inbetween import impose_keys
+
+    T = 21
+    t = torch.arange(T, dtype=torch.float32)
+    generated = torch.stack([t, torch.zeros(T), torch.zeros(T)], -1)[None]  # a straight line, 1 unit per frame
+    known = generated.clone()
+    known[0, 10, 0] += 5.0  # the key pose sits 5 units off the generated motion
+    mask = torch.zeros(T, dtype=torch.bool)
+    mask[[0, 10, 20]] = True
+    pops = {b: velocity_pop(impose_keys(generated, known, mask, b)[..., None, :].numpy(), mask[None].numpy())
+            for b in (0, 3)}
+    assert pops[3] < 0.5 * pops[0]
+    assert torch.equal(impose_keys(generated, known, mask, 3)[:, mask], known[:, mask])
 
 
 def test_stitch_has_no_jump_larger_than_the_clips_own(tiny_model):

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.motion import Motion
-from kinetween.diffusion.keyframes import check_keyframes, output_length
 from kinetween.errors import CheckpointError, KeyframeError, KinetweenError
 from kinetween.sampling.inbetween import SampleConfig, inbetween
 from kinetween.sampling.stitch import stitch
@@ -65,11 +66,15 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     if not 0 <= start_frame < clip.num_frames:
         raise KeyframeError(f"start_frame: {start_frame} is outside the clip's 0..{clip.num_frames - 1}")
     source = clip.slice(start_frame).resample(model.fps)
-    keys = check_keyframes(list(keyframes), output_length(keyframes, kwargs.get("length")), what="keyframes")
-    if keys[-1] >= source.num_frames:
-        raise KeyframeError(f"keyframes: frame {keys[-1]} is past the end of the clip ({source.num_frames} frames "
+    keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
+    if not keys:
+        raise KeyframeError("keyframes: no key frame given")
+    length = kwargs.get("length")
+    if min(keys) >= 0 and source.num_frames <= max(keys) < (length or max(keys) + 1):
+        raise KeyframeError(f"keyframes: frame {max(keys)} is past the end of the clip ({source.num_frames} frames "
                             f"at {model.fps:g} fps from source frame {start_frame})")
-    poses = Motion(source.skeleton, model.fps, source.local_rotations[keys], source.local_positions[keys])
+    take = np.clip(keys, 0, source.num_frames - 1)
+    poses = Motion(source.skeleton, model.fps, source.local_rotations[take], source.local_positions[take])
     return inbetween(model, poses, keys, **kwargs)
 
 

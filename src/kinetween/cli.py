@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 from kinetween.diffusion.keyframes import parse_frame_spec
@@ -378,13 +379,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# The library names its parameters; on the command line they are flags.
+_FLAGS = {"keyframes": "--keyframes", "at": "--at", "length": "--length", "start_frame": "--start-frame",
+          "num_samples": "--samples", "num_inference_steps": "--num-inference-steps", "eta": "--eta",
+          "sampler": "--sampler", "blend_frames": "--blend-frames", "transition": "--transition",
+          "context": "--context", "method": "--method", "config": "--config", "override": "--set",
+          "out_dir": "--out", "resume": "--resume", "batch_size": "--batch-size"}
+_PARAM = re.compile(r"(^|: )(" + "|".join(_FLAGS) + r")(?=[: ])")
+
+
+def _as_flags(message: str) -> str:
+    """'keyframes: frame 80 ...' -> '--keyframes: frame 80 ...' (also after a 'job 2: ' prefix)."""
+    return _PARAM.sub(lambda m: m.group(1) + _FLAGS[m.group(2)], message, count=1)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
     except KinetweenError as err:
-        print(f"kinetween: error: {err}", file=sys.stderr)
+        print(f"kinetween: error: {_as_flags(str(err))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("kinetween: interrupted", file=sys.stderr)

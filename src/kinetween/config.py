@@ -89,7 +89,7 @@ PRESETS: dict[str, Config] = {
 
 def get_preset(name: str) -> Config:
     if name not in PRESETS:
-        raise ConfigError(f"--config: unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
+        raise ConfigError(f"config: unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
     return PRESETS[name]
 
 
@@ -113,7 +113,7 @@ def _convert(text: str, current, key: str):
         return text
     except ValueError:
         kind = type(current).__name__
-        raise ConfigError(f"--set {key}={text}: expected a {kind}") from None
+        raise ConfigError(f"override {key}={text}: expected a {kind}") from None
 
 
 def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
@@ -121,7 +121,7 @@ def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
     for item in overrides or []:
         key, sep, text = item.partition("=")
         if not sep:
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
+            raise ConfigError(f"override {item!r}: expected section.key=value")
         cfg = _replace_path(cfg, key.strip().split("."), text.strip(), key)
     return cfg
 
@@ -129,15 +129,15 @@ def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
 def _replace_path(obj, path, text, full_key):
     names = {f.name for f in dataclasses.fields(obj)}
     if path[0] not in names:
-        raise ConfigError(f"--set {full_key}: unknown key {path[0]!r}; expected one of {', '.join(sorted(names))}")
+        raise ConfigError(f"override {full_key}: unknown key {path[0]!r}; expected one of {', '.join(sorted(names))}")
     current = getattr(obj, path[0])
     if len(path) == 1:
         if dataclasses.is_dataclass(current):
-            raise ConfigError(f"--set {full_key}: {path[0]!r} is a section; name a key inside it")
+            raise ConfigError(f"override {full_key}: {path[0]!r} is a section; name a key inside it")
         value = _convert(text, current, full_key)
     else:
         if not dataclasses.is_dataclass(current):
-            raise ConfigError(f"--set {full_key}: {path[0]!r} has no keys")
+            raise ConfigError(f"override {full_key}: {path[0]!r} has no keys")
         value = _replace_path(current, path[1:], text, full_key)
     return dataclasses.replace(obj, **{path[0]: value})
 

@@ -53,7 +53,7 @@ def output_length(keyframes, length: int | None = None) -> int:
     return int(length)
 
 
-def check_keyframes(frames, length: int, max_keyframes: int | None = None, what: str = "--keyframes") -> list[int]:
+def check_keyframes(frames, length: int, max_keyframes: int | None = None, what: str = "keyframes") -> list[int]:
     """Validate key-frame indices for an output of ``length`` frames; returns them sorted."""
     seen = set()
     for f in frames:

@@ -40,6 +40,14 @@ class StepOutput(NamedTuple):
     pred_original_sample: torch.Tensor  # x̂0 as used by the step
 
 
+def check_num_inference_steps(n, num_train: int) -> int:
+    """The one validator of a sampling step count: an integer in 1..T (T = the schedule's ``num_steps``)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= num_train:
+        raise ConfigError(f"num_inference_steps: must be an integer in 1..{num_train} (the model's diffusion steps), "
+                          f"got {n!r}")
+    return int(n)
+
+
 def make_timesteps(num_train: int, num_inference: int, spacing: str) -> np.ndarray:
     """(N,) descending int64 timesteps, as diffusers' ``timestep_spacing`` (Lin et al. 2023, table 2).
 
@@ -77,9 +85,7 @@ class _StridedSampler:
     def set_timesteps(self, num_inference_steps: int) -> None:
         """Choose N evenly spaced steps out of T (N = T gives every step T−1, …, 0)."""
         num_train = self.schedule.num_steps
-        n = num_inference_steps
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= num_train:
-            raise ConfigError(f"num_inference_steps must be an integer in 1..{num_train}, got {n!r}")
+        n = check_num_inference_steps(num_inference_steps, num_train)
         self.num_inference_steps = int(n)
         self.timesteps = torch.from_numpy(make_timesteps(num_train, int(n), self.spacing).copy())
         ts = self.timesteps.tolist()
@@ -204,9 +210,7 @@ class DPMSolverSampler:
     def set_timesteps(self, num_inference_steps: int) -> None:
         """Choose N steps (trailing spacing) and reset the multistep history."""
         num_train = self.schedule.num_steps
-        n = num_inference_steps
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= num_train:
-            raise ConfigError(f"num_inference_steps must be an integer in 1..{num_train}, got {n!r}")
+        n = check_num_inference_steps(num_inference_steps, num_train)
         with warnings.catch_warnings():  # diffusers 0.43 trips a NumPy 2 copy= DeprecationWarning in here
             warnings.simplefilter("ignore", DeprecationWarning)
             self._scheduler.set_timesteps(int(n))

@@ -92,11 +92,7 @@ def _order_windows(starts, window, first_key):
 
 
 def _sampler_for(model, cfg: SampleConfig):
-    steps = cfg.num_inference_steps or model.schedule.num_steps
-    if steps > model.schedule.num_steps:
-        raise ConfigError(f"num_inference_steps: {steps} is more than the model's {model.schedule.num_steps} "
-                          "diffusion steps")
-    kwargs = {"num_inference_steps": steps}
+    kwargs = {"num_inference_steps": cfg.num_inference_steps or model.schedule.num_steps}
     if cfg.sampler == "ddim":
         kwargs["eta"] = cfg.eta
     return make_sampler(cfg.sampler, model.schedule, **kwargs)

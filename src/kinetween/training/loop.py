@@ -21,8 +21,8 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from kinetween.config import Config, apply_overrides, config_from_json, get_preset
-from kinetween.data.dataset import canonicalize_window, draw_batch, load_dataset
-from kinetween.data.features import features_to_positions
+from kinetween.data.dataset import draw_batch, load_dataset
+from kinetween.data.features import canonicalize_window, features_to_positions
 from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale, make_condition, predict_target,
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
@@ -177,10 +177,10 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     out_dir = Path(out_dir)
     rank, world = _distributed()
     if not resume and (out_dir / "last").exists():
-        raise ConfigError(f"--out {out_dir}: a run is already there; pass --resume to continue it or choose "
+        raise ConfigError(f"out_dir {out_dir}: a run is already there; pass resume=True (--resume) to continue it or choose "
                           f"another folder")
     if resume and not (out_dir / "last").exists():
-        raise ConfigError(f"--resume: no run to resume in {out_dir} (no {out_dir / 'last'})")
+        raise ConfigError(f"resume: no run to resume in {out_dir} (no {out_dir / 'last'})")
     tcfg = config.train
     if tcfg.select_on not in ("loss", "benchmark"):
         raise ConfigError(f"train.select_on: expected 'loss' or 'benchmark', got {tcfg.select_on!r}")
@@ -215,7 +215,7 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
     shard = np.arange(len(dataset.windows("train")))[rank::world]
     if tcfg.batch_size % world:
-        raise ConfigError(f"--batch-size {tcfg.batch_size} is not divisible by the {world} processes")
+        raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
     if not resume:  # the same on every rank: drawn from its own seeded stream
         residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))
