@@ -26,6 +26,7 @@ def main():
     ap.add_argument("checkpoint")
     ap.add_argument("--eval", help="evaluate --json output of the test split, quoted in the model card")
     ap.add_argument("--out", default=str(SHIPPED_MODEL))
+    ap.add_argument("--notes", help="a Markdown file appended to the model card as its Notes section")
     args = ap.parse_args()
     src, out = Path(args.checkpoint), Path(args.out)
     meta = read_config(src)
@@ -39,7 +40,8 @@ def main():
             f"- config: `small` preset, as saved in `config.json` (model {json.dumps(meta['config']['model'])})",
             f"- steps: {meta['info']['step']} (global batch {cfg.train.batch_size}, {meta['info'].get('world_size', 1)} "
             f"processes), training time {meta['info']['train_seconds'] / 60:.0f} min on 2 CPU cores",
-            f"- best validation loss (EMA weights): {meta['info']['best_val']:.4f}",
+            f"- best/ chosen on: {cfg.train.select_on} (validation; {'mean LaFAN1 L2P ratio to interpolation + pop '
+            'penalty' if cfg.train.select_on == 'benchmark' else 'the mixture loss'}) = {meta['info']['best_val']:.4f}",
             f"- data: `kinetween prepare ../shared/data/bandai_namco --out datasets/bandai15` (data hash "
             f"{meta['data'].get('data_hash')})", "- weights: fp16 safetensors of the EMA weights", ""]
     if args.eval:
@@ -49,7 +51,10 @@ def main():
         for method, row in res["inbetweening"].items():
             card.append(f"| {method} | " + " | ".join(f"{row[k]['l2p']:.3f}" for k in ("5", "15", "30")) + " |")
         card += ["", f"Command: `kinetween evaluate --data datasets/bandai15 --json ...` "
-                     f"(sampler {res['config']['sampler']}, {res['config']['num_steps']} steps)", ""]
+                     f"(sampler {res['config']['sampler']}, {res['config']['num_inference_steps']} steps, "
+                     f"{res['config']['samples']} samples)", ""]
+    if args.notes:
+        card += ["## Notes", "", Path(args.notes).read_text().strip(), ""]
     (out / "MODEL_CARD.md").write_text("\n".join(card))
     sums = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())
             if p.is_file() and p.name != "SHA256SUMS"}

@@ -12,12 +12,11 @@ import pytest
 import torch
 
 from kinetween.cli import main
-from kinetween.data.dataset import canonicalize_window, iterate_windows, load_dataset
-from kinetween.data.features import rotate_about_up
-from kinetween.data.features import features_to_motion
+from kinetween.data.dataset import iterate_windows, load_dataset
+from kinetween.data.features import canonicalize_window, features_to_motion, reference_frame, rotate_about_up
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.errors import CheckpointError, ConfigError
-from kinetween.evaluation.canonical import canonicalize, global_poses, reference_frame
+from kinetween.evaluation.canonical import canonicalize, global_poses
 from kinetween.evaluation.evaluate import CONTEXT, TRANSITIONS, evaluate, score_transition
 from kinetween.evaluation.evaluator import load_evaluator, train_evaluator
 from kinetween.evaluation.report import write_json, write_report

@@ -13,8 +13,11 @@ with warnings.catch_warnings():  # bvhio's "import glm" warns about PyGLM's futu
     import bvhio
 
 from kinetween.data.bvh import load_bvh, save_bvh
+from kinetween.data.features import (WORLD, body_subtree, canonical_frame, features_to_globals, features_to_motion,
+                                     features_to_positions, make_layout, motion_to_features)
 from kinetween.data.kinematics import forward_kinematics, global_positions
 from kinetween.data.rotations import euler_to_quat, quat_to_rotmat
+from kinetween.evaluation.canonical import global_poses
 
 FIXTURES = Path(__file__).parent / "fixtures"
 REAL = sorted((FIXTURES / "real").glob("*.bvh"))
@@ -124,3 +127,31 @@ def test_torch_fk_under_bf16_autocast_is_close_to_fp32():
     extent = (ref.amax(dim=(0, 1)) - ref.amin(dim=(0, 1))).max().item()
     # bf16 keeps 8 bits of mantissa: a few tenths of a per cent of a 170 cm figure, never more than 1 %.
     assert err < 0.01 * extent, (err, extent)
+
+
+@pytest.mark.parametrize("path", REAL, ids=lambda p: p.name)
+def test_global_poses_equal_fk_of_the_motion_the_features_describe(path):
+    """canonical.global_poses (forward_kinematics from the features) against forward_kinematics of the Motion that
+    features_to_motion rebuilds from the same features (local rotations as quaternions, the trajectory joint's
+    transform through its parent chain): the same poses to 1e-9. In world coordinates both are also the clip's
+    own poses, to the float32 precision of the features."""
+    m = loaded(path)
+    layout = make_layout([m])
+    parents = m.skeleton.parents
+    for frame in (canonical_frame(m, layout, m.num_frames // 2), WORLD):
+        feats = motion_to_features(m, layout, frame)
+        rot, pos = global_poses(torch.from_numpy(feats), layout, m.skeleton)
+        assert rot.dtype == pos.dtype == torch.float64 and pos.shape == (m.num_frames, m.skeleton.num_joints, 3)
+        rebuilt = features_to_motion(feats, layout, m.skeleton, m.fps)  # still in ``frame``'s coordinates
+        g_rot, g_pos = forward_kinematics(rebuilt.local_rotations, rebuilt.local_positions, parents)
+        np.testing.assert_allclose(pos.numpy(), g_pos, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(rot.numpy(), g_rot, atol=1e-9, rtol=0)
+        # The subtree by itself, as the training losses see it.
+        sub = body_subtree(parents, layout.trajectory_joint)
+        b_rot, b_pos = features_to_globals(torch.from_numpy(feats).double(), layout, parents)
+        assert torch.equal(b_rot, rot[:, sub]) and torch.equal(b_pos, pos[:, sub])
+        torch.testing.assert_close(features_to_positions(torch.from_numpy(feats), layout, parents),
+                                   pos[:, sub].float(), atol=1e-3, rtol=0)
+    g_true = global_positions(m)
+    np.testing.assert_allclose(pos.numpy(), g_true, atol=1e-2)
+    assert np.ptp(g_true[..., 1]) > 1.0

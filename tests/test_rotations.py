@@ -169,6 +169,31 @@ def test_fix_sign_flips_makes_neighbours_agree(rng):
     np.testing.assert_allclose(np.abs((flipped * q).sum(-1)), 1.0, atol=1e-12)
 
 
+def _sequential_sign_fix(q):
+    """LaFAN1's remove_quat_discontinuities, frame by frame: (B, T, J, 4), each q[t] against the corrected q[t-1]."""
+    out = q.copy()
+    for t in range(1, q.shape[1]):
+        flip = np.sum(out[:, t] * out[:, t - 1], axis=-1, keepdims=True) < 0
+        out[:, t] = np.where(flip, -out[:, t], out[:, t])
+    return out
+
+
+def test_fix_sign_flips_batched_along_any_time_axis_equals_the_sequential_loop(rng):
+    q = random_quats(rng, 2 * 30 * 5).reshape(2, 30, 5, 4)
+    q = q * np.where(rng.random((2, 30, 5, 1)) < 0.5, -1.0, 1.0)
+    q[:, 10:] = q[:, 9:10] * np.where(rng.random((2, 20, 5, 1)) < 0.5, -1.0, 1.0)  # still, with random flips
+    expected = _sequential_sign_fix(q)
+    assert ((expected[:, 1:] * expected[:, :-1]).sum(-1) >= 0).all() and not np.array_equal(expected, q)
+    assert np.array_equal(R.quat_fix_sign_flips(q, dim=1), expected)
+    assert np.array_equal(R.quat_fix_sign_flips(q, dim=-3), expected)
+    got = R.quat_fix_sign_flips(torch.from_numpy(q), dim=1)
+    assert isinstance(got, torch.Tensor) and np.array_equal(got.numpy(), expected)
+    moved = R.quat_fix_sign_flips(np.moveaxis(q, 1, 0), dim=0)  # time first, as gltf passes (T, J, 4)
+    assert np.array_equal(np.moveaxis(moved, 0, 1), expected)
+    assert np.array_equal(R.quat_fix_sign_flips(q[:, :1], dim=1), q[:, :1])  # one frame keeps its sign
+    assert R.quat_fix_sign_flips(q[:, :0], dim=1).shape == (2, 0, 5, 4)
+
+
 @pytest.mark.parametrize("bad", ["zxy", "XXY", "XY", "ABC"])
 def test_unknown_or_lower_case_order_is_refused(bad):
     with pytest.raises(ValueError, match="Euler order"):

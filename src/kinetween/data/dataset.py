@@ -6,7 +6,8 @@ separate *sequence* (all phases for training, phase 0 only for validation and te
 the features in *world* coordinates, ``motion_to_features(m, layout, CanonicalFrame(0, 0))`` (F = 3 + 6 J_f:
 trajectory-joint world position, its global 6D rotation, local 6D rotations of the other feature joints), and
 the character's facing yaw (``features.facing_yaw``). Any window is then put into the canonical frame of any
-of its frames by ``canonicalize_window``, a yaw rotation plus a translation: a pure function of stored arrays.
+of its frames by ``features.canonicalize_window``, a yaw rotation plus a translation: a pure function of stored
+arrays.
 
 Arrays (``S`` sequences, ``N`` frames in all): ``features`` (N, F) float32, ``yaw`` (N,) float32 radians,
 ``sequence_offsets`` (S + 1,), ``sequence_clip`` (S,) index into ``meta["clips"]``, ``sequence_phase`` (S,), and
@@ -26,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinetween.data.features import FeatureLayout, Normalizer, _ops, rotate_about_up
+from kinetween.data.features import FeatureLayout, Normalizer, rotate_about_up
+from kinetween.data.features import canonicalize_window  # noqa: F401  (re-exported for evaluator.py)
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.errors import DatasetError
 
@@ -36,41 +38,7 @@ SPLITS = ("train", "val", "test")
 SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 
 
-# --------------------------------------------------------------------------------------- canonicalisation
-
-def _at_frame(x, ref):
-    """x (..., T, C) at frame ``ref`` (an int, or one index per leading element) -> (..., C)."""
-    if isinstance(ref, (int, np.integer)):
-        return x[..., ref, :]
-    lead = x.shape[:-2]
-    if isinstance(x, torch.Tensor):
-        idx = torch.as_tensor(ref, dtype=torch.long, device=x.device).expand(lead)
-        return torch.gather(x, -2, idx[..., None, None].expand(*lead, 1, x.shape[-1]))[..., 0, :]
-    idx = np.broadcast_to(np.asarray(ref, dtype=np.int64), lead)
-    return np.take_along_axis(x, idx[..., None, None], axis=-2)[..., 0, :]
-
-
-def canonicalize_window(features_world, yaw, reference_index, layout: FeatureLayout | None = None):
-    """(..., T, F) world features -> (..., T, F) in the canonical frame of frame ``reference_index``.
-
-    ``yaw`` (..., T) is the stored facing yaw; ``reference_index`` an int or a (...,) array/tensor of per-window
-    indices. Equals ``motion_to_features(m, layout, canonical_frame(m, layout, r))``: the reference frame's
-    trajectory position goes to the ground-plane origin and its facing to +Z. numpy or torch, same type out.
-    """
-    if layout is not None and features_world.shape[-1] != layout.feature_dim:
-        raise DatasetError(f"canonicalize_window: {features_world.shape[-1]} features, layout has {layout.feature_dim}")
-    origin = _at_frame(features_world[..., :3], reference_index)  # (..., 3)
-    ref_yaw = _at_frame(yaw[..., None], reference_index)  # (..., 1)
-    ground = origin * _like(np.array([1.0, 0.0, 1.0]), origin)  # the origin stays on the ground plane
-    moved = _ops(features_world)[2]([features_world[..., :3] - ground[..., None, :], features_world[..., 3:]])
-    return rotate_about_up(moved, yaw, -ref_yaw)[0]
-
-
-def _like(a: np.ndarray, x):
-    if isinstance(x, torch.Tensor):
-        return torch.as_tensor(a, dtype=x.dtype, device=x.device)
-    return a.astype(x.dtype)
-
+# --------------------------------------------------------------------------------------- windows
 
 def _gather(arrays, rows, T, offsets=None):
     """Frame indices (B, T) of window rows (B, 3), edge-padded past each length, and the lengths (B,)."""

@@ -6,20 +6,27 @@ position and rotation are *global*, in a canonical frame; the other joints' rota
 rotation never changes in the data (a static ``joint_Root``, say) are left out and restored from the
 ``FeatureLayout`` when writing back.
 
-Canonical frame: relative to a reference frame chosen by the caller (at inference, the first key pose), the
-trajectory joint's ground-plane position is moved to the origin and the character is turned to face +Z.
+Canonical frame (``CanonicalFrame``): relative to a reference frame chosen by the caller (at inference, the first
+key pose; in training, the first key frame of the window), the trajectory joint's ground-plane position is moved to
+the origin and the character is turned to face +Z. One frame type and one set of functions serve training,
+sampling, stitching and evaluation: ``canonical_frame`` (of a Motion), ``reference_frame`` (of features, batched),
+``to_frame`` / ``from_frame`` (express features in a frame and back) and ``canonicalize_window`` (a stored world
+window in the canonical frame of one of its frames).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
-from kinetween.data.rotations import (quat_to_rotmat, rot6d_to_rotmat, rotmat_to_quat, rotmat_to_rot6d)
+from kinetween.data.rotations import (quat_fix_sign_flips, quat_to_rotmat, rot6d_to_rotmat, rotmat_to_quat,
+                                      rotmat_to_rot6d)
+from kinetween.errors import DatasetError
 
 UP_AXIS = 1  # BVH is Y-up
 
@@ -76,7 +83,7 @@ def make_layout(motions: list[Motion], rotation_tol: float = 1e-5) -> FeatureLay
     traj = first.trajectory_joint()
     spread = np.zeros(first.skeleton.num_joints)
     for m in motions:
-        q = m.local_rotations * np.sign(m.local_rotations[..., 3:4] + 1e-12)
+        q = quat_fix_sign_flips(m.local_rotations, dim=0)  # q and -q are one rotation
         spread = np.maximum(spread, np.ptp(q, axis=0).max(axis=1))
     moving = [j for j in range(first.skeleton.num_joints) if j != traj and spread[j] > rotation_tol]
     return FeatureLayout(traj, (traj, *moving), first.local_rotations[0].copy(),
@@ -100,59 +107,158 @@ def facing_yaw(global_positions: np.ndarray, traj_rotmat: np.ndarray, layout: Fe
     return np.arctan2(forward[:, 0], forward[:, 2])
 
 
-def yaw_rotmat(yaw: np.ndarray) -> np.ndarray:
-    """(...,) radians -> (..., 3, 3) rotation about +Y."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    R = np.zeros(np.shape(yaw) + (3, 3))
-    R[..., 0, 0], R[..., 0, 2], R[..., 1, 1], R[..., 2, 0], R[..., 2, 2] = c, s, 1.0, -s, c
-    return R
-
+# --------------------------------------------------------------------------------------- canonical frames
 
 @dataclass(frozen=True)
 class CanonicalFrame:
-    """The transform from world to canonical coordinates: p_c = R (p - origin), with R a yaw rotation."""
+    """The transform from world to canonical coordinates: p_c = R(-yaw) (p - origin), G_c = R(-yaw) G, with R(a)
+    the rotation by ``a`` radians about +Y.
 
-    yaw: float
-    origin: np.ndarray  # (3,), up component 0
+    ``yaw``: the reference facing, a scalar or (...,) radians; ``origin``: (3,) or (..., 3), with a zero up
+    component. numpy or torch. A batched frame applies one frame per leading element of the features.
+    """
 
-    @property
-    def rotmat(self) -> np.ndarray:
-        return yaw_rotmat(np.float64(-self.yaw))
+    yaw: Any
+    origin: Any
 
 
-def canonical_frame(motion: Motion, layout: FeatureLayout, reference_frame: int = 0) -> CanonicalFrame:
-    rot, pos, g_pos = _trajectory_globals(motion.slice(reference_frame, reference_frame + 1), layout)
+WORLD = CanonicalFrame(0.0, np.zeros(3))  # the identity: world coordinates
+
+
+def canonical_frame(motion: Motion, layout: FeatureLayout, index: int = 0) -> CanonicalFrame:
+    """The canonical frame of frame ``index`` of a Motion (float yaw, (3,) numpy origin)."""
+    rot, pos, g_pos = _trajectory_globals(motion.slice(index, index + 1), layout)
     origin = pos[0].copy()
     origin[UP_AXIS] = 0.0
     return CanonicalFrame(float(facing_yaw(g_pos, rot, layout)[0]), origin)
 
 
+def reference_frame(features, layout: FeatureLayout | None, parents, index, yaw=None) -> CanonicalFrame:
+    """The canonical frame of frame ``index`` of (..., T, F) features, one per window: the trajectory joint's
+    ground-plane position there is the origin, its facing the yaw. numpy or torch, same type out.
+
+    ``index``: an int or a (...,) array/tensor, one frame per window. ``yaw`` (..., T): the stored facing (the
+    dataset's); None measures it from the features (``features_facing``, needs ``layout`` and ``parents``), in
+    float64. With a stored yaw the frame keeps the inputs' dtype.
+    """
+    ref = _at_frame(features, index)  # (..., F)
+    if yaw is not None:
+        ref_yaw = _at_frame(yaw[..., None], index)[..., 0]
+    elif isinstance(ref, torch.Tensor):
+        ref = ref.double()
+        ref_yaw = features_facing(ref, layout, parents)
+    else:
+        ref = np.asarray(ref, dtype=np.float64)
+        ref_yaw = features_facing(torch.from_numpy(ref), layout, parents).numpy()
+    origin = ref[..., :3].clone() if isinstance(ref, torch.Tensor) else ref[..., :3].copy()
+    origin[..., UP_AXIS] = 0.0
+    return CanonicalFrame(ref_yaw, origin)
+
+
+def to_frame(features, frame: CanonicalFrame):
+    """(..., T, F) features -> the same motions expressed in ``frame``: p' = R(-yaw) (p - origin), G' = R(-yaw) G.
+    Only the trajectory joint's position and rotation (the first 3 + 6 numbers) change. numpy or torch."""
+    yaw, origin = _frame_like(frame, features)
+    moved = _cat(features, [features[..., :3] - origin[..., None, :], features[..., 3:]])
+    return _turn(moved, -yaw[..., None])
+
+
+def from_frame(features, frame: CanonicalFrame):
+    """Inverse of ``to_frame``: (..., T, F) features in ``frame`` -> in the coordinates ``frame`` is given in."""
+    yaw, origin = _frame_like(frame, features)
+    out = _turn(features, yaw[..., None])
+    return _cat(out, [out[..., :3] + origin[..., None, :], out[..., 3:]])
+
+
+def canonicalize_window(features_world, yaw, reference_index, layout: FeatureLayout | None = None):
+    """(..., T, F) world features -> (..., T, F) in the canonical frame of frame ``reference_index``.
+
+    ``yaw`` (..., T) is the stored facing yaw; ``reference_index`` an int or a (...,) array/tensor of per-window
+    indices. Equals ``motion_to_features(m, layout, canonical_frame(m, layout, r))``: the reference frame's
+    trajectory position goes to the ground-plane origin and its facing to +Z. numpy or torch, same type out.
+    """
+    if layout is not None and features_world.shape[-1] != layout.feature_dim:
+        raise DatasetError(f"canonicalize_window: {features_world.shape[-1]} features, layout has {layout.feature_dim}")
+    return to_frame(features_world, reference_frame(features_world, layout, None, reference_index, yaw=yaw))
+
+
+def rotate_about_up(features, yaw, angle):
+    """(..., T, F) world features and (..., T) facing yaw, turned by ``angle`` radians (broadcastable to (..., T))
+    about the vertical axis through the origin. Only the trajectory joint's position and rotation change; the
+    facing yaw shifts by ``angle`` (wrapped to [-pi, pi)). numpy or torch in, same type out."""
+    angle = _as(angle, features)
+    new_yaw = (yaw + angle + np.pi) % (2 * np.pi) - np.pi
+    return _turn(features, angle), new_yaw
+
+
+def reframe(features, yaw, origin):
+    """``to_frame(features, CanonicalFrame(yaw, origin))``; kept for callers not yet moved to ``to_frame``."""
+    return to_frame(features, CanonicalFrame(yaw, origin))
+
+
+def _turn(features, angle):
+    """Features turned by ``angle`` (broadcastable to (..., T)) radians about +Y through the origin."""
+    angle = _as(angle, features)
+    cos, sin = (torch.cos, torch.sin) if isinstance(features, torch.Tensor) else (np.cos, np.sin)
+    c, s = cos(angle)[..., None], sin(angle)[..., None]
+    x, y, z = features[..., 0:1], features[..., 1:2], features[..., 2:3]
+    # 6D = rows x, y, z of the first two matrix columns; a yaw rotation mixes the x and z rows.
+    rx, ry, rz = features[..., 3:5], features[..., 5:7], features[..., 7:9]
+    return _cat(features, [c * x + s * z, y, c * z - s * x, c * rx + s * rz, ry, c * rz - s * rx, features[..., 9:]])
+
+
+def _frame_like(frame: CanonicalFrame, x):
+    return _as(frame.yaw, x), _as(frame.origin, x)
+
+
+def _as(a, x):
+    """``a`` as the array type, dtype and device of ``x``."""
+    if isinstance(x, torch.Tensor):
+        return torch.as_tensor(a, dtype=x.dtype, device=x.device)
+    return np.asarray(a, dtype=x.dtype)
+
+
+def _cat(x, parts):
+    return torch.cat(parts, dim=-1) if isinstance(x, torch.Tensor) else np.concatenate(parts, axis=-1)
+
+
+def _at_frame(x, index):
+    """x (..., T, C) at frame ``index`` (an int, or one index per leading element) -> (..., C)."""
+    if isinstance(index, (int, np.integer)):
+        return x[..., index, :]
+    lead = x.shape[:-2]
+    if isinstance(x, torch.Tensor):
+        idx = torch.as_tensor(index, dtype=torch.long, device=x.device).expand(lead)
+        return torch.gather(x, -2, idx[..., None, None].expand(*lead, 1, x.shape[-1]))[..., 0, :]
+    idx = np.broadcast_to(np.asarray(index, dtype=np.int64), lead)
+    return np.take_along_axis(x, idx[..., None, None], axis=-2)[..., 0, :]
+
+
+# --------------------------------------------------------------------------------------- features
+
 def motion_to_features(motion: Motion, layout: FeatureLayout, frame: CanonicalFrame | None = None) -> np.ndarray:
     """(T, F) float32 features of a motion in ``frame`` (default: canonical at frame 0)."""
     frame = frame or canonical_frame(motion, layout, 0)
     rot, pos, _ = _trajectory_globals(motion, layout)
-    R = frame.rotmat
-    root_pos = (pos - frame.origin) @ R.T
     rotmats = quat_to_rotmat(motion.local_rotations[:, list(layout.feature_joints)])  # (T, Jf, 3, 3)
-    rotmats[:, 0] = R @ rot
-    return np.concatenate([root_pos, rotmat_to_rot6d(rotmats).reshape(len(pos), -1)], axis=1).astype(np.float32)
+    rotmats[:, 0] = rot
+    world = np.concatenate([pos, rotmat_to_rot6d(rotmats).reshape(len(pos), -1)], axis=1)
+    return to_frame(world, frame).astype(np.float32)
 
 
 def features_to_motion(features: np.ndarray, layout: FeatureLayout, skeleton, fps: float,
                        frame: CanonicalFrame | None = None) -> Motion:
-    """Inverse of ``motion_to_features``: a full Motion on ``skeleton`` in world coordinates."""
-    features = np.asarray(features, dtype=np.float64)
+    """Inverse of ``motion_to_features``: a full Motion on ``skeleton`` in world coordinates (``features`` are in
+    ``frame``, default ``WORLD``)."""
+    features = from_frame(np.asarray(features, dtype=np.float64), frame or WORLD)
     T, J = len(features), skeleton.num_joints
-    frame = frame or CanonicalFrame(0.0, np.zeros(3))
-    R_inv = frame.rotmat.T
     rotmats = rot6d_to_rotmat(features[:, 3:].reshape(T, -1, 6))
     local_rot = np.broadcast_to(layout.static_rotations, (T, J, 4)).copy()
     local_pos = np.broadcast_to(layout.local_positions, (T, J, 3)).copy()
     traj = layout.trajectory_joint
     # The trajectory joint's global transform -> local, through its (static) parent chain.
     parent = skeleton.parents[traj]
-    g_rot = R_inv @ rotmats[:, 0]
-    g_pos = features[:, :3] @ R_inv.T + frame.origin
+    g_rot, g_pos = rotmats[:, 0], features[:, :3]
     if parent >= 0:
         pr, pp = forward_kinematics(local_rot[:1], local_pos[:1], skeleton.parents)
         p_rot, p_pos = pr[0, parent], pp[0, parent]
@@ -221,10 +327,12 @@ def body_subtree(parents, root: int) -> list[int]:
     return [j for j in range(len(parents)) if inside[j]]
 
 
-def features_to_positions(features: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:
-    """(..., T, F) un-normalised features -> (..., T, Jb, 3) canonical positions of the trajectory joint's subtree.
+def features_to_globals(features: torch.Tensor, layout: FeatureLayout, parents) -> tuple[torch.Tensor, torch.Tensor]:
+    """(..., T, F) un-normalised features -> global rotmats (..., T, Jb, 3, 3) and positions (..., T, Jb, 3) of
+    the trajectory joint's subtree (``body_subtree`` order), in the features' frame, by ``forward_kinematics``.
 
-    Differentiable; used by the training losses. Joints outside the features take their static rotation.
+    Differentiable. The trajectory joint's global transform comes from the features, the other feature joints'
+    local rotations from their 6D; subtree joints outside the features take their static rotation.
     """
     sub = body_subtree(parents, layout.trajectory_joint)
     index = {j: i for i, j in enumerate(sub)}
@@ -239,80 +347,15 @@ def features_to_positions(features: torch.Tensor, layout: FeatureLayout, parents
     offs = torch.as_tensor(layout.local_positions[sub], dtype=features.dtype, device=features.device)
     offs = offs.expand(*lead, len(sub), 3).clone()
     offs = torch.cat([features[..., None, :3], offs[..., 1:, :]], dim=-2)
-    return forward_kinematics(rots, offs, sub_parents)[1]
+    return forward_kinematics(rots, offs, sub_parents)
 
 
-def _ops(x):
-    if isinstance(x, torch.Tensor):
-        return torch.cos, torch.sin, lambda xs: torch.cat(xs, dim=-1)
-    return np.cos, np.sin, lambda xs: np.concatenate(xs, axis=-1)
+def features_to_positions(features: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:
+    """(..., T, F) un-normalised features -> (..., T, Jb, 3) canonical positions of the trajectory joint's subtree.
 
-
-def rotate_about_up(features, yaw, angle):
-    """(..., T, F) world features and (..., T) facing yaw, turned by ``angle`` radians (broadcastable to (..., T))
-    about the vertical axis through the origin. Only the trajectory joint's position and rotation change; the
-    facing yaw shifts by ``angle`` (wrapped to [-pi, pi)). numpy or torch in, same type out."""
-    cos, sin, cat = _ops(features)
-    if isinstance(features, torch.Tensor):
-        angle = torch.as_tensor(angle, dtype=features.dtype, device=features.device)
-    else:
-        angle = np.asarray(angle, dtype=features.dtype)
-    c, s = cos(angle)[..., None], sin(angle)[..., None]
-    x, y, z = features[..., 0:1], features[..., 1:2], features[..., 2:3]
-    # 6D = rows x, y, z of the first two matrix columns; a yaw rotation mixes the x and z rows.
-    rx, ry, rz = features[..., 3:5], features[..., 5:7], features[..., 7:9]
-    out = cat([c * x + s * z, y, c * z - s * x, c * rx + s * rz, ry, c * rz - s * rx, features[..., 9:]])
-    new_yaw = (yaw + angle + np.pi) % (2 * np.pi) - np.pi
-    return out, new_yaw
-
-
-def reframe(features, yaw, origin):
-    """Express features in another canonical frame: p' = R(-yaw) (p - origin), G' = R(-yaw) G.
-
-    features (..., T, F); yaw (...,) radians; origin (..., 3) with a zero up component. numpy or torch.
-    Only the trajectory joint (position and global rotation, the first 3 + 6 numbers) changes.
+    Differentiable; used by the training losses. Joints outside the features take their static rotation.
     """
-    cat = _ops(features)[2]
-    if isinstance(features, torch.Tensor):
-        origin = torch.as_tensor(origin, dtype=features.dtype, device=features.device)
-        yaw = torch.as_tensor(yaw, dtype=features.dtype, device=features.device)
-    else:
-        origin, yaw = np.asarray(origin, dtype=features.dtype), np.asarray(yaw, dtype=features.dtype)
-    moved = cat([features[..., :3] - origin[..., None, :], features[..., 3:]])
-    return rotate_about_up(moved, np.zeros(()) if not isinstance(features, torch.Tensor) else torch.zeros(()),
-                           -yaw[..., None])[0]
-
-
-@dataclass(frozen=True)
-class ReferenceFrame:
-    """Per-window canonical frame, batched: yaw (B,) radians of the reference facing, origin (B, 3) with a zero up
-    part. ``to_frame`` expresses features in it, ``from_frame`` brings them back."""
-
-    yaw: torch.Tensor
-    origin: torch.Tensor
-
-
-def reference_frame(features: torch.Tensor, layout: FeatureLayout, parents, index) -> ReferenceFrame:
-    """(B, T, F) un-normalised features, ``index`` an int or (B,) frame per window -> its ReferenceFrame."""
-    B = features.shape[0]
-    idx = torch.as_tensor(index, dtype=torch.long).expand(B)
-    ref = features[torch.arange(B), idx].double()  # (B, F)
-    yaw = features_facing(ref, layout, parents)  # (B,)
-    origin = ref[:, :3].clone()
-    origin[:, UP_AXIS] = 0.0
-    return ReferenceFrame(yaw, origin)
-
-
-def to_frame(features: torch.Tensor, frame: ReferenceFrame) -> torch.Tensor:
-    """(B, T, F) -> the same motions expressed in ``frame`` (one per window)."""
-    return reframe(features, frame.yaw.to(features.dtype), frame.origin.to(features.dtype))
-
-
-def from_frame(features: torch.Tensor, frame: ReferenceFrame) -> torch.Tensor:
-    """Inverse of ``to_frame``: undo the rotation, then the translation."""
-    origin = frame.origin.to(features.dtype)
-    out = reframe(features, -frame.yaw.to(features.dtype), torch.zeros_like(origin))
-    return torch.cat([out[..., :3] + origin[:, None, :], out[..., 3:]], dim=-1)
+    return features_to_globals(features, layout, parents)[1]
 
 
 def features_facing(features: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:

@@ -20,9 +20,9 @@ import numpy as np
 from tqdm import tqdm
 
 from kinetween.data.bvh import load_bvh
-from kinetween.data.dataset import (FORMAT_NAME, FORMAT_VERSION, SPLIT_FRACTIONS, SPLITS, _gather,
-                                    canonicalize_window, data_hash)
-from kinetween.data.features import (CanonicalFrame, Normalizer, facing_yaw, make_layout, motion_to_features)
+from kinetween.data.dataset import FORMAT_NAME, FORMAT_VERSION, SPLIT_FRACTIONS, SPLITS, _gather, data_hash
+from kinetween.data.features import (WORLD, Normalizer, canonicalize_window, facing_yaw, make_layout,
+                                     motion_to_features)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.skeleton import Skeleton, skeleton_to_json
 from kinetween.errors import BVHError, ConfigError, DatasetError
@@ -256,7 +256,7 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
         clip_count[name] += 1
         minutes[name] += seqs[0].num_frames / fps / 60.0
         for phase, seq in enumerate(seqs if s == 0 else seqs[:1]):
-            feats.append(motion_to_features(seq, layout, CanonicalFrame(0.0, np.zeros(3))))
+            feats.append(motion_to_features(seq, layout, WORLD))
             g_rot, g_pos = forward_kinematics(seq.local_rotations, seq.local_positions, seq.skeleton.parents)
             yaws.append(facing_yaw(g_pos, g_rot[:, traj], layout).astype(np.float32))
             windows[name] += [(len(seq_clip), a, n) for a, n in _cut(seq.num_frames, window, stride, s == 0, min_frames)]

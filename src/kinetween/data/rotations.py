@@ -155,10 +155,15 @@ def quat_slerp(q0, q1, weight):
 
 
 def quat_fix_sign_flips(quat, dim: int = 0):
-    """(..., 4): flip signs along ``dim`` (time) so consecutive quaternions have positive dot products."""
+    """(..., 4) quaternions, ``dim`` the time axis -> the same rotations with q[t] negated where needed so that
+    dot(q[t], q[t-1]) >= 0 along time (LaFAN1's ``remove_quat_discontinuities``); the first frame keeps its sign.
+
+    Batched over every other axis. Each frame's sign is the product of the flips before it (measured on the
+    input), so a cumulative product replaces the sequential loop.
+    """
     t, was_numpy = _as_torch(quat)
-    t = t.movedim(dim, 0).clone()
-    for i in range(1, t.shape[0]):
-        flip = (t[i] * t[i - 1]).sum(-1, keepdim=True) < 0
-        t[i] = torch.where(flip, -t[i], t[i])
-    return _back(t.movedim(0, dim), was_numpy)
+    t = t.movedim(dim, 0)
+    dots = (t[1:] * t[:-1]).sum(-1, keepdim=True)  # (T-1, ..., 1)
+    step = torch.where(dots < 0, -torch.ones_like(dots), torch.ones_like(dots))
+    sign = torch.cat([torch.ones_like(t[:1, ..., :1]), torch.cumprod(step, dim=0)])
+    return _back((t * sign).movedim(0, dim), was_numpy)

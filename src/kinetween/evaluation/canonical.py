@@ -19,13 +19,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from kinetween.data.dataset import canonicalize_window, iterate_windows
-from kinetween.data.features import FeatureLayout, ReferenceFrame, body_subtree, reference_frame, reframe
+from kinetween.data.dataset import iterate_windows
+from kinetween.data.features import (CanonicalFrame, FeatureLayout, body_subtree, canonicalize_window,
+                                     features_to_globals, reference_frame, to_frame)
 from kinetween.data.kinematics import forward_kinematics
-from kinetween.data.rotations import quat_to_rotmat, rot6d_to_rotmat, rotmat_to_quat
+from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
 
-__all__ = ["ScoredMotion", "ReferenceFrame", "reference_frame", "global_poses", "canonicalize",
-           "remove_quat_discontinuities", "position_stats"]
+# reference_frame lives in data.features; it stays importable from here for evaluation/evaluator.py.
+__all__ = ["ScoredMotion", "reference_frame", "global_poses", "canonicalize", "position_stats"]
 
 
 @dataclass(frozen=True)
@@ -50,47 +51,26 @@ class ScoredMotion:
 def global_poses(features: torch.Tensor, layout: FeatureLayout, skeleton) -> tuple[torch.Tensor, torch.Tensor]:
     """(..., T, F) un-normalised features -> global rotmats (..., T, J, 3, 3), positions (..., T, J, 3), float64.
 
-    Batched FK over the full skeleton: the trajectory joint's global transform comes from the features, the
-    other feature joints' local rotations from their 6D, the rest of the subtree from ``layout.static_rotations``;
-    joints outside the subtree keep their static rest transform.
+    The trajectory joint's subtree by ``features_to_globals`` (``forward_kinematics`` from the trajectory joint's
+    global transform in the features); joints outside the subtree keep their static rest transform.
     """
     x = features.double()
-    lead = x.shape[:-1]
-    parents = skeleton.parents
-    traj = layout.trajectory_joint
-    feat_rot = rot6d_to_rotmat(x[..., 3:].reshape(*lead, len(layout.feature_joints), 6))  # (..., Jf, 3, 3)
-    slot = {j: k for k, j in enumerate(layout.feature_joints)}
+    lead, parents = x.shape[:-1], skeleton.parents
+    J = len(parents)
+    sub = body_subtree(parents, layout.trajectory_joint)
+    body_rot, body_pos = features_to_globals(x, layout, parents)
     static_local = torch.as_tensor(quat_to_rotmat(layout.static_rotations), dtype=torch.float64)  # (J, 3, 3)
     offsets = torch.as_tensor(layout.local_positions, dtype=torch.float64)  # (J, 3)
     rest_rot, rest_pos = forward_kinematics(static_local, offsets, parents)  # static rest pose (J, 3, 3), (J, 3)
-    inside = set(body_subtree(parents, traj))
-    rots, poss = [], []
-    for j, p in enumerate(parents):
-        if j == traj:
-            rots.append(feat_rot[..., 0, :, :])
-            poss.append(x[..., :3])
-        elif j in inside:
-            local = feat_rot[..., slot[j], :, :] if j in slot else static_local[j].expand(*lead, 3, 3)
-            rots.append(rots[p] @ local)
-            poss.append(poss[p] + (rots[p] @ offsets[j, :, None])[..., 0])
-        else:
-            rots.append(rest_rot[j].expand(*lead, 3, 3))
-            poss.append(rest_pos[j].expand(*lead, 3))
-    return torch.stack(rots, dim=-3), torch.stack(poss, dim=-2)
-
-
-def remove_quat_discontinuities(q: np.ndarray) -> np.ndarray:
-    """(B, T, J, 4) -> same: flip q[t] where needed so that dot(q[t], q[t-1]) >= 0 along time (LaFAN1)."""
-    out = q.copy()
-    # Sequential by nature (each flip depends on the corrected previous frame); T is small.
-    for t in range(1, q.shape[1]):
-        flip = np.sum(out[:, t] * out[:, t - 1], axis=-1, keepdims=True) < 0
-        out[:, t] = np.where(flip, -out[:, t], out[:, t])
-    return out
+    rots = rest_rot.expand(*lead, J, 3, 3).clone()
+    poss = rest_pos.expand(*lead, J, 3).clone()
+    rots[..., sub, :, :] = body_rot
+    poss[..., sub, :] = body_pos
+    return rots, poss
 
 
 def canonicalize(features: torch.Tensor, layout: FeatureLayout, skeleton, reference_index: int | None = None,
-                 frame: ReferenceFrame | None = None) -> ScoredMotion:
+                 frame: CanonicalFrame | None = None) -> ScoredMotion:
     """(B, T, F) un-normalised canonical features -> ScoredMotion re-centred on the reference frame.
 
     Give ``frame`` (from ``reference_frame`` of the truth) to score several methods in the same frame, or
@@ -100,9 +80,9 @@ def canonicalize(features: torch.Tensor, layout: FeatureLayout, skeleton, refere
         if reference_index is None:
             raise ValueError("canonicalize: give reference_index or frame")
         frame = reference_frame(features, layout, skeleton.parents, reference_index)
-    x = reframe(features.double(), frame.yaw, frame.origin)
+    x = to_frame(features.double(), frame)
     rotmats, positions = global_poses(x, layout, skeleton)
-    quats = remove_quat_discontinuities(rotmat_to_quat(rotmats).numpy())
+    quats = quat_fix_sign_flips(rotmat_to_quat(rotmats), dim=-3).numpy()  # continuous along time
     moving = tuple(body_subtree(skeleton.parents, layout.trajectory_joint))
     return ScoredMotion(positions.numpy(), quats, moving)
 

@@ -25,8 +25,9 @@ from tqdm import tqdm
 
 import kinetween
 from kinetween.data.bvh import load_bvh
-from kinetween.data.dataset import (Dataset, canonicalize_window, iterate_windows, load_dataset)
-from kinetween.data.features import CanonicalFrame, facing_yaw, motion_to_features, reference_frame, reframe
+from kinetween.data.dataset import Dataset, iterate_windows, load_dataset
+from kinetween.data.features import (WORLD, canonicalize_window, facing_yaw, motion_to_features, reference_frame,
+                                     to_frame)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.skeleton import skeleton_to_json
 from kinetween.errors import ConfigError, DatasetError
@@ -77,7 +78,7 @@ def load_test_data(data, conventions) -> tuple[Dataset, str]:
         n = m.num_frames
         if n < min_frames:
             continue
-        feats.append(motion_to_features(m, c.layout, CanonicalFrame(0.0, np.zeros(3))))
+        feats.append(motion_to_features(m, c.layout, WORLD))
         g_rot, g_pos = forward_kinematics(m.local_rotations, m.local_positions, m.skeleton.parents)
         yaws.append(facing_yaw(g_pos, g_rot[:, c.layout.trajectory_joint], c.layout).astype(np.float32))
         cuts = [(s, window) for s in range(0, n - window + 1, window)] if n > window else [(0, n)]
@@ -147,7 +148,7 @@ def _overwrite(pre, known, kmask, blend: int):
 def _frame0(x, layout, parents):
     """Re-canonicalise (N, W, F) at frame 0 (the evaluator's convention)."""
     f = reference_frame(x, layout, parents, 0)
-    return reframe(x.double(), f.yaw, f.origin).float()
+    return to_frame(x.double(), f).float()
 
 
 # --------------------------------------------------------------------------------------- scoring

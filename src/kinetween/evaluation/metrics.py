@@ -2,7 +2,7 @@
 seam jerk, and the distribution metrics FID / Diversity / Multimodality of Guo et al. 2020.
 
 Positions are in the data's units (the shared data: centimetres, Y up); ``unit_to_m`` converts them to metres
-for the metrics reported in SI units. Quaternions are XYZW. See docs in /work/shared/docs/reference.md section 3.
+for the metrics reported in SI units. Quaternions are XYZW. See docs/reference.md section 3.
 """
 
 from __future__ import annotations
@@ -15,11 +15,12 @@ import numpy as np
 import scipy.linalg
 import scipy.stats
 
+from kinetween.data.rotations import quat_fix_sign_flips
 from kinetween.errors import KinetweenError
 
 __all__ = [
     "MetricError", "l2q", "l2p", "npss", "keyframe_error", "velocity_pop", "foot_skating_ratio", "foot_joints",
-    "seam_jerk", "fid", "diversity", "multimodality", "mean_and_ci95",
+    "seam_jerk", "fid", "diversity", "multimodality", "mean_and_ci95", "mean_position_error",
 ]
 
 
@@ -52,15 +53,6 @@ def _batched_mask(mask, shape: tuple[int, int]) -> np.ndarray:
     return m
 
 
-def _remove_sign_flips(q: np.ndarray) -> np.ndarray:
-    """(B,T,J,4) -> same; flip q[t] so that dot(q[t], q[t-1]) >= 0 along time (as LaFAN1's utils do)."""
-    dots = np.sum(q[:, 1:] * q[:, :-1], axis=-1)                       # (B,T-1,J), on the original quats
-    step = np.where(dots < 0.0, -1.0, 1.0)
-    # Each frame's sign is the product of all flips before it, so a cumulative product replaces the loop.
-    sign = np.concatenate([np.ones_like(step[:, :1]), np.cumprod(step, axis=1)], axis=1)
-    return q * sign[..., None]
-
-
 def l2q(pred_global_quats, true_global_quats) -> float:
     """(B,T,J,4), (B,T,J,4) XYZW -> float. LaFAN1 L2Q on global quaternions (also accepts (T,J,4)).
 
@@ -71,7 +63,7 @@ def l2q(pred_global_quats, true_global_quats) -> float:
     p = _as_batched(pred_global_quats, 4, "pred_global_quats")
     t = _as_batched(true_global_quats, 4, "true_global_quats")
     _same_shape(p, t, "pred_global_quats", "true_global_quats")
-    p, t = _remove_sign_flips(p), _remove_sign_flips(t)
+    p, t = quat_fix_sign_flips(p, dim=1), quat_fix_sign_flips(t, dim=1)  # as LaFAN1's utils do
     p = np.where(np.sum(p * t, axis=-1, keepdims=True) < 0.0, -p, p)
     return float(np.mean(np.sqrt(np.sum((p - t) ** 2, axis=(2, 3)))))
 
@@ -121,6 +113,17 @@ def npss(pred, true, spectrum: str = "lafan1") -> float:
     if not np.any(t_tot > 0):
         return float(np.mean(emd))
     return float(np.average(emd, weights=t_tot))
+
+
+def mean_position_error(pred_positions, true_positions) -> float:
+    """(B,T,J,3) or (T,J,3), same shape -> float in the positions' units. Mean Euclidean distance between pred
+    and true joint positions over every joint of every frame given (pass only the frames to be scored)."""
+    p = _as_batched(pred_positions, 4, "pred_positions")
+    t = _as_batched(true_positions, 4, "true_positions")
+    _same_shape(p, t, "pred_positions", "true_positions")
+    if p.size == 0:
+        raise MetricError("mean_position_error: no positions")
+    return float(np.mean(np.linalg.norm(p - t, axis=-1)))
 
 
 def keyframe_error(pred_positions, true_positions, keyframe_mask, unit_to_m: float = 0.01) -> float:
