@@ -27,13 +27,16 @@ from kinetween.training.checkpoint import load_model
 BEFORE = ["train.loss_frames=all", "train.lafan_fraction=0", "train.residual_scaling=false",
           "model.key_envelope=0", "train.losses.l_c=1",
           'train.keyframe_mixture={"random": 0.15, "transition": 0.55, "ends": 0.2, "sparse": 0.05, "single": 0.05}']
-CHANGES = {
+CHANGES = {  # name -> overrides on the previous recipe (BEFORE), or None = the current `small` preset ("all")
     "before": [],
     "task_loss_frames": ["train.loss_frames=task", "train.losses.l_c=0"],
     "lafan_half_the_batches": ["train.lafan_fraction=0.5"],
     "residual_scaling": ["train.residual_scaling=true"],
     "key_envelope": ["model.key_envelope=2"],
-    "all": None,  # the current `small` preset as it is
+    "all": None,
+}
+ON_ALL = {  # name -> overrides on the current preset: the noise schedule, measured on top of everything else
+    "all_cosine_schedule": ["diffusion.beta_schedule=cosine"],
 }
 
 
@@ -41,7 +44,7 @@ def run(name: str, steps: int, data: str, out_root: Path, results: Path) -> dict
     result_path = results / f"{name}.json"
     if result_path.exists():
         return json.loads(result_path.read_text())
-    sets = [] if CHANGES[name] is None else BEFORE + CHANGES[name]
+    sets = ON_ALL[name] if name in ON_ALL else [] if CHANGES[name] is None else BEFORE + CHANGES[name]
     run_dir = out_root / name
     cmd = [sys.executable, "-m", "kinetween.cli", "train", "--data", data, "--out", str(run_dir), "--config",
            "small", "--steps", str(steps), "--set", "train.num_threads=1", "--set", f"train.eval_every={steps}",
@@ -59,8 +62,9 @@ def run(name: str, steps: int, data: str, out_root: Path, results: Path) -> dict
 
 
 def table(results: Path) -> str:
-    rows = ["| change (alone, on the previous recipe) | L2P / interp. 5 | 15 | 30 | pop / real |", "|---|---|---|---|---|"]
-    for name in CHANGES:
+    rows = ["| change (alone, on the previous recipe; `all_*`: on the current one) | L2P / interp. 5 | 15 | 30 | "
+            "pop / real |", "|---|---|---|---|---|"]
+    for name in [*CHANGES, *ON_ALL]:
         p = results / f"{name}.json"
         if p.exists():
             v = json.loads(p.read_text())["validation"]
@@ -74,13 +78,13 @@ def main():
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--runs", default="runs/ablation")
     ap.add_argument("--out", default="docs/results/ablation")
-    ap.add_argument("--only", nargs="*", choices=list(CHANGES))
+    ap.add_argument("--only", nargs="*", choices=[*CHANGES, *ON_ALL])
     ap.add_argument("--table", action="store_true", help="only print the table of what --out holds")
     args = ap.parse_args()
     results = Path(args.out)
     results.mkdir(parents=True, exist_ok=True)
     if not args.table:
-        for name in args.only or CHANGES:
+        for name in args.only or [*CHANGES, *ON_ALL]:
             r = run(name, args.steps, args.data, Path(args.runs), results)
             print(name, json.dumps(r["validation"]), flush=True)
     print(table(results))
