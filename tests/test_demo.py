@@ -1,21 +1,80 @@
-"""The demo runs on the files shipped with the package (the shipped model and clips) and writes its outputs."""
+"""The demo runs on the files shipped with the package (the shipped model and clips), scores a gap in every
+shipped clip through the evaluation metrics, and writes its outputs."""
 
 from __future__ import annotations
 
+import math
+
 import imageio.v3 as iio
 import pytest
+import torch
 
 from kinetween.api import SHIPPED_MODEL, load_bvh
 from kinetween.cli import main
+from kinetween.data.kinematics import global_positions
+from kinetween.demo import CLIPS, METHODS, gap_error_cm, gap_plan, run_demo
+from kinetween.evaluation.metrics import mean_position_error
+
+SHIPPED_CLIPS = sorted(CLIPS.glob("*.bvh"))
+needs_model = pytest.mark.skipif(not (SHIPPED_MODEL / "config.json").exists(),
+                                 reason="no shipped model in this checkout")
 
 
-@pytest.mark.skipif(not (SHIPPED_MODEL / "config.json").exists(), reason="no shipped model in this checkout")
-def test_demo_writes_bvh_and_gifs(tmp_path, capsys):
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_gap_plan_is_two_seconds_or_the_longest_that_fits():
+    assert gap_plan(179, 15) == {"gap": 30, "length": 50, "shortened": False,
+                                 "keys": list(range(10)) + list(range(40, 50))}
+    short = gap_plan(34, 15)
+    assert short["gap"] == 14 and short["length"] == 34 and short["shortened"]
+    assert short["keys"] == list(range(10)) + list(range(24, 34))
+    assert gap_plan(20, 15) is None
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    return out, run_demo(out, progress=False)
+
+
+@needs_model
+def test_demo_scores_every_shipped_clip_consistently_with_its_files(demo_run):
+    out, r = demo_run
+    assert [row["clip"] for row in r["clips"]] == [p.stem for p in SHIPPED_CLIPS] and not r["skipped"]
+    for row in r["clips"]:
+        plan = gap_plan(load_bvh(CLIPS / f"{row['clip']}.bvh").resample(r["fps"]).num_frames, r["fps"])
+        assert row["gap_frames"] == plan["gap"] and row["shortened"] == plan["shortened"]
+        files = {k: load_bvh(v) for k, v in row["files"].items()}
+        truth = files["truth"]
+        assert all(m.num_frames == row["frames"] == plan["length"] and m.fps == r["fps"] for m in files.values())
+        for m in METHODS:
+            e = row["errors_cm"][m]
+            assert math.isfinite(e) and e > 0
+            # The printed number is the metric of the written files (BVH stores 6 decimals).
+            assert gap_error_cm(files[m], truth, row["gap_frames"]) == pytest.approx(e, rel=1e-3, abs=1e-3)
+            # Key poses are met: the frames around the gap are the real ones.
+            keys = plan["keys"]
+            assert mean_position_error(global_positions(files[m])[keys], global_positions(truth)[keys]) < 1e-2
+    for m in METHODS:
+        assert r["mean_cm"][m] == pytest.approx(sum(row["errors_cm"][m] for row in r["clips"]) / len(r["clips"]))
+
+
+@needs_model
+def test_cli_demo_prints_every_clip_and_the_mean(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "kinetween" in out and "interpolation" in out and " cm" in out
-    inb = load_bvh(tmp_path / "inbetween.bvh")
-    assert inb.num_frames == 50 and inb.fps == 15
-    stitched = load_bvh(tmp_path / "stitch.bvh")
-    assert stitched.fps == 30
+    for p in SHIPPED_CLIPS:
+        assert p.stem in out
+    assert "mean over 3 clips" in out and "kinetween" in out and "interpolation" in out and " cm" in out
+    assert "too short for a 2 s gap" in out  # the run clip has 34 frames at 15 fps
+    kick = load_bvh(tmp_path / "dataset-1_kick_normal_001_kinetween.bvh")
+    assert kick.num_frames == 50 and kick.fps == 15
+    assert load_bvh(tmp_path / "stitch.bvh").fps == 30
     assert iio.improps(tmp_path / "comparison.gif", index=None).shape[0] == 50
+    assert (tmp_path / "inbetween.gif").is_file() and (tmp_path / "stitch.gif").is_file()

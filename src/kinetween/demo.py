@@ -1,9 +1,13 @@
 """``kinetween demo``: what the tool does, in one command, on clips shipped with the package.
 
-1. In-betweens a 2-second gap in a real clip from its surrounding key poses (model and interpolation), and
-   prints each method's error against the real motion;
+1. In every shipped clip (``assets/clips/*.bvh``) in-betweens a gap after 10 context frames, with 10 frames after
+   it as key poses too: a 2-second gap, or the longest that fits a clip too short for one. Model and
+   interpolation go through the public call (``api.inbetween_clip``, the library's default sampling settings)
+   and are scored against the real motion with the evaluation metrics (mean joint position error on the gap,
+   cm); the summary gives each clip and the mean over clips;
 2. stitches a run into a walk with a 1-second transition;
-3. writes the BVH files, a GIF of each (key poses in red) and a side-by-side GIF: interpolation | model | truth.
+3. writes the BVH files of every gap (model, interpolation, truth) and the stitch, and GIFs of one example (key
+   poses in red; a side-by-side interpolation | model | truth) and of the stitch.
 """
 
 from __future__ import annotations
@@ -16,66 +20,122 @@ from tqdm import tqdm
 
 from kinetween.api import SHIPPED_MODEL, inbetween_clip, load_bvh, load_model, save_bvh, stitch
 from kinetween.data.kinematics import global_positions
-from kinetween.sampling.inbetween import SampleConfig
+from kinetween.evaluation.metrics import mean_position_error
 
 CLIPS = SHIPPED_MODEL.parent / "clips"
-GAP_CLIP = CLIPS / "dataset-1_kick_normal_001.bvh"
+PREVIEW_CLIP = CLIPS / "dataset-1_kick_normal_001.bvh"
 STITCH_CLIPS = (CLIPS / "dataset-2_run_active_001.bvh", CLIPS / "dataset-1_walk_happy_002.bvh")
+CONTEXT = 10  # key frames before the gap and after it, as in the LaFAN1 set-up
+GAP_SECONDS = 2.0
+METHODS = ("model", "interpolation")
 
 
-def run_demo(out_dir, checkpoint=None, seed: int = 0, config: SampleConfig = SampleConfig(blend_frames=2),
-             render: bool = True, progress: bool = True) -> dict:
-    """Run the demo into ``out_dir``; returns the errors (cm) and the files written."""
+def gap_plan(num_frames: int, fps: float) -> dict | None:
+    """Frames of a clip (at the model's fps) -> {"gap", "length", "keys", "shortened"}: a 2 s gap after CONTEXT
+    frames, CONTEXT key frames after it; shortened to what fits; None when not even one gap frame fits."""
+    want = int(round(GAP_SECONDS * fps))
+    gap = min(want, num_frames - 2 * CONTEXT)
+    if gap < 1:
+        return None
+    length = 2 * CONTEXT + gap
+    return {"gap": gap, "length": length, "shortened": gap < want,
+            "keys": list(range(CONTEXT)) + list(range(CONTEXT + gap, length))}
+
+
+def gap_error_cm(motion, truth, gap: int) -> float:
+    """Mean joint position error (data units: cm) of ``motion`` against ``truth`` on the gap frames."""
+    frames = np.arange(CONTEXT, CONTEXT + gap)
+    return mean_position_error(global_positions(motion)[frames], global_positions(truth)[frames])
+
+
+def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool = True,
+             progress: bool = True) -> dict:
+    """Run the demo into ``out_dir``. ``config``: a SampleConfig (None: the library's defaults). Returns
+    {"clips": [{clip, frames, gap_frames, gap_seconds, shortened, errors_cm: {model, interpolation}, files}],
+    "mean_cm": {model, interpolation} (mean over clips), "skipped", "fps", "files", "seconds"}."""
     from kinetween.render import render_comparison, render_motion
 
     out_dir = Path(out_dir)
     t0 = time.time()
-    steps = ["load model", "in-between (model)", "in-between (interpolation)", "stitch", "previews"]
+    clips = sorted(CLIPS.glob("*.bvh"))
+    steps = ["load model"] + [f"in-between {p.stem}" for p in clips] + ["stitch", "previews"]
     bar = tqdm(steps, desc="demo", disable=not progress, unit="stage")
     bar.set_postfix_str(steps[0])
     model = load_model(checkpoint)
-    bar.update(1)
-    clip = load_bvh(GAP_CLIP)
+    sampling = {} if config is None else {"config": config}
     fps = model.fps
-    gap = int(round(2 * fps))  # a 2-second gap
-    before = after = 10  # context frames on each side, as in the LaFAN1 set-up
-    length = before + gap + after
-    keys = list(range(before)) + list(range(before + gap, length))
-    truth = clip.resample(fps).slice(0, length)
-    bar.set_postfix_str(steps[1])
-    [generated] = inbetween_clip(model, clip, keys, length=length, seed=seed, config=config)
     bar.update(1)
-    bar.set_postfix_str(steps[2])
-    [interpolated] = inbetween_clip(model, clip, keys, length=length, method="interpolation")
-    bar.update(1)
-    gap_frames = np.arange(before, before + gap)
-    p_true = global_positions(truth)[gap_frames]
-    errors = {name: float(np.linalg.norm(global_positions(m)[gap_frames] - p_true, axis=-1).mean())
-              for name, m in (("model", generated), ("interpolation", interpolated))}
-    bar.set_postfix_str(steps[3])
+    rows, skipped, files, preview = [], [], {}, None
+    for path in clips:
+        bar.set_postfix_str(f"in-between {path.stem}")
+        clip = load_bvh(path)
+        truth_full = clip.resample(fps)
+        plan = gap_plan(truth_full.num_frames, fps)
+        if plan is None:
+            skipped.append({"clip": path.stem, "frames": truth_full.num_frames,
+                            "why": f"shorter than the {2 * CONTEXT + 1} frames a gap needs"})
+            bar.update(1)
+            continue
+        length, keys, gap = plan["length"], plan["keys"], plan["gap"]
+        truth = truth_full.slice(0, length)
+        [generated] = inbetween_clip(model, clip, keys, length=length, seed=seed, **sampling)
+        [interpolated] = inbetween_clip(model, clip, keys, length=length, method="interpolation")
+        motions = {"model": generated, "interpolation": interpolated, "truth": truth}
+        clip_files = {}
+        for name, m in motions.items():
+            clip_files[name] = out_dir / f"{path.stem}_{'kinetween' if name == 'model' else name}.bvh"
+            save_bvh(m, clip_files[name])
+        rows.append({"clip": path.stem, "frames": length, "gap_frames": gap, "gap_seconds": gap / fps,
+                     "shortened": plan["shortened"],
+                     "errors_cm": {m: gap_error_cm(motions[m], truth, gap) for m in METHODS},
+                     "files": {k: str(v) for k, v in clip_files.items()}})
+        if path == PREVIEW_CLIP or (preview is None and path == clips[-1]):
+            preview = (motions, keys)
+        bar.update(1)
+    bar.set_postfix_str("stitch")
     run, walk = (load_bvh(p) for p in STITCH_CLIPS)
     transition = int(round(run.fps))  # one second at the clips' rate
-    stitched = stitch(model, [run, walk], transition=transition, seed=seed, config=config)
-    bar.update(1)
-    files = {"inbetween": out_dir / "inbetween.bvh", "interpolation": out_dir / "interpolation.bvh",
-             "truth": out_dir / "truth.bvh", "stitch": out_dir / "stitch.bvh"}
-    save_bvh(generated, files["inbetween"])
-    save_bvh(interpolated, files["interpolation"])
-    save_bvh(truth, files["truth"])
+    stitched = stitch(model, [run, walk], transition=transition, seed=seed, **sampling)
+    files["stitch"] = out_dir / "stitch.bvh"
     save_bvh(stitched, files["stitch"])
-    bar.set_postfix_str(steps[4])
-    if render:
+    bar.update(1)
+    bar.set_postfix_str("previews")
+    if render and preview is not None:
+        motions, keys = preview
         files["inbetween_gif"] = out_dir / "inbetween.gif"
-        render_motion(generated, files["inbetween_gif"], highlight=keys)
+        render_motion(motions["model"], files["inbetween_gif"], highlight=keys)
+        files["comparison_gif"] = out_dir / "comparison.gif"
+        render_comparison([motions["interpolation"], motions["model"], motions["truth"]],
+                          ["interpolation", "kinetween", "truth"], files["comparison_gif"], highlight=keys)
+    if render:
         files["stitch_gif"] = out_dir / "stitch.gif"
         a = run.num_frames
-        render_motion(stitched.resample(fps), files["stitch_gif"],
-                      highlight=[f for f in range(stitched.resample(fps).num_frames)
-                                 if not (a / 2 - 1 < f < (a + transition) / 2 + 1)])
-        files["comparison_gif"] = out_dir / "comparison.gif"
-        render_comparison([interpolated, generated, truth], ["interpolation", "kinetween", "truth"],
-                          files["comparison_gif"], highlight=keys)
+        s15 = stitched.resample(fps)
+        render_motion(s15, files["stitch_gif"],
+                      highlight=[f for f in range(s15.num_frames) if not (a / 2 - 1 < f < (a + transition) / 2 + 1)])
     bar.update(1)
     bar.close()
-    return {"errors_cm": errors, "gap_frames": gap, "files": {k: str(v) for k, v in files.items()},
-            "seconds": time.time() - t0}
+    mean = {m: float(np.mean([r["errors_cm"][m] for r in rows])) if rows else float("nan") for m in METHODS}
+    return {"clips": rows, "mean_cm": mean, "skipped": skipped, "fps": fps, "context_frames": CONTEXT,
+            "preview_clip": PREVIEW_CLIP.stem if preview is not None else None,
+            "files": {k: str(v) for k, v in files.items()}, "seconds": time.time() - t0}
+
+
+def format_summary(result: dict) -> str:
+    """The lines ``kinetween demo`` prints: per clip and the mean over clips, model vs interpolation, in cm."""
+    c = result["context_frames"]
+    lines = [f"In-betweening a gap in each shipped clip ({c} key frames before it and {c} after, from the clip's "
+             f"first frame, {result['fps']:g} fps); mean joint position error on the gap against the real motion:",
+             f"  {'clip':<34} {'gap':>10}  {'kinetween':>9}  {'interpolation':>13}"]
+    for r in result["clips"]:
+        gap = f"{r['gap_frames']} f {r['gap_seconds']:.1f} s" + ("*" if r["shortened"] else " ")
+        e = r["errors_cm"]
+        lines.append(f"  {r['clip']:<34} {gap:>10}  {e['model']:6.2f} cm  {e['interpolation']:10.2f} cm")
+    m = result["mean_cm"]
+    lines.append(f"  {'mean over ' + str(len(result['clips'])) + ' clips':<34} {'':>10}  {m['model']:6.2f} cm  "
+                 f"{m['interpolation']:10.2f} cm")
+    if any(r["shortened"] for r in result["clips"]):
+        lines.append("  * clip too short for a 2 s gap: the longest gap that fits")
+    for s in result["skipped"]:
+        lines.append(f"  skipped {s['clip']}: {s['why']}")
+    return "\n".join(lines)
