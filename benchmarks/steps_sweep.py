@@ -48,7 +48,7 @@ def run(args) -> None:
         t = time.perf_counter()
         r = evaluate(model, args.data, evaluator_path=DEFAULT_EVALUATOR, samples=args.samples, repeats=args.repeats,
                      seed=args.seed, config=cfg, progress=args.progress, split=args.split,
-                     bench_windows=args.windows)
+                     bench_windows=args.windows, stitching=False)
         r["config"]["checkpoint"] = args.checkpoint or "shipped"
         write_json(r, path)  # atomic, without the example motions: a killed sweep leaves no half-written setting
         print(f"{sampler:9s} {steps:4d} steps: {time.perf_counter() - t:7.1f} s  " + _row(r), flush=True)

@@ -9,7 +9,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinetween.data.rotations import quat_slerp
 from kinetween.data.skeleton import Skeleton
 
 
@@ -63,7 +62,10 @@ class Motion:
         """The motion at another frame rate.
 
         When the source rate is an integer multiple of the target, frames are selected (every k-th frame from
-        ``phase``), as the paper does; otherwise rotations are slerped and translations lerped at the new times.
+        ``phase``), as the paper does; otherwise (upsampling, or a non-integer ratio) the motion is sampled at the
+        new frame times with ``interpolate_poses``: quintic splines (C4) through every frame, so source frames that
+        fall on an output frame come back exactly and the velocity is continuous (no every-other-frame
+        acceleration pattern when 15 fps output is written at 30 fps).
         """
         if abs(fps - self.fps) < 1e-9 and phase == 0:
             return self.slice(0)
@@ -78,13 +80,68 @@ class Motion:
         return self.at_times(np.arange(n_out) / fps, fps)
 
     def at_times(self, times_s, fps: float | None = None) -> "Motion":
-        """The motion sampled at arbitrary times (seconds from frame 0), slerping rotations and lerping
-        translations between the surrounding frames; times outside the clip hold its first/last frame."""
-        frames = np.clip(np.asarray(times_s, dtype=np.float64) * self.fps, 0, self.num_frames - 1)
-        i0 = np.minimum(np.floor(frames).astype(int), self.num_frames - 1)
-        i1 = np.minimum(i0 + 1, self.num_frames - 1)
-        w = frames - i0
-        J = self.skeleton.num_joints
-        rot = quat_slerp(self.local_rotations[i0], self.local_rotations[i1], np.repeat(w[:, None], J, axis=1))
-        pos = self.local_positions[i0] * (1 - w[:, None, None]) + self.local_positions[i1] * w[:, None, None]
-        return Motion(self.skeleton, self.fps if fps is None else fps, np.ascontiguousarray(rot), pos)
+        """The motion sampled at arbitrary times (seconds from frame 0) with ``interpolate_poses``; times outside
+        the clip hold its first/last frame, times on a source frame return that frame exactly."""
+        rot, pos = interpolate_poses(np.arange(self.num_frames) / self.fps, self.local_rotations,
+                                     self.local_positions, times_s)
+        return Motion(self.skeleton, self.fps if fps is None else fps, rot, pos)
+
+
+def _continuous_quats(q: np.ndarray) -> np.ndarray:
+    """(T, ..., 4) -> the same rotations with signs flipped so consecutive quaternions have dot >= 0."""
+    if len(q) < 2:
+        return q.copy()
+    flips = np.where(np.sum(q[1:] * q[:-1], axis=-1) < 0, -1.0, 1.0)
+    sign = np.concatenate([np.ones_like(flips[:1]), np.cumprod(flips, axis=0)])
+    return q * sign[..., None]
+
+
+def interpolate_poses(times, local_rotations, local_positions, new_times, degree: int = 5):
+    """Poses known at ``times`` (T,) seconds, strictly increasing, not necessarily evenly spaced -> the poses at
+    ``new_times`` (N,): (N, J, 4) XYZW rotations and (N, J, 3) translations.
+
+    The one resampling function of kinetween (``Motion.resample``/``at_times``: ``convert --fps``,
+    ``inbetween --fps``, ``render --fps``, stitching, ``prepare``'s non-integer ratios). Translations: an
+    interpolating spline of ``degree`` 5 (``scipy.interpolate.make_interp_spline``, C4; 3: ``CubicSpline``, C2;
+    fewer than 6 poses: cubic). Rotations: the same spline through the quaternions, signs made continuous along
+    time, renormalised (as smooth as the spline wherever consecutive rotations are less than 180 degrees apart).
+    Times at a known pose (within 1e-9 s) return it exactly; times outside [times[0], times[-1]] hold the
+    first/last pose; one pose is held everywhere.
+
+    Measured on the 77 validation clips (30 fps, every other frame dropped and restored; README "Stitching"):
+    mean joint error 0.088 cm (quintic) / 0.080 (cubic) / 0.232 (slerp + lerp), median odd/even-frame acceleration
+    ratio 1.01 / 1.04 / 2.72 (the clips themselves: 1.015); scipy's ``RotationSpline`` on rotations gave 0.081 cm
+    and 1.06 at 17x the time, Catmull-Rom (C1) 0.096 cm and 1.19. On the shipped model's 15 fps in-betweens written
+    at 30 fps the quintic's median ratio is 1.15-1.33 against 1.72-1.94 for the cubic (the model's frames are
+    jerkier than real motion), at 1-2% more L2P.
+    """
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    q = np.asarray(local_rotations, dtype=np.float64)
+    p = np.asarray(local_positions, dtype=np.float64)
+    tn = np.asarray(new_times, dtype=np.float64).reshape(-1)
+    if len(t) != len(q) or len(t) != len(p) or len(t) == 0:
+        raise ValueError(f"interpolate_poses: {len(t)} times for {len(q)} rotations and {len(p)} translations")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("interpolate_poses: times must be strictly increasing")
+    tc = np.clip(tn, t[0], t[-1])
+    if len(t) == 1:
+        return np.repeat(q, len(tn), axis=0), np.repeat(p, len(tn), axis=0)
+    from scipy.interpolate import CubicSpline, make_interp_spline
+
+    if degree >= 5 and len(t) > 5:
+        spline = lambda y: make_interp_spline(t, y, k=5, axis=0)  # noqa: E731
+    elif degree >= 3:
+        spline = lambda y: CubicSpline(t, y, axis=0)  # noqa: E731
+    else:
+        raise ValueError(f"interpolate_poses: degree must be 3 or 5, got {degree}")
+    pos = spline(p)(tc)
+    qc = _continuous_quats(q)
+    rot = spline(qc)(tc)
+    rot /= np.maximum(np.linalg.norm(rot, axis=-1, keepdims=True), 1e-12)
+    # Key poses exact, and each output quaternion on the hemisphere of the nearest known one.
+    nearest = np.clip(np.searchsorted(t, tc), 1, len(t) - 1)
+    nearest -= (tc - t[nearest - 1]) < (t[nearest] - tc)
+    rot *= np.where(np.sum(rot * qc[nearest], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    exact = np.abs(t[nearest] - tc) <= 1e-9
+    rot[exact], pos[exact] = q[nearest[exact]], p[nearest[exact]]
+    return rot, pos

@@ -34,6 +34,7 @@ from kinetween.errors import ConfigError, DatasetError
 from kinetween.evaluation import metrics as M
 from kinetween.evaluation.canonical import ScoredMotion, canonicalize, position_stats
 from kinetween.evaluation.evaluator import load_evaluator
+from kinetween.evaluation.stitching import PAIRS as STITCH_PAIRS, benchmark_or_skip
 from kinetween.fileio import display_path
 from kinetween.sampling.baselines import interpolation, zero_velocity
 from kinetween.sampling.inbetween import SampleConfig, check_skeleton, generate, impose_keys
@@ -51,6 +52,7 @@ FULL = dict(samples=10, repeats=20, bench_windows=None, dist_windows=None, mm_co
 QUICK = dict(samples=3, repeats=3, bench_windows=8, dist_windows=16, mm_conditions=4, stitch_windows=8,
              stats_windows=64, examples=1)
 BASELINES = {"zero_velocity": zero_velocity, "interpolation": interpolation}
+STITCH_QUICK_PAIRS = 4  # pairs of the stitching benchmark with --quick (full: STITCH_PAIRS)
 DEFAULT_EVALUATOR = Path(kinetween.__file__).parent / "assets" / "evaluator"  # shipped package data
 
 
@@ -365,12 +367,15 @@ def _clean(x):
 
 def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, quick: bool = False, seed: int = 0,
              config: SampleConfig = SampleConfig(), repeats: int | None = None, progress: bool = True,
-             split: str = "test", bench_windows: int | None = None) -> dict:
+             split: str = "test", bench_windows: int | None = None, stitching: bool = True,
+             stitch_pairs: int | None = None, stitch_clips=None) -> dict:
     """Score the baselines and ``model`` (None: baselines only) on ``data`` (a prepared dataset's test split, or a
     folder of BVH clips, all test clips). ``evaluator_path`` (None: the distribution metrics are skipped).
     ``quick`` shrinks windows, samples and repeats to run in about a minute; ``bench_windows`` thins the
     in-betweening windows to that many (evenly spread; None: the plan's). ``split="val"`` scores a prepared
-    dataset's validation split instead, for choosing settings (never choose them on the test split). Returns a JSON-serialisable dict:
+    dataset's validation split instead, for choosing settings (never choose them on the test split). ``stitching``
+    also runs the stitching benchmark (evaluation/stitching.py: ``stitch_pairs`` pairs of the split's source clips
+    at their own frame rate, or of the BVH clips in ``stitch_clips``) into ``result["stitching"]``. Returns a JSON-serialisable dict:
     inbetweening / distribution / physical / config (plus ``examples``: a few motions for the report)."""
     t0 = time.perf_counter()
     evaluator = load_evaluator(evaluator_path) if evaluator_path is not None else None
@@ -429,6 +434,12 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
             _stitches(model, ds, stitch, config, gen, bar, result)
         seconds["stitches"] = time.perf_counter() - t
         bar.update(max(planned, 1) - bar.n)
+    if stitching:  # the stitching benchmark at the clips' own frame rate (evaluation/stitching.py)
+        t = time.perf_counter()
+        result["stitching"] = benchmark_or_skip(
+            model, data, split=split, pairs=stitch_pairs or (STITCH_QUICK_PAIRS if quick else STITCH_PAIRS),
+            seed=seed, config=config, clips=stitch_clips, layout=ds.layout)
+        seconds["stitching"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t0
     result["config"] = {
         "kinetween_version": kinetween.__version__, "data": display_path(data),

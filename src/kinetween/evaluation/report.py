@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 
 from kinetween.fileio import write_bytes_atomic, write_text_atomic
 
-__all__ = ["write_json", "write_report", "format_report", "format_summary"]
+__all__ = ["write_json", "write_report", "format_report", "format_summary", "write_stitching_report"]
 
 METHOD_LABELS = {"zero_velocity": "Zero-Velocity", "interpolation": "Interpolation", "model": "Model",
                  "model_best_of_n": "Model (best of N)", "model_blend2": "Model, 2-frame blend", "real": "Real"}
@@ -120,6 +120,29 @@ def _physical(res: dict) -> list[str]:
     return lines
 
 
+def _stitching(res: dict) -> list[str]:
+    """The stitching benchmark's section (evaluation/stitching.py), when ``evaluate`` ran it."""
+    if "stitching" not in res:
+        return []
+    from kinetween.evaluation.stitching import format_section
+
+    return format_section(res["stitching"])
+
+
+def write_stitching_report(stitching: dict, path_md) -> Path:
+    """The stitching benchmark alone (``kinetween evaluate --stitching --report OUT.md``) as Markdown."""
+    from kinetween.evaluation.stitching import format_section
+
+    c = stitching["config"]
+    head = ["# kinetween stitching benchmark", "",
+            f"- data: `{c['data']}`, {c['split']} split, {c['fps']:g} fps; sampler {c['sampler']}, "
+            f"{c['num_inference_steps']} steps; {c['total_seconds']:.0f} s", ""]
+    path_md = Path(path_md)
+    path_md.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path_md, "\n".join(head + format_section(stitching)))
+    return path_md
+
+
 def _describe(info: dict) -> str:
     keys = ("step", "parameters", "best_val", "train_seconds")
     return ", ".join(f"{k} {info[k]:.4g}" if isinstance(info[k], float) else f"{k} {info[k]}" for k in keys
@@ -136,7 +159,7 @@ def format_report(result: dict, images: list[str] = ()) -> str:
             f"N = {cfg['samples']} samples, seed {cfg['seed']}{', quick' if cfg['quick'] else ''}",
             f"- evaluator: {cfg['evaluator']['path'] if cfg.get('evaluator') else 'none'}",
             f"- time: {cfg['seconds']['total']:.1f} s", ""]
-    body = _inbetweening(result) + _distribution(result) + _physical(result)
+    body = _inbetweening(result) + _distribution(result) + _physical(result) + _stitching(result)
     pics = ["## Figures", ""] + [f"![{Path(p).stem}]({Path(p).name})" for p in images] + [""] if images else []
     return "\n".join(head + body + pics)
 
@@ -150,6 +173,11 @@ def format_summary(result: dict) -> str:
     for method, by_t in bench.items():
         cells = [f"{by_t[t]['l2p']:.3f} ({by_t[t]['l2p'] / interp[t]['l2p']:.2f}x)" for t in Ts]
         lines.append(f"  {METHOD_LABELS.get(method, method):<20}" + "  ".join(cells))
+    st = result.get("stitching") or {}
+    if "methods" in st and "model" in st["methods"]:
+        lines.append("Stitching (seams within the clips' own hips-speed change / 1.5x their acceleration): " + ", ".join(
+            f"{float(s):g} s {d['hips_jump_within_own']:.0%} / {d['acc_within_1.5x_own']:.0%}"
+            for s, d in st["methods"]["model"].items()))
     dist = result["distribution"]
     if "real" in dist:
         lines.append(f"FID real {_f(dist['real']['fid'])}" + "".join(
