@@ -129,6 +129,20 @@ def test_benchmark_runs_on_a_tiny_set(tiny_model, tmp_path):
     assert set(base["methods"]) == {"interpolation", "crossfade"}
 
 
+def test_benchmark_fid_of_transitions_with_the_shipped_evaluator():
+    """The transitions' FID: finite and positive for every method and length, with the real-vs-real reference."""
+    from kinetween.evaluation.evaluate import DEFAULT_EVALUATOR
+    from kinetween.evaluation.evaluator import load_evaluator
+
+    ev = load_evaluator(DEFAULT_EVALUATOR)
+    r = stitching_benchmark(None, clips=CLIPS, pairs=3, seconds=(1.0,), evaluator=ev)
+    fid = r["fid"]
+    assert set(fid) == {"interpolation", "crossfade", "real", "sizes"} and 1 <= fid["sizes"]["per_set"] <= 3
+    assert all(np.isfinite(fid[m]["1.0"]) and fid[m]["1.0"] > 0 for m in ("interpolation", "crossfade"))
+    assert np.isfinite(fid["real"]) and fid["real"] > 0
+    json.dumps(r, allow_nan=False)
+
+
 def test_benchmark_clips_from_a_prepared_dataset(sample_dataset, tmp_path):
     meta = json.loads((sample_dataset / "meta.json").read_text())
     split = next(c["split"] for c in meta["clips"])

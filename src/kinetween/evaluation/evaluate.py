@@ -438,7 +438,7 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         t = time.perf_counter()
         result["stitching"] = benchmark_or_skip(
             model, data, split=split, pairs=stitch_pairs or (STITCH_QUICK_PAIRS if quick else STITCH_PAIRS),
-            seed=seed, config=config, clips=stitch_clips, layout=ds.layout)
+            seed=seed, config=config, clips=stitch_clips, layout=ds.layout, evaluator=evaluator)
         seconds["stitching"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t0
     result["config"] = {

@@ -16,6 +16,9 @@ odd/even acceleration ratio (the larger over the smaller of the mean peak joint 
 frames inside the transition; real 30 fps clips give 1.00-1.03); the hips' mean ground speed over the gap
 against A's exit and B's entry speeds (``speed_between``: within them, 10% slack).
 "The clips' own" = pooled over both whole clips of the pair (A and B as recorded, before any cropping).
+With an ``evaluator``: the FID of the transitions — a window of the evaluator's length (5 s at 15 fps) centred on
+each transition, against windows of the clips themselves (every ``window / 2`` from each clip's start); the Real
+row is the FID between two random halves of those real windows, at the transitions' set size.
 
 ``stitching_benchmark(model, data, split="test", pairs=50, seconds=(0.5, 1, 2), seed=0)`` reads the source BVH
 clips of a prepared dataset's split (``meta.json`` lists them with their roots; a root that is not reachable
@@ -31,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from kinetween.data.bvh import load_bvh
-from kinetween.data.features import body_subtree
+from kinetween.data.features import body_subtree, canonical_frame, motion_to_features
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.errors import ConfigError, DatasetError
@@ -183,6 +186,40 @@ def summarise(rows: list[dict]) -> dict:
 
 # ------------------------------------------------------------------------------------------------- benchmark
 
+def _window(m: Motion, centre_s: float, evaluator):
+    """The evaluator's input window of ``m`` centred on ``centre_s`` seconds (at the evaluator's fps, canonical at
+    its first frame): (features (W, F), pad_mask (W,)); padded at the end when ``m`` is shorter."""
+    import torch
+
+    m = m.resample(evaluator.fps)
+    W = evaluator.window
+    start = int(np.clip(round(centre_s * evaluator.fps) - W // 2, 0, max(0, m.num_frames - W)))
+    piece = m.slice(start, min(start + W, m.num_frames))
+    f = motion_to_features(piece, evaluator.layout, canonical_frame(piece, evaluator.layout, 0))
+    n = len(f)
+    f = np.concatenate([f, np.repeat(f[-1:], W - n, axis=0)])
+    return torch.from_numpy(f.astype(np.float32)), torch.arange(W) >= n
+
+
+def _fid_rows(evaluator, windows: dict, motions, seed: int) -> dict:
+    """{method: {seconds: FID}} of the transition windows against real windows cut from the clips, and the
+    real-vs-real FID of two disjoint random halves of the real windows at the transitions' set size."""
+    import torch
+
+    real = [_window(m, (k + evaluator.window / 2) / evaluator.fps, evaluator) for m in motions
+            for k in range(0, max(1, int(m.duration * evaluator.fps) - evaluator.window + 1), evaluator.window // 2)]
+    emb = lambda ws: evaluator.embed_features(torch.stack([w[0] for w in ws]),  # noqa: E731
+                                              torch.stack([w[1] for w in ws]))
+    e_real = emb(real)
+    out = {m: {s: float(M.fid(emb(ws), e_real)) for s, ws in by_s.items() if ws} for m, by_s in windows.items()}
+    n = min(len(next(iter(next(iter(windows.values())).values()))), len(e_real) // 2)
+    rng = np.random.default_rng([seed, 19])
+    halves = [rng.permutation(len(e_real)) for _ in range(5)]
+    out["real"] = float(np.mean([M.fid(e_real[h[:n]], e_real[h[n:2 * n]]) for h in halves]))
+    out["sizes"] = {"real_windows": len(e_real), "per_set": n}
+    return out
+
+
 def _pairs(n: int, count: int, seed: int) -> list[tuple[int, int]]:
     rng = np.random.default_rng([seed, 18])
     return [tuple(int(i) for i in rng.choice(n, size=2, replace=False)) for _ in range(count)]
@@ -190,7 +227,8 @@ def _pairs(n: int, count: int, seed: int) -> list[tuple[int, int]]:
 
 def stitching_benchmark(model, data=None, split: str = "test", pairs: int = PAIRS, seconds=SECONDS, seed: int = 0,
                         *, clips=None, methods=None, config: SampleConfig = SampleConfig(), layout=None,
-                        fps: float | None = None, progress: bool = False, keep_rows: bool = False) -> dict:
+                        fps: float | None = None, progress: bool = False, keep_rows: bool = False,
+                        evaluator=None) -> dict:
     """Stitch ``pairs`` seeded pairs of ``split`` clips (see the module docstring) with each method at each length
     in ``seconds`` and summarise. ``model`` None scores the baselines only (``layout``, or the dataset's, gives
     the conventions). ``fps``: resample the clips to this rate first (default: their own, the most common one).
@@ -217,6 +255,7 @@ def stitching_benchmark(model, data=None, split: str = "test", pairs: int = PAIR
     crop = int(round(CROP_S * rate))
     plan = _pairs(len(motions), pairs, seed)
     rows = {m: {str(s): [] for s in seconds} for m in methods}
+    windows = {m: {str(s): [] for s in seconds} for m in methods}  # evaluator inputs around each transition
     timing = {m: 0.0 for m in methods}
     from tqdm import tqdm
 
@@ -239,6 +278,8 @@ def stitching_benchmark(model, data=None, split: str = "test", pairs: int = PAIR
                     r = seam_measures(out, a.num_frames, n, joints, hips, feet, limits, v_exit, v_entry)
                     r["pair"] = [names[i], names[j]]
                     rows[method][str(s)].append(r)
+                    if evaluator is not None:
+                        windows[method][str(s)].append(_window(out, (a.num_frames + n / 2) / rate, evaluator))
                     bar.update(1)
     real_oe = [own[c]["odd_even"] for c in own if np.isfinite(own[c]["odd_even"])]
     result = {
@@ -253,6 +294,8 @@ def stitching_benchmark(model, data=None, split: str = "test", pairs: int = PAIR
                  "foot_skating": float(np.mean([own[c]["foot_skating"] for c in own]))},
         "methods": {m: {s: summarise(r) for s, r in by_s.items()} for m, by_s in rows.items()},
     }
+    if evaluator is not None:
+        result["fid"] = _fid_rows(evaluator, windows, motions, seed)
     result["done_when"] = done_when(result)
     if keep_rows:
         result["rows"] = rows
@@ -288,12 +331,12 @@ def done_when(result: dict) -> dict:
 
 
 def benchmark_or_skip(model, data, *, split: str = "test", pairs: int = PAIRS, seed: int = 0,
-                      config: SampleConfig = SampleConfig(), clips=None, layout=None) -> dict:
+                      config: SampleConfig = SampleConfig(), clips=None, layout=None, evaluator=None) -> dict:
     """``stitching_benchmark`` as ``evaluate`` runs it: {"skipped": why} when the clips cannot be read (a prepared
     dataset whose source clips are not reachable from here, and no ``clips`` folder given)."""
     try:
         result = stitching_benchmark(model, data, split, pairs=pairs, seed=seed, clips=clips, config=config,
-                                     layout=layout)
+                                     layout=layout, evaluator=evaluator)
     except DatasetError as err:
         return {"skipped": str(err)}
     return result
@@ -306,6 +349,9 @@ def format_table(result: dict) -> list[str]:
     """Markdown lines: one row per method and transition length."""
     head = ["method", "transition", "hips jump ≤ own", "seam acc ≤ 1.5× own", "seam acc / own (median, p95)",
             "seam jerk / own (median)", "foot skating", "odd/even (median, max)", "avg speed between"]
+    fid = result.get("fid")
+    if fid:
+        head.append(f"FID (real {fid['real']:.0f})")
     rows = []
     for method, by_s in result["methods"].items():
         for s, d in by_s.items():
@@ -315,7 +361,7 @@ def format_table(result: dict) -> list[str]:
                          f"{d['acc_ratio']['median']:.2f}, {d['acc_ratio']['p95']:.2f}",
                          f"{d['jerk_ratio']['median']:.2f}", f"{d['foot_skating']:.3f}",
                          f"{oe['median']:.2f}, {oe['max']:.2f}" if oe["median"] is not None else "–",
-                         f"{d['speed_between']:.0%}"])
+                         f"{d['speed_between']:.0%}"] + ([f"{fid[method][s]:.0f}"] if fid else []))
     return (["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
             + ["| " + " | ".join(r) + " |" for r in rows] + [""])
 
