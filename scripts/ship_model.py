@@ -1,5 +1,6 @@
 """Copy a trained checkpoint into the package as the shipped model: fp16 safetensors, config, a model card and
-checksums.
+checksums (SHA256SUMS over every file, which ``kinetween.api.load_model()`` verifies before it loads the shipped
+model; the source checkpoint is verified against its own SHA256SUMS when it has them).
 
     python scripts/ship_model.py runs/small/best --eval runs/eval/test.json
 """
@@ -7,15 +8,12 @@ checksums.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 
-from safetensors.torch import load_file
-
 from kinetween.api import SHIPPED_MODEL
-from kinetween.training.checkpoint import read_config, save_checkpoint
 from kinetween.config import config_from_json
+from kinetween.training.checkpoint import load_ema, load_model, read_config, save_checkpoint, write_sums
 
 ATTRIBUTION = ("Bandai Namco Research Motion Dataset, (c) 2022 Bandai Namco Research Inc., licensed under CC BY-NC 4.0, "
                "https://github.com/BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset")
@@ -31,8 +29,9 @@ def main():
     src, out = Path(args.checkpoint), Path(args.out)
     meta = read_config(src)
     cfg = config_from_json(meta["config"])
-    save_checkpoint(out, config=cfg, data=meta["data"], ema_state=load_file(str(src / "model.safetensors")),
-                    info=meta["info"], half=True)
+    save_checkpoint(out, config=cfg, data=meta["data"], ema_state=load_ema(src, cfg), info=meta["info"], half=True)
+    chosen_on = ("mean LaFAN1 L2P ratio to interpolation + pop penalty" if cfg.train.select_on == "benchmark"
+                 else "the mixture loss")
     card = [f"# kinetween shipped model ({meta['info'].get('parameters', 0) / 1e6:.2f} M parameters)", "",
             "**Licence: CC BY-NC 4.0 (non-commercial).** Trained on the Bandai Namco Research Motion Dataset.",
             f"Attribution: \"{ATTRIBUTION}\".", "",
@@ -40,8 +39,7 @@ def main():
             f"- config: `small` preset, as saved in `config.json` (model {json.dumps(meta['config']['model'])})",
             f"- steps: {meta['info']['step']} (global batch {cfg.train.batch_size}, {meta['info'].get('world_size', 1)} "
             f"processes), training time {meta['info']['train_seconds'] / 60:.0f} min on 2 CPU cores",
-            f"- best/ chosen on: {cfg.train.select_on} (validation; {'mean LaFAN1 L2P ratio to interpolation + pop '
-            'penalty' if cfg.train.select_on == 'benchmark' else 'the mixture loss'}) = {meta['info']['best_val']:.4f}",
+            f"- best/ chosen on: {cfg.train.select_on} (validation; {chosen_on}) = {meta['info']['best_val']:.4f}",
             f"- data: `kinetween prepare ../shared/data/bandai_namco --out datasets/bandai15` (data hash "
             f"{meta['data'].get('data_hash')})", "- weights: fp16 safetensors of the EMA weights", ""]
     if args.eval:
@@ -56,9 +54,8 @@ def main():
     if args.notes:
         card += ["## Notes", "", Path(args.notes).read_text().strip(), ""]
     (out / "MODEL_CARD.md").write_text("\n".join(card))
-    sums = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(out.iterdir())
-            if p.is_file() and p.name != "SHA256SUMS"}
-    (out / "SHA256SUMS").write_text("".join(f"{h}  {n}\n" for n, h in sums.items()))
+    write_sums(out)  # every file (the card too), in `sha256sum -c` format
+    load_model(out, require_checksums=True)  # what users will load: verified, and loadable
     print(f"shipped {src} -> {out} ({sum(p.stat().st_size for p in out.iterdir()) / 1e6:.1f} MB)")
 
 

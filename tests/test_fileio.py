@@ -127,3 +127,66 @@ def test_every_writer_goes_through_the_helper(tmp_path, umask022):
         assert _mode(path) == 0o644, name
         assert path.read_bytes() != b"old", name
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(writers)
+
+
+# --- all-or-nothing outputs, folder recovery, output checks (issue 17) -----------------------------------------
+
+def test_staged_files_appear_together_or_not_at_all(tmp_path, umask022):
+    from kinetween.errors import KinetweenError
+    from kinetween.fileio import StagedFiles
+
+    (tmp_path / "b.bvh").write_text("old")
+    with pytest.raises(KinetweenError, match=r"b\.bvh: cannot write file: no space left"):
+        with StagedFiles() as staged:
+            staged.write(tmp_path / "a.bvh", lambda p: p.write_text("A"))
+            staged.write(tmp_path / "b.bvh", lambda p: (_ for _ in ()).throw(OSError(28, "No space left", str(p))))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.bvh"] and (tmp_path / "b.bvh").read_text() == "old"
+    with StagedFiles() as staged:
+        tmp = staged.path_for(tmp_path / "c.gif")
+        assert tmp.suffix == ".gif" and tmp.parent == tmp_path
+        tmp.write_text("C")
+        staged.write(tmp_path / "b.bvh", lambda p: p.write_text("B"))
+        assert not (tmp_path / "c.gif").exists()  # nothing before the end of the block
+    assert (tmp_path / "c.gif").read_text() == "C" and (tmp_path / "b.bvh").read_text() == "B"
+    assert _mode(tmp_path / "c.gif") == 0o644 and sorted(p.name for p in tmp_path.iterdir()) == ["b.bvh", "c.gif"]
+
+
+def test_recover_dir_completes_an_interrupted_swap_and_removes_dead_temp_folders(tmp_path):
+    from kinetween.fileio import recover_dir
+
+    (tmp_path / ".ck.old").mkdir()
+    (tmp_path / ".ck.old" / "a").write_text("only copy")
+    (tmp_path / f".ck.tmp{os.getpid()}-live").mkdir()  # ours: kept
+    (tmp_path / ".ck.tmp999999999-dead").mkdir()  # a pid that cannot exist: removed
+    (tmp_path / ".ck.tmplegacy").mkdir()  # no pid: removed only under the lock (or when old)
+    recover_dir(tmp_path / "ck")
+    assert (tmp_path / "ck" / "a").read_text() == "only copy"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f".ck.tmp{os.getpid()}-live", ".ck.tmplegacy", "ck"]
+    recover_dir(tmp_path / "ck", locked=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f".ck.tmp{os.getpid()}-live", "ck"]
+
+
+def test_check_outputs_refuses_an_input_also_through_a_link_and_twice_the_same_output(tmp_path):
+    from kinetween.errors import KinetweenError
+    from kinetween.fileio import check_outputs
+
+    (tmp_path / "in.bvh").write_text("x")
+    os.symlink(tmp_path / "in.bvh", tmp_path / "link.bvh")
+    for out in (tmp_path / "in.bvh", tmp_path / "link.bvh", tmp_path / "." / "in.bvh"):
+        with pytest.raises(KinetweenError, match="refusing to overwrite"):
+            check_outputs([out], [tmp_path / "in.bvh"])
+    with pytest.raises(KinetweenError, match="written twice"):
+        check_outputs([tmp_path / "o.bvh", tmp_path / "sub" / ".." / "o.bvh"], [])
+    check_outputs([tmp_path / "o.bvh", None], [tmp_path / "in.bvh", None])
+
+
+def test_json_depth_and_regular_files(tmp_path):
+    from kinetween.fileio import json_depth_ok, open_regular
+
+    assert json_depth_ok('[{"a": [1, 2]}]') and not json_depth_ok("[" * 65 + "]" * 65)
+    assert json_depth_ok('["' + "[" * 1000 + '"]')  # brackets inside a string do not count
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(OSError, match="not a regular file"):
+        open_regular(tmp_path / "fifo")  # at once, not waiting for a writer
+    with pytest.raises(OSError):
+        open_regular(tmp_path)

@@ -121,7 +121,23 @@ def test_errors_and_nothing_written(tmp_path):
     bad = m.with_frames(m.local_rotations, np.where(np.arange(5)[:, None, None] == 3, np.nan, m.local_positions))
     with pytest.raises(GLTFError, match=r"bad\.glb: motion has non-finite values"):
         save_gltf(bad, tmp_path / "bad.glb")
-    with pytest.raises(GLTFError, match=r"only binary glTF"):
-        save_gltf(m, tmp_path / "x.gltf")
+    with pytest.raises(GLTFError, match=r"written as \.glb \(binary\) or \.gltf"):
+        save_gltf(m, tmp_path / "x.txt")
     assert list(tmp_path.iterdir()) == []
     assert main(["convert", str(CLIP), str(tmp_path / "no" / "such" / "dir" / "x.glb")]) == 0  # folders are made
+
+
+def test_gltf_json_holds_the_same_document_as_the_glb(tmp_path):
+    """``.gltf`` is written as glTF JSON with the buffer embedded (a data URI), the same scene as ``.glb``."""
+    m = load_bvh(CLIP).slice(0, 20)
+    save_motion(m, tmp_path / "a.glb")
+    save_motion(m, tmp_path / "a.gltf")
+    text = (tmp_path / "a.gltf").read_text()
+    assert text.lstrip().startswith("{") and "data:application/octet-stream;base64," in text
+    g = gl.GLTF2().load(str(tmp_path / "a.gltf"))
+    g.convert_buffers(gl.BufferFormat.BINARYBLOB)
+    glb = gl.GLTF2().load(str(tmp_path / "a.glb"))
+    assert g.binary_blob() == glb.binary_blob()
+    assert [n.name for n in g.nodes] == [n.name for n in glb.nodes]
+    got, _, _, _ = gltf_world_positions(tmp_path / "a.glb")
+    assert np.abs(got - global_positions(m) / 100).max() < 1e-4

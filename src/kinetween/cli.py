@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import re
 import sys
+from pathlib import Path
 
-from kinetween.diffusion.keyframes import parse_frame_spec
 from kinetween.diffusion.samplers import SAMPLERS
-from kinetween.errors import KinetweenError
+from kinetween.errors import KinetweenError, quote
+from kinetween.fileio import (MAX_FPS, MAX_OUTPUT_FRAMES, MAX_RENDER_FRAMES, MAX_SAMPLES, MIN_FPS, StagedFiles,
+                              check_outputs)
 from kinetween.sampling.inbetween import SampleConfig
 
 _DEFAULT = SampleConfig()  # the CLI's sampling defaults are the library's
@@ -34,34 +38,39 @@ def cmd_info(args) -> int:
         return 0
     print(f"{args.clip}: {m.num_frames} frames at {m.fps:g} fps ({m.duration:.2f} s), {sk.num_joints} joints, "
           f"{len(sk.end_sites)} End Sites, trajectory joint {info['trajectory_joint']}")
+    depth = [0] * sk.num_joints  # parents come before children: one pass
+    for j, p in enumerate(sk.parents):
+        depth[j] = depth[p] + 1 if p >= 0 else 0
     for j, name in enumerate(sk.names):
-        depth, p = 0, sk.parents[j]
-        while p >= 0:
-            depth, p = depth + 1, sk.parents[p]
-        print(f"  {'  ' * depth}{name}: {len(sk.channels[j])} channels {' '.join(sk.channels[j])}")
+        d = depth[j]
+        indent = "  " * d if d <= 32 else "  " * 32 + f"[depth {d}] "
+        print(f"  {indent}{name}: {len(sk.channels[j])} channels {' '.join(sk.channels[j])}")
     return 0
 
 
 def cmd_convert(args) -> int:
-    from kinetween.api import load_motion, save_motion
+    from kinetween.api import check_motion_path, load_motion, resample, save_motion
 
+    check_motion_path(args.output)
+    check_outputs([args.output], [args.input, args.body_model])
     m = load_motion(args.input, body_model=args.body_model)
-    if args.fps:
-        m = m.resample(args.fps)
+    if args.fps is not None:
+        m = resample(m, args.fps, "--fps", source=args.input)
     save_motion(m, args.output)
     print(f"wrote {args.output}: {m.num_frames} frames at {m.fps:g} fps")
     return 0
 
 
 def cmd_render(args) -> int:
-    from kinetween.data.bvh import load_bvh
-    from kinetween.render import render_motion
+    from kinetween.api import load_motion, resample
+    from kinetween.render import check_render, render_motion
 
-    m = load_bvh(args.clip)
-    if args.fps:
-        m = m.resample(args.fps)
-    highlight = parse_frame_spec(args.highlight) if args.highlight else []
-    render_motion(m, args.out, highlight=highlight, num_panels=args.panels)
+    check_render(args.out)
+    check_outputs([args.out], [args.clip])
+    m = load_motion(args.clip)
+    if args.fps is not None:
+        m = resample(m, args.fps, "--fps", source=args.clip)
+    render_motion(m, args.out, highlight=args.highlight or [], num_panels=args.panels)
     print(f"wrote {args.out}")
     return 0
 
@@ -77,12 +86,16 @@ def cmd_prepare(args) -> int:
 
 def cmd_train(args) -> int:
     from kinetween.evaluation.evaluate import validation_benchmark
+    from kinetween.training.checkpoint import recover_run
     from kinetween.training.loop import resolve_config, train
 
+    recover_run(args.out)  # a save cut short by a kill is completed before the run folder is read
     cfg = resolve_config(args.config, args.set, resume_from=args.out if args.resume else None,
                          steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, bf16=args.bf16)
     result = train(cfg, args.data, args.out, resume=args.resume, device=args.device,
                    val_benchmark=validation_benchmark)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 tracks best/ and reports
+        return 130 if result.interrupted else 0
     state = "interrupted; resume with --resume" if result.interrupted else "done"
     print(f"{state}: step {result.step}, best validation loss {result.best_val:.4f}, checkpoints in {result.out_dir}")
     return 130 if result.interrupted else 0
@@ -102,19 +115,37 @@ def cmd_evaluate(args) -> int:
             raise CheckpointError(f"evaluate: no --checkpoint given and no shipped model at {SHIPPED_MODEL}; pass "
                                   "--checkpoint RUN/best, or --method-only baselines")
         model = load_model(args.checkpoint, device=args.device)
+    if args.stitching:  # only the stitching benchmark (evaluation/stitching.py)
+        return _stitching_only(args, model)
     evaluator = Path(args.evaluator) if args.evaluator else DEFAULT_EVALUATOR
     if not (evaluator / "config.json").is_file():
         raise CheckpointError(f"evaluate: no evaluator at {evaluator}; pass --evaluator PATH (train one with "
                               "`kinetween train-evaluator --data DATASET --out PATH`)")
     cfg = _sample_config(args)
     result = evaluate(model, args.data, evaluator_path=evaluator, samples=args.samples, quick=args.quick,
-                      seed=args.seed, config=cfg, progress=True, split=args.split, repeats=args.repeats)
+                      seed=args.seed, config=cfg, progress=True, split=args.split, repeats=args.repeats,
+                      stitching=not args.no_stitching, stitch_pairs=args.stitch_pairs, stitch_clips=args.stitch_clips)
     print(format_summary(result))
     if args.json:
         write_json(result, args.json)
         print(f"wrote {args.json}")
     if args.report:
         print("wrote " + ", ".join(map(str, write_report(result, args.report))))
+    return 0
+
+
+def _stitching_only(args, model) -> int:
+    from kinetween.evaluation.report import write_json, write_stitching_report
+    from kinetween.evaluation.stitching import PAIRS, format_table, stitching_benchmark
+
+    result = stitching_benchmark(model, args.data, args.split, pairs=args.stitch_pairs or PAIRS, seed=args.seed,
+                                 clips=args.stitch_clips, config=_sample_config(args), progress=True)
+    print("\n".join(format_table(result)))
+    if args.json:
+        write_json(result, args.json)
+        print(f"wrote {args.json}")
+    if args.report:
+        print(f"wrote {write_stitching_report(result, args.report)}")
     return 0
 
 
@@ -143,57 +174,115 @@ def _load(args):
     return load_model(args.checkpoint, device=args.device)
 
 
-def _write_outputs(motions, out, args, highlight=()):
-    """Write OUT.bvh (or OUT_0.bvh ... OUT_{N-1}.bvh) and optional previews; returns the paths."""
-    from pathlib import Path
-
-    from kinetween.api import save_motion
-
+def _output_paths(out, n: int) -> list[Path]:
+    """OUT (one sample) or OUT_0 ... OUT_{n-1} with OUT's extension."""
     out = Path(out)
-    paths = [out] if len(motions) == 1 else [out.with_name(f"{out.stem}_{i}{out.suffix}") for i in range(len(motions))]
-    for m, p in zip(motions, paths):
-        if args.fps:
-            m = m.resample(args.fps)
-        save_motion(m, p)
-        for flag, ext in ((args.gif, ".gif"), (args.mp4, ".mp4")):
-            if flag:
-                from kinetween.render import render_motion
+    return [out] if n == 1 else [out.with_name(f"{out.stem}_{i}{out.suffix}") for i in range(n)]
 
-                scale = (args.fps or m.fps) / m.fps
-                render_motion(m, p.with_suffix(ext), highlight=[int(round(h * scale)) for h in highlight])
+
+def _preview_paths(path, args) -> list[Path]:
+    return [Path(path).with_suffix(ext) for flag, ext in ((args.gif, ".gif"), (args.mp4, ".mp4")) if flag]
+
+
+def _check_written(motion, path, args, source=None) -> int:
+    """What writing ``motion`` to ``path`` (resampled to --fps, with previews) would make, checked before anything
+    is generated or written: the frame count after resampling, a preview's length."""
+    from kinetween.api import check_resample
+
+    n = check_resample(motion, args.fps, "--fps", source) if args.fps is not None else motion.num_frames
+    for p in _preview_paths(path, args):
+        if n > MAX_RENDER_FRAMES:
+            raise KinetweenError(f"{p}: a preview of {n} frames is longer than kinetween renders ({MAX_RENDER_FRAMES} "
+                                 f"frames); drop --gif/--mp4 or use a lower --fps")
+    return n
+
+
+def _stage_outputs(staged: StagedFiles, motions, paths, args, highlight=()) -> None:
+    """Write each motion (resampled to --fps) and its previews to ``staged``: nothing appears until every file of
+    the command is written (see fileio.StagedFiles)."""
+    from kinetween.api import resample, save_motion
+
+    for m, p in zip(motions, paths):
+        if args.fps is not None:
+            m = resample(m, args.fps, "--fps")
+        staged.write(p, lambda tmp, m=m: save_motion(m, tmp))
+        for preview in _preview_paths(p, args):
+            from kinetween.render import render_motion
+
+            scale = (args.fps or m.fps) / m.fps
+            staged.write(preview, lambda tmp, m=m: render_motion(
+                m, tmp, highlight=[min(int(round(h * scale)), m.num_frames - 1) for h in highlight]))
+
+
+def _write_outputs(motions, out, args, highlight=()):
+    """Write OUT.bvh (or OUT_0.bvh ... OUT_{N-1}.bvh) and optional previews, all or nothing; returns the paths."""
+    paths = _output_paths(out, len(motions))
+    with StagedFiles() as staged:
+        _stage_outputs(staged, motions, paths, args, highlight)
     return paths
 
 
 def cmd_inbetween(args) -> int:
-    from kinetween.api import read_jobs, run_inbetween_job
+    from kinetween.api import check_motion_path, check_request, job_frames, read_jobs, run_inbetween_job
 
-    jobs = read_jobs(args.jobs) if args.jobs else [
-        {"clip": args.clip, "start_frame": args.start_frame, "keyframes": args.keyframes, "poses": args.poses,
-         "at": args.at, "out": args.out, "length": args.length, "seed": args.seed}]
-    if not args.jobs and not args.out:
-        raise KinetweenError("inbetween: --out is required")
+    if args.jobs:
+        jobs = read_jobs(args.jobs)
+        given = [k for k in ("clip", "poses", "keyframes", "at", "out") if getattr(args, k)]
+        if given:
+            raise KinetweenError(f"inbetween: --jobs takes the inputs from the job list; drop --{given[0]}")
+    else:
+        if not args.out:
+            raise KinetweenError("inbetween: --out is required")
+        if not args.clip and not args.poses:
+            raise KinetweenError("inbetween: give --clip with --keyframes, --poses with --at, or --jobs")
+        if args.clip and args.poses:
+            raise KinetweenError("inbetween: give --clip or --poses, not both")
+        check_motion_path(args.out, "--out")
+        jobs = [{"clip": args.clip, "start_frame": args.start_frame, "keyframes": args.keyframes, "poses": args.poses,
+                 "at": args.at, "out": args.out, "length": args.length, "seed": args.seed}]
+    plans = [(job, _output_paths(job["out"], args.samples)) for job in jobs]
+    outputs = [q for _, paths in plans for p in paths for q in [p, *_preview_paths(p, args)]]
+    check_outputs(outputs, [j.get("clip") or j.get("poses") for j in jobs] + [args.jobs, args.checkpoint])
     model = _load(args)
-    for i, job in enumerate(jobs):
+    cfg = _sample_config(args)
+    defaults = dict(length=args.length, seed=args.seed)
+
+    def where(i, err):
+        return KinetweenError(f"job {i + 1}: {err}" if args.jobs else str(err))
+
+    # Every job is checked before any runs: the interpolation baseline goes through every check the model does
+    # (inputs, key frames, skeleton, window limits) in milliseconds, and so does the size of what is written.
+    for i, (job, paths) in enumerate(plans):
         try:
-            motions, at = run_inbetween_job(model, job, defaults=dict(length=args.length, seed=args.seed),
-                                            num_samples=args.samples, config=_sample_config(args),
-                                            method=args.method, device=args.device)
-            paths = _write_outputs(motions, job["out"], args, highlight=at)
+            check_request(job_frames(job), job.get("length") or args.length, args.samples)
+            dry, _ = run_inbetween_job(model, job, defaults=defaults, num_samples=1, config=cfg,
+                                       method="interpolation", device="cpu")
+            _check_written(dry[0], paths[0], args)
         except KinetweenError as err:
-            raise KinetweenError(f"job {i + 1}: {err}" if args.jobs else str(err)) from None
+            raise where(i, err) from None
+    with StagedFiles() as staged:
+        for i, (job, paths) in enumerate(plans):
+            try:
+                motions, at = run_inbetween_job(model, job, defaults=defaults, num_samples=args.samples, config=cfg,
+                                                method=args.method, device=args.device)
+                _stage_outputs(staged, motions, paths, args, highlight=at)
+            except KinetweenError as err:
+                raise where(i, err) from None
+    for _, paths in plans:
         print("wrote " + ", ".join(map(str, paths)))
     return 0
 
 
 def cmd_stitch(args) -> int:
-    from kinetween.api import load_motion, save_motion, stitch
+    from kinetween.api import load_motion, resample, save_motion, stitch
 
+    _check_stitch_io(args)
     model = _load(args)
     clips = [load_motion(c) for c in args.clips]
     m = stitch(model, clips, transition=args.transition, context=args.context, keep_placement=args.keep_placement,
                seed=args.seed, config=_sample_config(args), method=args.method, device=args.device)
     if args.fps:
-        m = m.resample(args.fps)
+        m = resample(m, args.fps, "--fps")
     save_motion(m, args.out)
     if args.gif or args.mp4:
         from kinetween.render import render_motion
@@ -206,6 +295,14 @@ def cmd_stitch(args) -> int:
                 render_motion(m, Path(args.out).with_suffix(ext), highlight=range(a, a + args.transition))
     print(f"wrote {args.out}: {m.num_frames} frames at {m.fps:g} fps")
     return 0
+
+
+def _check_stitch_io(args) -> None:
+    """Before any work: the output is a motion file kinetween writes, and neither it nor a preview is a clip."""
+    from kinetween.api import check_motion_path
+
+    check_motion_path(args.out, "--out")
+    check_outputs([args.out, *_preview_paths(args.out, args)], [*args.clips, args.checkpoint])
 
 
 def cmd_demo(args) -> int:
@@ -235,15 +332,99 @@ def cmd_bench(args) -> int:
     return 0
 
 
+# --- argument types: every value is checked when the command line is read (argparse reports "argument --x: ...")
+
+def _int_in(lo: int, hi: int | None = None):
+    def parse(text):
+        try:
+            v = int(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected an integer, got {quote(text)}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"must be {f'from {lo} to {hi}' if hi is not None else f'>= {lo}'}, "
+                                             f"got {v}")
+        return v
+    parse.__name__ = "integer"
+    return parse
+
+
+def _float_in(lo: float, hi: float, *, low_open: bool = False, what: str = "a number"):
+    def parse(text):
+        try:
+            v = float(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {quote(text)}") from None
+        if not (math.isfinite(v) and (v > lo if low_open else v >= lo) and v <= hi):
+            rng = f"{'above' if low_open else 'from'} {lo:g}{' and up' if low_open else ''} to {hi:g}"
+            raise argparse.ArgumentTypeError(f"must be {what} {rng}, got {quote(text)}")
+        return v
+    parse.__name__ = "number"
+    return parse
+
+
+_fps = _float_in(MIN_FPS, MAX_FPS, what="a frame rate")
+_SEED = _int_in(0, 2**63 - 1)
+
+
+def _frames(what: str):
+    def parse(text):
+        from kinetween.api import parse_frames
+        from kinetween.errors import KeyframeError
+
+        try:
+            return parse_frames(text, what)
+        except KeyframeError as err:
+            raise argparse.ArgumentTypeError(str(err).removeprefix(f"{what}: ")) from None
+    parse.__name__ = "frame list"
+    return parse
+
+
+def _device(text):
+    """cpu, or cuda / cuda:N / mps when this machine has them (else the error says what it has)."""
+    text = str(text).strip()
+    if text == "cpu":
+        return text
+    import torch
+
+    cuda = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    mps = getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available()
+    kind, colon, index = text.partition(":")
+    ok = (kind == "cuda" and cuda > 0 and (not colon or (index.isdigit() and int(index) < cuda))) or \
+         (text == "mps" and mps)
+    if not ok:
+        have = ["cpu"] + ([f"cuda (cuda:0..cuda:{cuda - 1})"] if cuda else []) + (["mps"] if mps else [])
+        raise argparse.ArgumentTypeError(f"{quote(text)} is not available on this machine; available: {', '.join(have)}")
+    return text
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument errors are one line (no usage block), naming the argument. A value the argument types reject is a
+    KinetweenError like any other bad input (exit status 1); a malformed command line is argparse's (status 2)."""
+
+    def _get_value(self, action, arg_string):
+        try:
+            return super()._get_value(action, arg_string)
+        except argparse.ArgumentError as err:
+            if isinstance(err.__context__, argparse.ArgumentTypeError):
+                raise KinetweenError(str(err)) from None
+            raise
+
+    def error(self, message):
+        message = " ".join(str(message).split())
+        if len(message) > 300:
+            message = message[:297] + "..."
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _add_sampler_args(p):
     """The sampling settings shared by inbetween, stitch and evaluate; defaults are the library's."""
     p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
-    p.add_argument("--num-inference-steps", type=int, default=_DEFAULT.num_inference_steps,
+    p.add_argument("--num-inference-steps", type=_int_in(0, 10_000), default=_DEFAULT.num_inference_steps,
                    help="sampling steps (0 = all of the model's diffusion steps)")
-    p.add_argument("--eta", type=float, default=_DEFAULT.eta, help="DDIM stochasticity (ddim only)")
-    p.add_argument("--blend-frames", type=int, default=_DEFAULT.blend_frames,
+    p.add_argument("--eta", type=_float_in(0.0, 1.0), default=_DEFAULT.eta, help="DDIM stochasticity (ddim only)")
+    p.add_argument("--blend-frames", type=_int_in(0, MAX_OUTPUT_FRAMES), default=_DEFAULT.blend_frames,
                    help="frames over which the final key-pose correction is spread")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_SEED, default=0)
 
 
 def _add_sampling_options(p):
@@ -252,15 +433,15 @@ def _add_sampling_options(p):
     _add_sampler_args(p)
     p.add_argument("--impute", action="store_true", help="also impose the noised key poses at every step")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
-    p.add_argument("--fps", type=float, default=None, help="write the output resampled to this rate")
+    p.add_argument("--fps", type=_fps, default=None, help="write the output resampled to this rate")
     p.add_argument("--gif", action="store_true", help="also write a GIF preview (key poses in red)")
     p.add_argument("--mp4", action="store_true", help="also write an MP4 preview")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps (where available)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
-    parser = argparse.ArgumentParser(prog="kinetween", formatter_class=fmt,
+    parser = _Parser(prog="kinetween", formatter_class=fmt,
                                      description="Motion in-betweening and stitching with a diffusion model.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -268,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     p.add_argument("--out", default="kinetween-demo", help="folder for the BVH files and GIFs")
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the shipped model)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_SEED, default=0)
     p.add_argument("--no-render", action="store_true", help="skip the GIF previews")
     p.set_defaults(func=cmd_demo)
 
@@ -287,8 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("convert", help="BVH or AMASS .npz in, BVH or glTF (.glb) out, optionally resampled",
                        formatter_class=fmt)
     p.add_argument("input")
-    p.add_argument("output")
-    p.add_argument("--fps", type=float, default=None, help="resample to this frame rate")
+    p.add_argument("output", help="OUT.bvh, OUT.glb or OUT.gltf")
+    p.add_argument("--fps", type=_fps, default=None, help="resample to this frame rate")
     p.add_argument("--body-model", default=None,
                    help="AMASS input: the subject's SMPL-H/SMPL-X model .npz for its bone lengths (default: neutral)")
     p.set_defaults(func=cmd_convert)
@@ -296,21 +477,23 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="stick-figure preview as GIF, MP4 or a PNG strip", formatter_class=fmt)
     p.add_argument("clip")
     p.add_argument("--out", required=True, help="OUT.gif, OUT.mp4 or OUT.png")
-    p.add_argument("--highlight", default=None, help="frames drawn in red, e.g. 0-9,40")
-    p.add_argument("--fps", type=float, default=None, help="resample before rendering")
-    p.add_argument("--panels", type=int, default=8, help="frames side by side in a PNG strip")
+    p.add_argument("--highlight", type=_frames("--highlight"), default=None, help="frames drawn in red, e.g. 0-9,40")
+    p.add_argument("--fps", type=_fps, default=None, help="resample before rendering")
+    p.add_argument("--panels", type=_int_in(1, 64), default=8, help="frames side by side in a PNG strip")
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("prepare", help="turn folders of BVH clips into a training dataset", formatter_class=fmt)
     p.add_argument("data_dirs", nargs="+")
     p.add_argument("--out", required=True)
-    p.add_argument("--fps", type=float, default=15.0)
-    p.add_argument("--window", type=int, default=75)
-    p.add_argument("--stride", type=int, default=None, help="training-window stride (default: window // 8)")
-    p.add_argument("--min-frames", type=int, default=None,
+    p.add_argument("--fps", type=_fps, default=15.0)
+    p.add_argument("--window", type=_int_in(2, MAX_OUTPUT_FRAMES), default=75)
+    p.add_argument("--stride", type=_int_in(1, MAX_OUTPUT_FRAMES), default=None,
+                   help="training-window stride (default: window // 8)")
+    p.add_argument("--min-frames", type=_int_in(1, MAX_OUTPUT_FRAMES), default=None,
                    help="clips shorter than this (at the target fps) are dropped (default: window // 5)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the split by clip")
-    p.add_argument("--workers", type=int, default=None, help="parallel parser processes (default: CPU count)")
+    p.add_argument("--seed", type=_SEED, default=0, help="seed of the split by clip")
+    p.add_argument("--workers", type=_int_in(1, 256), default=None,
+                   help="parallel parser processes (default: CPU count)")
     p.set_defaults(func=cmd_prepare)
 
     p = sub.add_parser("train", help="train the diffusion model on a prepared dataset", formatter_class=fmt)
@@ -319,13 +502,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default="small", help="preset: tiny, small or paper")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value, e.g. model.d_model=128 (repeatable)")
-    p.add_argument("--steps", type=int, default=None, help="training steps (default: the preset's)")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--steps", type=_int_in(1, 10**9), default=None, help="training steps (default: the preset's)")
+    p.add_argument("--batch-size", type=_int_in(1, 65536), default=None)
+    p.add_argument("--lr", type=_float_in(0.0, 10.0, low_open=True), default=None)
+    p.add_argument("--seed", type=_SEED, default=None)
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None, help="bfloat16 autocast")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--device", default="cpu", choices=["cpu", "cuda", "mps"])
+    p.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps (where available)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="benchmark the baselines and a model on test windows (LaFAN1 protocol, "
@@ -336,45 +519,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, metavar="OUT.json", help="write the figures as JSON")
     p.add_argument("--report", default=None, metavar="OUT.md", help="write a Markdown report with PNG plots beside it")
     p.add_argument("--quick", action="store_true", help="fewer windows, samples and repeats (about a minute)")
-    p.add_argument("--samples", type=int, default=None, help="samples per condition (default: 10, quick: 3)")
+    p.add_argument("--samples", type=_int_in(1, 1000), default=None, help="samples per condition (default: 10, quick: 3)")
     _add_sampler_args(p)
     p.add_argument("--method-only", default=None, choices=["baselines"], help="score only the baselines (no model)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--repeats", type=int, default=None, help="repeats of the distribution metrics for the ± "
+    p.add_argument("--device", type=_device, default="cpu")
+    p.add_argument("--repeats", type=_int_in(1, 10_000), default=None, help="repeats of the distribution metrics for the ± "
                    "(default: 20, quick: 3)")
     p.add_argument("--split", default="test", choices=["test", "val"],
                    help="split of a prepared dataset to score (choose settings on val, report test)")
+    p.add_argument("--stitching", action="store_true", help="run only the stitching benchmark (clip frame rate)")
+    p.add_argument("--no-stitching", action="store_true", help="leave the stitching benchmark out")
+    p.add_argument("--stitch-pairs", type=_int_in(1, 100_000), default=None,
+                   help="clip pairs of the stitching benchmark (default: 50, quick: 4)")
+    p.add_argument("--stitch-clips", default=None, metavar="DIR",
+                   help="BVH clips for the stitching benchmark when a prepared dataset's source clips are not "
+                   "reachable from here (default: the dataset's own, from its meta.json)")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("train-evaluator", help="train the motion autoencoder used for FID/Diversity/Multimodality",
+    p = sub.add_parser("train-evaluator", help="train the motion embedding (autoencoder + real-vs-corrupted classifier) used for FID/Diversity/Multimodality",
                        formatter_class=fmt)
     p.add_argument("--data", required=True, help="a folder written by `kinetween prepare`")
     p.add_argument("--out", required=True, help="evaluator folder to write")
-    p.add_argument("--steps", type=int, default=2000, help="training steps of the evaluator")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=_int_in(1, 10**9), default=2000, help="training steps of the evaluator")
+    p.add_argument("--seed", type=_SEED, default=0)
     p.set_defaults(func=cmd_train_evaluator)
 
     p = sub.add_parser("inbetween", help="generate motion through key poses", formatter_class=fmt)
     p.add_argument("--clip", help="take the key poses from this BVH (resampled to the model's fps)")
-    p.add_argument("--keyframes", help="output frames whose poses are the key poses, e.g. 0-9,40")
-    p.add_argument("--start-frame", type=int, default=0, help="source frame of --clip that is output frame 0")
+    p.add_argument("--keyframes", type=_frames("--keyframes"),
+                   help="output frames whose poses are the key poses, e.g. 0-9,40")
+    p.add_argument("--start-frame", type=_int_in(0), default=0, help="source frame of --clip that is output frame 0")
     p.add_argument("--poses", help="a BVH whose every frame is a key pose")
-    p.add_argument("--at", help="output frame of each --poses frame, e.g. 0,30,55")
+    p.add_argument("--at", type=_frames("--at"), help="output frame of each --poses frame, e.g. 0,30,55")
     p.add_argument("--jobs", help="a JSON list of {clip, start_frame, keyframes, out} or {poses, at, out} jobs")
     p.add_argument("--out", help="OUT.bvh (with --samples N: OUT_0.bvh ...)")
-    p.add_argument("--length", type=int, default=None,
+    p.add_argument("--length", type=_int_in(1, MAX_OUTPUT_FRAMES), default=None,
                    help="output frames (default: up to the last key frame; longer extrapolates past it)")
-    p.add_argument("--samples", type=int, default=1)
+    p.add_argument("--samples", type=_int_in(1, MAX_SAMPLES), default=1)
     _add_sampling_options(p)
     p.set_defaults(func=cmd_inbetween)
 
     p = sub.add_parser("stitch", help="join clips with generated transitions", formatter_class=fmt)
     p.add_argument("clips", nargs="+")
-    p.add_argument("--transition", type=int, required=True, help="new frames between clips, at the clips' rate")
-    p.add_argument("--context", type=int, default=10, help="key frames taken from each side (model frames)")
+    p.add_argument("--transition", type=_int_in(1, MAX_OUTPUT_FRAMES), required=True,
+                   help="new frames between clips, at the clips' rate")
+    p.add_argument("--context", type=_int_in(1, 1000), default=10, help="key frames taken from each side (model frames)")
     p.add_argument("--keep-placement", action="store_true", help="do not move the next clip to continue the last")
     p.add_argument("--out", required=True)
     _add_sampling_options(p)
+    for action in p._actions:  # stitching also has the clip-rate crossfade baseline (sampling/stitch.py)
+        if action.dest == "method":
+            action.choices = [*action.choices, "crossfade"]
     p.set_defaults(func=cmd_stitch)
     return parser
 
@@ -389,21 +584,38 @@ _PARAM = re.compile(r"(^|: )(" + "|".join(_FLAGS) + r")(?=[: ])")
 
 
 def _as_flags(message: str) -> str:
-    """'keyframes: frame 80 ...' -> '--keyframes: frame 80 ...' (also after a 'job 2: ' prefix)."""
+    """'keyframes: frame 80 ...' -> '--keyframes: frame 80 ...'; not in a job's message ('job 2: ...'), where the
+    names are the job file's keys."""
+    if re.match(r"(.*: )?job [0-9]+: ", message):
+        return message
     return _PARAM.sub(lambda m: m.group(1) + _FLAGS[m.group(2)], message, count=1)
 
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
         return args.func(args)
     except KinetweenError as err:
-        print(f"kinetween: error: {_as_flags(str(err))}", file=sys.stderr)
+        print(f"kinetween: error: {_one_line(_as_flags(str(err)))}", file=sys.stderr)
+        return 1
+    except OSError as err:  # an I/O failure no library function turned into a KinetweenError
+        from kinetween.errors import write_reason
+
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        print(f"kinetween: error: {_one_line(where + write_reason(err))}", file=sys.stderr)
+        return 1
+    except MemoryError:
+        print("kinetween: error: out of memory", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("kinetween: interrupted", file=sys.stderr)
         return 130
+
+
+def _one_line(message: str, limit: int = 1000) -> str:
+    message = " ".join(message.split())
+    return message if len(message) <= limit else message[:limit - 3] + "..."
 
 
 if __name__ == "__main__":

@@ -61,6 +61,51 @@ class TrainConfig:
     select_on: str = "loss"
     val_windows: int = 64  # windows of the validation benchmark (select_on="benchmark")
 
+    def __post_init__(self):
+        """Every value checked when the config is made (a preset, ``--set``, a flag or a checkpoint's JSON), so a
+        bad one is a ConfigError naming it rather than a crash, a silent no-op or a run that never ends."""
+        import math
+
+        from kinetween.diffusion.keyframes import KEYFRAME_PATTERNS
+
+        def bad(name, want):
+            raise ConfigError(f"train.{name}: must be {want}, got {getattr(self, name)!r}")
+
+        def is_int(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        def is_num(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        for name, lo in (("steps", 1), ("batch_size", 1), ("warmup_steps", 0), ("eval_every", 1), ("eval_batches", 1),
+                         ("log_every", 1), ("num_threads", 0), ("max_keyframes", 0), ("lafan_max_gap", 1),
+                         ("val_windows", 1), ("seed", 0)):
+            v = getattr(self, name)
+            if not is_int(v) or v < lo or v > 2**63 - 1:
+                bad(name, f"an integer >= {lo}")
+        for name, lo, hi, lo_open in (("lr", 0.0, 10.0, True), ("weight_decay", 0.0, 1e3, False),
+                                      ("min_lr_ratio", 0.0, 1.0, False), ("grad_clip", 0.0, 1e9, True),
+                                      ("ema_decay", 0.0, 1.0, False), ("checkpoint_minutes", 0.0, 1e6, False),
+                                      ("extrapolation_weight", 0.0, 1e6, False), ("lafan_fraction", 0.0, 1.0, False)):
+            v = getattr(self, name)
+            if not is_num(v) or v < lo or v > hi or (lo_open and v <= lo):
+                bad(name, f"a number {'above' if lo_open else 'from'} {lo:g} {'and up ' if lo_open else ''}to {hi:g}")
+        if not isinstance(self.bf16, bool) or not isinstance(self.random_yaw, bool) or \
+                not isinstance(self.residual_scaling, bool):
+            raise ConfigError("train.bf16, train.random_yaw and train.residual_scaling must be true or false")
+        mix = self.keyframe_mixture
+        if not isinstance(mix, dict) or not mix or any(k not in KEYFRAME_PATTERNS for k in mix) or \
+                not all(is_num(w) and w >= 0 for w in mix.values()) or not sum(mix.values()) > 0:
+            bad("keyframe_mixture", f"weights >= 0 (not all 0) of {', '.join(KEYFRAME_PATTERNS)}")
+        if self.loss_frames not in ("all", "task"):
+            bad("loss_frames", "'all' or 'task'")
+        if self.select_on not in ("loss", "benchmark"):
+            bad("select_on", "'loss' or 'benchmark'")
+        if not isinstance(self.losses, LossWeights) or not all(
+                is_num(getattr(self.losses, f.name)) and getattr(self.losses, f.name) >= 0
+                for f in dataclasses.fields(LossWeights)):
+            raise ConfigError(f"train.losses: weights must be numbers >= 0, got {self.losses!r}")
+
 
 @dataclass(frozen=True)
 class Config:

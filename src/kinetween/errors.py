@@ -43,3 +43,27 @@ class AMASSError(KinetweenError):
 
 class GLTFError(KinetweenError):
     """A motion that cannot be written as glTF, or a glTF file that cannot be written."""
+
+
+def quote(text, limit: int = 40) -> str:
+    """``repr`` of a name or token from a user's file, cut to a short prefix: a 10 MB joint name must not make a
+    10 MB error message."""
+    text = str(text)
+    return repr(text if len(text) <= limit else text[:limit - 3] + "...")
+
+
+def write_reason(err: OSError) -> str:
+    """Why a write failed, for a message "PATH: cannot write file: REASON": a full disk (or quota, or file size
+    limit) reads "no space left on device"."""
+    import errno
+
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "no space left on device"
+    if err.errno == errno.EFBIG:
+        return "no space left (file size limit reached)"
+    return str(err.strerror or err)
+
+
+def write_error(path, err: OSError) -> KinetweenError:
+    """The one-line KinetweenError for a failed write of ``path``."""
+    return KinetweenError(f"{path}: cannot write file: {write_reason(err)}")

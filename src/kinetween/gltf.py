@@ -1,6 +1,7 @@
 """glTF 2.0 output: ``save_gltf(motion, path.glb)`` writes the skeleton as a skin and the motion as one animation.
 
-What is written (a single binary ``.glb``):
+What is written (a single binary ``.glb``, or with ``path.gltf`` the same as JSON with the buffer embedded as a
+base64 data URI):
 - one node per joint, in the skeleton's order and hierarchy, with the rest pose: translation = the joint's
   first-frame local position (its offset, or its position channels), rotation = identity (the BVH zero pose);
 - a skin over all joint nodes with its inverse bind matrices (the inverse of each joint's rest world transform);
@@ -25,10 +26,10 @@ import pygltflib as gl
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.rotations import quat_fix_sign_flips
-from kinetween.errors import GLTFError
-from kinetween.fileio import write_bytes_atomic
+from kinetween.errors import GLTFError, write_reason
+from kinetween.fileio import write_bytes_atomic, write_text_atomic
 
-__all__ = ["save_gltf", "gltf_bytes"]
+__all__ = ["save_gltf", "gltf_bytes", "gltf_json"]
 
 CM_TO_M = 0.01
 _MOVES_TOL = 1e-6  # a translation channel is written where a joint's translation spreads more than this (file units)
@@ -95,17 +96,22 @@ def _bone_boxes(rest_world: np.ndarray, parents, spread) -> tuple[np.ndarray, np
     return positions, np.concatenate(tris).astype(np.uint32), joint_idx, weights
 
 
-def gltf_bytes(motion: Motion, *, scale: float = CM_TO_M, name: str = "kinetween") -> bytes:
-    """The ``.glb`` file contents for ``motion`` (see the module docstring)."""
+def _gltf(motion: Motion, *, scale: float = CM_TO_M, name: str = "kinetween") -> "gl.GLTF2":
     if not np.isfinite(motion.local_rotations).all() or not np.isfinite(motion.local_positions).all():
         raise GLTFError("motion has non-finite values; refusing to write them as glTF")
+    if not np.isfinite(scale) or np.abs(motion.local_positions).max(initial=0.0) * abs(scale) > 1e30:
+        raise GLTFError("motion has translations too large for glTF's 32-bit floats; refusing to write them")
     sk = motion.skeleton
     J, T = sk.num_joints, motion.num_frames
     rest_t = motion.local_positions[0] * scale  # (J, 3) metres
     rest_world = forward_kinematics(np.tile([0.0, 0.0, 0.0, 1.0], (J, 1)), rest_t, sk.parents)[1]  # (J, 3)
     blob = _Blob()
 
-    nodes = [gl.Node(name=n, translation=rest_t[j].tolist(), children=sk.children(j) or None)
+    children: list[list[int]] = [[] for _ in range(J)]
+    for j, p in enumerate(sk.parents):
+        if p >= 0:
+            children[p].append(j)
+    nodes = [gl.Node(name=n, translation=rest_t[j].tolist(), children=children[j] or None)
              for j, n in enumerate(sk.names)]
     # Rest rotations are identity, so the inverse bind matrix only translates; glTF stores column-major.
     ibm = np.tile(np.eye(4), (J, 1, 1))
@@ -148,20 +154,44 @@ def gltf_bytes(motion: Motion, *, scale: float = CM_TO_M, name: str = "kinetween
     data = blob.bytes()
     gltf.buffers = [gl.Buffer(byteLength=len(data))]
     gltf.set_binary_blob(data)
-    return b"".join(gltf.save_to_bytes())
+    return gltf
+
+
+def gltf_bytes(motion: Motion, *, scale: float = CM_TO_M, name: str = "kinetween") -> bytes:
+    """The ``.glb`` file contents for ``motion`` (see the module docstring)."""
+    return b"".join(_gltf(motion, scale=scale, name=name).save_to_bytes())
+
+
+def gltf_json(motion: Motion, *, scale: float = CM_TO_M, name: str = "kinetween") -> str:
+    """The ``.gltf`` file contents for ``motion``: the same document as JSON, its buffer a base64 data URI."""
+    import base64
+
+    gltf = _gltf(motion, scale=scale, name=name)
+    blob = gltf.binary_blob()
+    gltf.buffers = [gl.Buffer(byteLength=len(blob), uri="data:application/octet-stream;base64,"
+                              + base64.b64encode(blob).decode("ascii"))]
+    gltf._glb_data = None
+    return gltf.gltf_to_json()
 
 
 def save_gltf(motion: Motion, path, *, scale: float = CM_TO_M) -> None:
-    """Write ``motion`` as a binary glTF 2.0 file (``.glb``), positions times ``scale`` (cm -> m by default);
-    atomic. Raises GLTFError for non-finite values or a file that cannot be written."""
+    """Write ``motion`` as glTF 2.0: ``.glb`` binary, ``.gltf`` JSON (buffer embedded); positions times ``scale``
+    (cm -> m by default); atomic. Raises GLTFError for non-finite values or a file that cannot be written."""
     path = Path(path)
-    if path.suffix.lower() != ".glb":
-        raise GLTFError(f"{path}: only binary glTF (.glb) is written")
+    ext = path.suffix.lower()
+    if ext not in (".glb", ".gltf"):
+        raise GLTFError(f"{path}: glTF is written as .glb (binary) or .gltf (JSON)")
     try:
-        data = gltf_bytes(motion, scale=scale, name=path.stem or "kinetween")
+        if ext == ".glb":
+            data = gltf_bytes(motion, scale=scale, name=path.stem or "kinetween")
+        else:
+            text = gltf_json(motion, scale=scale, name=path.stem or "kinetween")
     except GLTFError as err:
         raise GLTFError(f"{path}: {err}") from None
     try:
-        write_bytes_atomic(path, data)
+        if ext == ".glb":
+            write_bytes_atomic(path, data)
+        else:
+            write_text_atomic(path, text)
     except OSError as err:
-        raise GLTFError(f"{path}: cannot write file: {err.strerror or err}") from None
+        raise GLTFError(f"{path}: cannot write file: {write_reason(err)}") from None

@@ -19,8 +19,8 @@ from matplotlib.transforms import Affine2D
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
-from kinetween.errors import KinetweenError, KeyframeError
-from kinetween.fileio import atomic_path
+from kinetween.errors import KinetweenError, KeyframeError, write_error
+from kinetween.fileio import MAX_FPS, MAX_RENDER_FRAMES, MIN_FPS, atomic_path
 
 ANIMATION_EXTENSIONS = (".gif", ".mp4")
 EXTENSIONS = ANIMATION_EXTENSIONS + (".png",)
@@ -38,6 +38,28 @@ def _check_extension(out_path, allowed=EXTENSIONS) -> str:
         raise KinetweenError(f"{out_path}: cannot render to {ext or 'a file without extension'!r}; "
                              f"use one of {', '.join(allowed)}")
     return ext
+
+
+def check_render(out_path) -> str:
+    """The preview format of ``out_path`` (.gif, .mp4 or .png), or KinetweenError naming the file."""
+    return _check_extension(out_path)
+
+
+def _check_motion(motion: Motion, out_path, fps, animated: bool) -> float:
+    """The playback rate; KinetweenError (naming the output and a frame) for what cannot be drawn: a rate out of
+    range, an animation longer than MAX_RENDER_FRAMES, values that are not finite or too large to project."""
+    fps = float(motion.fps if fps is None else fps)
+    if not (np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise KinetweenError(f"{out_path}: cannot play at {fps:g} fps (from {MIN_FPS:g} to {MAX_FPS:g})")
+    if animated and motion.num_frames > MAX_RENDER_FRAMES:
+        raise KinetweenError(f"{out_path}: {motion.num_frames} frames is longer than kinetween renders "
+                             f"({MAX_RENDER_FRAMES}); render part of it, or at a lower --fps")
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(motion.local_positions) <= 1e7).all(axis=(1, 2)) | ~np.isfinite(motion.local_rotations).all(axis=(1, 2))
+    if bad.any():
+        raise KinetweenError(f"{out_path}: frame {int(np.argmax(bad))} has values that are not finite or beyond 1e7; "
+                             f"cannot draw it")
+    return fps
 
 
 def _check_highlight(highlight, num_frames: int, what: str = "motion") -> frozenset[int]:
@@ -216,6 +238,13 @@ def _grab(canvas: FigureCanvasAgg) -> np.ndarray:
 
 
 def _write_frames(out_path, ext: str, frames: list[np.ndarray], fps: float) -> None:
+    try:
+        _write_frames_to(out_path, ext, frames, fps)
+    except OSError as err:
+        raise write_error(out_path, err) from None
+
+
+def _write_frames_to(out_path, ext: str, frames: list[np.ndarray], fps: float) -> None:
     import imageio.v3 as iio
 
     with atomic_path(out_path, suffix=ext) as tmp:  # the writers go by the suffix
@@ -225,10 +254,44 @@ def _write_frames(out_path, ext: str, frames: list[np.ndarray], fps: float) -> N
         elif ext == ".mp4":
             # "veryfast" halves the encode time of the default preset; line drawings compress well either way.
             iio.imwrite(tmp, np.stack(frames), extension=".mp4", plugin="FFMPEG", fps=fps, codec="libx264",
-                        pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="error",
+                        pixelformat="yuv420p", macro_block_size=2, ffmpeg_log_level="quiet",
                         output_params=["-preset", "veryfast"])
+            _check_mp4(tmp)  # ffmpeg reports a failed write (a full disk) only on its own stderr
         else:
-            iio.imwrite(tmp, frames[0], extension=".png")
+            from PIL import Image
+
+            with open(tmp, "wb") as f:  # (our own file: a failed close is our error, not a warning at exit)
+                Image.fromarray(frames[0]).save(f, format="PNG")
+
+
+def _check_mp4(path) -> None:
+    """The file is a complete MP4: its top-level boxes span it exactly and include the movie header ('moov', which
+    ffmpeg writes last). Raises OSError (ENOSPC when the disk is full) otherwise."""
+    import errno
+    import os
+
+    size = os.path.getsize(path)
+    seen, pos = set(), 0
+    with open(path, "rb") as f:
+        while pos < size:
+            f.seek(pos)
+            head = f.read(16)
+            if len(head) < 8:
+                break
+            n, kind = int.from_bytes(head[:4], "big"), head[4:8]
+            if n == 1 and len(head) == 16:
+                n = int.from_bytes(head[8:16], "big")
+            elif n == 0:
+                n = size - pos
+            if n < 8:
+                break
+            seen.add(kind)
+            pos += n
+    if pos != size or b"moov" not in seen or b"mdat" not in seen:
+        st = os.statvfs(os.path.dirname(os.path.abspath(path)))
+        if st.f_bavail * st.f_frsize < (1 << 20):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        raise OSError(errno.EIO, "the MP4 encoder did not finish the file", str(path))
 
 
 def _write_gif(path, frames: list[np.ndarray], fps: float) -> None:
@@ -276,9 +339,9 @@ def render_motion(motion: Motion, out_path, highlight=(), num_panels: int = 8, t
     keys = _check_highlight(highlight, motion.num_frames)
     if motion.num_frames == 0:
         raise KinetweenError(f"{out_path}: the motion has no frames")
-    if num_panels < 1:
-        raise KinetweenError(f"{out_path}: num_panels must be at least 1, got {num_panels}")
-    fps = float(fps or motion.fps)
+    if not 1 <= num_panels <= 64:
+        raise KinetweenError(f"{out_path}: num_panels must be from 1 to 64, got {num_panels}")
+    fps = _check_motion(motion, out_path, fps, ext != ".png")
     data = _Figure(motion)
     T = motion.num_frames
     if ext == ".png":
@@ -322,7 +385,11 @@ def render_comparison(motions: list[Motion], labels: list[str], out_path, highli
         raise KinetweenError(f"{out_path}: a motion has no frames")
     T = max(m.num_frames for m in motions)
     keys = _check_highlight(highlight, T, "comparison")
-    fps = float(fps or motions[0].fps)
+    if not 1 <= num_panels <= 64:
+        raise KinetweenError(f"{out_path}: num_panels must be from 1 to 64, got {num_panels}")
+    for m in motions:
+        fps_checked = _check_motion(m, out_path, fps if fps is not None else motions[0].fps, ext != ".png")
+    fps = fps_checked
     first = _Figure(motions[0])
     datas = [first] + [_Figure(m, right=first.right) for m in motions[1:]]
     scale = max(d.height for d in datas)

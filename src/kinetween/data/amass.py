@@ -31,6 +31,7 @@ from kinetween.data.motion import Motion
 from kinetween.data.rotations import axis_angle_to_quat, quat_multiply
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import AMASSError
+from kinetween.fileio import MAX_FPS, MAX_JOINT_FRAMES, MIN_FPS, open_regular
 
 __all__ = ["load_amass", "smpl_skeleton", "body_model_joints", "NeutralSkeletonWarning", "SMPL_JOINT_NAMES",
            "SMPL_PARENTS", "NEUTRAL_JOINTS_M"]
@@ -87,20 +88,67 @@ def smpl_skeleton(joints_m: np.ndarray) -> Skeleton:
     return Skeleton(names, SMPL_PARENTS, offsets, channels, end_sites)
 
 
-def _load_npz(path: Path) -> dict:
+MAX_NPZ_MEMBERS = 1024
+MAX_ARRAY_BYTES = 1 << 30  # one array of an .npz (an SMPL-X model's largest is ~0.3 GB)
+POSE_LIMIT = 1e6  # |axis-angle| in radians
+TRANS_LIMIT_M = 1e5  # |translation| in metres (1e7 cm, the limit kinetween works with)
+
+
+def _load_npz(path: Path, keys) -> dict:
+    """The arrays ``keys`` of an ``.npz`` (the others are not read), each one's size read from its ``.npy`` header
+    and checked before it is loaded: a small file that declares a huge array (a zip bomb) is an error, not an
+    allocation. An object array (it would need pickle, which is refused) comes back as None."""
+    from numpy.lib import format as npy
+
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            out = {}
-            for k in npz.files:
-                try:
-                    out[k] = npz[k]
-                except ValueError:  # an object array (e.g. a scipy sparse matrix): needs pickle, which we refuse
-                    out[k] = None
-            return out
+        fh = open_regular(path)
     except FileNotFoundError:
         raise AMASSError(path, None, "no such file") from None
+    except OSError as err:
+        raise AMASSError(path, None, f"cannot read file: {err.strerror or err}") from None
+    try:
+        zf = zipfile.ZipFile(fh)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        raise AMASSError(path, None, f"not a readable .npz file: {err}") from None
+        fh.close()
+        raise AMASSError(path, None, f"not a readable .npz file: {str(err)[:200]}") from None
+    out = {}
+    with fh, zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_NPZ_MEMBERS:
+            raise AMASSError(path, None, f"not an AMASS .npz ({len(infos)} arrays)")
+        members = {}
+        for info in infos:
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            members.setdefault(name, info)
+        for key in keys:
+            info = members.get(key)
+            if info is None:
+                continue
+            try:
+                with zf.open(info) as f:
+                    version = npy.read_magic(f)
+                    if version == (1, 0):
+                        shape, fortran, dtype = npy.read_array_header_1_0(f)
+                    elif version in ((2, 0), (3, 0)):
+                        shape, fortran, dtype = npy.read_array_header_2_0(f)
+                    else:
+                        raise ValueError(f"unsupported .npy version {version}")
+                    if dtype.hasobject:
+                        out[key] = None
+                        continue
+                    nbytes = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+                    if nbytes > MAX_ARRAY_BYTES or nbytes > info.file_size:
+                        raise AMASSError(path, key, f"declares {shape} {dtype} ({nbytes / 1e9:.3g} GB); "
+                                                    f"{'larger than kinetween reads' if nbytes > MAX_ARRAY_BYTES else 'more than the file holds'}")
+                with zf.open(info) as f:
+                    out[key] = npy.read_array(f, allow_pickle=False)
+            except AMASSError:
+                raise
+            except (OSError, ValueError, EOFError, TypeError, zipfile.BadZipFile, RuntimeError) as err:
+                raise AMASSError(path, key, f"unreadable array ({str(err)[:200]})") from None
+            except Exception as err:  # zlib.error and the like from a corrupt member
+                raise AMASSError(path, key, f"unreadable array ({type(err).__name__}: {str(err)[:200]})") from None
+    return out
 
 
 def _get(data: dict, path: Path, *keys: str, required: bool = True):
@@ -132,7 +180,7 @@ def body_model_joints(model_path, betas=None) -> np.ndarray:
     """(22, 3) rest joints in metres from an SMPL-H / SMPL-X ``.npz`` body model: J = J_regressor @ (v_template +
     shapedirs[..., :B] @ betas[:B]), B the betas both have. The model's kinematic tree must be SMPL's."""
     path = Path(model_path)
-    data = _load_npz(path)
+    data = _load_npz(path, ("v_template", "J_regressor", "kintree_table", "shapedirs"))
     _, v_template = _get(data, path, "v_template")
     v_template = _numeric(v_template, path, "v_template", "(V, 3)", 2)
     V = len(v_template)
@@ -144,6 +192,10 @@ def body_model_joints(model_path, betas=None) -> np.ndarray:
         raise AMASSError(path, "J_regressor", f"expected shape (J >= 22, {V}), got {regressor.shape}")
     _, kintree = _get(data, path, "kintree_table")
     kintree = np.asarray(kintree)
+    if not np.issubdtype(kintree.dtype, np.integer):
+        kintree = _numeric(kintree, path, "kintree_table", "(2, J)")
+        if not (kintree == np.round(kintree)).all() or np.abs(kintree).max(initial=0) > 2**31:
+            raise AMASSError(path, "kintree_table", "expected joint indices")
     if kintree.ndim != 2 or kintree.shape[0] != 2 or kintree.shape[1] < NUM_BODY_JOINTS:
         raise AMASSError(path, "kintree_table", f"expected shape (2, J >= 22), got {kintree.shape}")
     parents = tuple(int(p) for p in kintree[0, 1:NUM_BODY_JOINTS])
@@ -157,7 +209,12 @@ def body_model_joints(model_path, betas=None) -> np.ndarray:
             raise AMASSError(path, "shapedirs", f"expected shape ({V}, 3, B), got {shapedirs.shape}")
         n = min(len(betas), shapedirs.shape[2])
         vertices = v_template + shapedirs[..., :n] @ np.asarray(betas[:n], dtype=np.float64)
-    return (regressor @ vertices)[:NUM_BODY_JOINTS]
+    with np.errstate(all="ignore"):
+        joints = (regressor @ vertices)[:NUM_BODY_JOINTS]
+    if not (np.abs(joints) <= 1e3).all():
+        raise AMASSError(path, None, "the body model's rest joints are not finite or beyond 1 km (check betas and "
+                                     "shapedirs)")
+    return joints
 
 
 def load_amass(path, body_model=None) -> Motion:
@@ -168,9 +225,15 @@ def load_amass(path, body_model=None) -> Motion:
     ignored), with a ``NeutralSkeletonWarning``. Raises ``AMASSError`` naming the file and key at fault.
     """
     path = Path(path)
-    data = _load_npz(path)
+    data = _load_npz(path, ("poses", "trans", "mocap_framerate", "mocap_frame_rate", "betas"))
     _, poses = _get(data, path, "poses")
+    if np.ndim(poses) >= 1 and len(poses) * NUM_BODY_JOINTS > MAX_JOINT_FRAMES:
+        raise AMASSError(path, "poses", f"{len(poses)} frames is more than kinetween reads "
+                                        f"({MAX_JOINT_FRAMES // NUM_BODY_JOINTS:,} frames of {NUM_BODY_JOINTS} joints)")
     poses = _numeric(poses, path, "poses", "(T, 3 J)")
+    if np.abs(poses).max(initial=0.0) > POSE_LIMIT:
+        raise AMASSError(path, "poses", f"a rotation beyond {POSE_LIMIT:g} radians at frame "
+                                        f"{int(np.argwhere(np.abs(poses) > POSE_LIMIT)[0][0])}")
     if poses.ndim == 3 and poses.shape[2] == 3:  # (T, J, 3) is accepted too
         poses = poses.reshape(len(poses), -1)
     if poses.ndim != 2 or poses.shape[1] not in [3 * j for j in POSE_JOINT_COUNTS] or len(poses) == 0:
@@ -181,10 +244,14 @@ def load_amass(path, body_model=None) -> Motion:
     trans = _numeric(trans, path, "trans", f"({T}, 3)")
     if trans.shape != (T, 3):
         raise AMASSError(path, "trans", f"expected shape ({T}, 3) to match 'poses', got {trans.shape}")
+    if np.abs(trans).max(initial=0.0) > TRANS_LIMIT_M:
+        raise AMASSError(path, "trans", f"a translation beyond {TRANS_LIMIT_M:g} m at frame "
+                                        f"{int(np.argwhere(np.abs(trans) > TRANS_LIMIT_M)[0][0])}")
     fps_key, fps = _get(data, path, "mocap_framerate", "mocap_frame_rate")
     fps = _numeric(fps, path, fps_key, "()")
-    if fps.size != 1 or not float(fps.reshape(())) > 0:
-        raise AMASSError(path, fps_key, f"expected one positive frame rate, got {fps.reshape(-1)[:3]}")
+    if fps.size != 1 or not MIN_FPS <= float(fps.reshape(())) <= MAX_FPS:
+        raise AMASSError(path, fps_key, f"expected one frame rate from {MIN_FPS:g} to {MAX_FPS:g}, got "
+                                        f"{fps.reshape(-1)[:3]}")
     fps = float(fps.reshape(()))
 
     if body_model is not None:

@@ -25,8 +25,8 @@ from kinetween.data.features import (WORLD, Normalizer, canonicalize_window, fac
                                      motion_to_features)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.skeleton import Skeleton, skeleton_to_json
-from kinetween.errors import BVHError, ConfigError, DatasetError
-from kinetween.fileio import atomic_open, write_text_atomic
+from kinetween.errors import BVHError, ConfigError, DatasetError, write_reason
+from kinetween.fileio import MAX_FPS, MAX_JOINT_FRAMES, MAX_OUTPUT_FRAMES, MIN_FPS, recover_dir, write_dir_atomic
 
 __all__ = ["prepare", "PrepareSummary"]
 
@@ -80,6 +80,32 @@ def _read_clip(path: str):
         return load_bvh(path), None
     except (BVHError, AMASSError) as err:
         return None, str(err)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Worker initializer: the worker ends when ``prepare``'s process does, however that ends (kill -9 included):
+    Linux's parent-death signal, and a watchdog thread for systems without it."""
+    import signal
+    import threading
+
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
 class _Serial:
@@ -153,7 +179,13 @@ def _cut(length: int, window: int, stride: int, dense: bool, min_frames: int):
     return out + ([(len(out) * window, rest)] if rest >= min_frames else [])
 
 
+_DATASET_FILES = ("arrays.npz", "meta.json")
+
+
 def _check_out_dir(out: Path):
+    """``out`` may be new, empty, a kinetween dataset, or what an interrupted ``prepare`` left (its files only,
+    e.g. ``arrays.npz`` without ``meta.json``, or their temp files): all are replaced. Anything else is refused."""
+    recover_dir(out)
     if out.exists() and not out.is_dir():
         raise DatasetError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()):
@@ -161,6 +193,9 @@ def _check_out_dir(out: Path):
             ours = json.loads((out / "meta.json").read_text()).get("format") == FORMAT_NAME
         except (OSError, ValueError, AttributeError):
             ours = False
+        if not ours:
+            names = [p.name for p in out.iterdir()]
+            ours = all(n in _DATASET_FILES or any(n.startswith(f".{f}.") for f in _DATASET_FILES) for n in names)
         if not ours:
             raise DatasetError(f"{out}: folder is not empty and is not a kinetween dataset; refusing to overwrite it")
 
@@ -181,8 +216,9 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     ``canonicalize_window`` removes any global yaw.
     """
     t0 = time.perf_counter()
-    if not fps > 0 or window < 2:
-        raise ConfigError(f"prepare: need fps > 0 and window >= 2, got fps={fps}, window={window}")
+    if not (MIN_FPS <= fps <= MAX_FPS) or not 2 <= window <= MAX_OUTPUT_FRAMES:
+        raise ConfigError(f"prepare: need fps from {MIN_FPS:g} to {MAX_FPS:g} and window from 2 to "
+                          f"{MAX_OUTPUT_FRAMES}, got fps={fps}, window={window}")
     stride = max(1, window // 8) if stride is None else stride
     min_frames = max(2, window // 5) if min_frames is None else min_frames
     if stride < 1 or min_frames < 1 or paper_rotations < 0:
@@ -197,9 +233,18 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     # Parse in parallel; results come back in file order, so everything after is deterministic.
     paths = [str(f[2]) for f in found]
     workers = min(workers or os.cpu_count() or 1, len(paths))
-    with ProcessPoolExecutor(workers) if workers > 1 else _Serial() as pool:
+    with ProcessPoolExecutor(workers, initializer=_die_with_parent, initargs=(os.getpid(),)) if workers > 1 \
+            else _Serial() as pool:
         results = list(tqdm(pool.map(_read_clip, paths, chunksize=2), total=len(paths), desc="reading BVH",
                             unit="file", disable=not progress))
+    # A clip whose resampled length would exceed what kinetween holds (a "Frame Time: 1000" clip at 15 fps) is
+    # unreadable too, before any resampling allocates it.
+    for i, (m, _) in enumerate(results):
+        if m is not None:
+            n = (m.num_frames - 1) * max(1.0, fps / m.fps) + 1
+            if n * m.skeleton.num_joints > MAX_JOINT_FRAMES:
+                results[i] = (None, f"{paths[i]}: {m.num_frames} frames at {m.fps:g} fps resampled to {fps:g} fps would "
+                                    f"be {int(n):,} frames, more than kinetween holds")
     unreadable = [err for _, err in results if err]
     if unreadable:
         warnings.warn(f"skipped {len(unreadable)} unreadable BVH file(s):\n  " + "\n  ".join(unreadable), stacklevel=2)
@@ -287,10 +332,12 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
             "roots": roots, "clips": [info for info, _ in resampled], "dropped": dropped, "refused": refused,
             "unreadable": unreadable, "skeleton": skeleton_to_json(clips[0][1].skeleton), "layout": layout.to_json(),
             "stats": normalizer.to_json(), "counts": counts, "data_hash": digest}
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_open(out / "arrays.npz", "wb") as f:
-        np.savez(f, **arrays)
-    write_text_atomic(out / "meta.json", json.dumps(meta, indent=1))
+    # One folder swap: a kill leaves the old dataset or the new one, never arrays without their meta.json.
+    try:
+        write_dir_atomic(out, {"arrays.npz": lambda p: np.savez(p, **arrays),
+                               "meta.json": lambda p: p.write_text(json.dumps(meta, indent=1))})
+    except OSError as err:
+        raise DatasetError(f"{out}: cannot write file: {write_reason(err)}") from None
     return PrepareSummary(out, len(found), fps, window, stride, clip_count, seq_count, minutes, counts["windows"],
                           dropped, refused, unreadable, min_frames, time.perf_counter() - t0,
                           (out / "arrays.npz").stat().st_size / 1e6, digest)

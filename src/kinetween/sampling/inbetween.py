@@ -203,6 +203,12 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     at = [int(a) for a in at]
     if len(at) != poses.num_frames:
         raise KeyframeError(f"at: {len(at)} frame indices for {poses.num_frames} key poses")
+    # Non-finite or absurd key poses are named here, before they turn into overflow warnings and NaN output.
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(poses.local_positions) <= 1e7).all(axis=(1, 2)) | ~np.isfinite(poses.local_rotations).all(axis=(1, 2))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise KeyframeError(f"key poses: pose {i} (output frame {at[i]}) has values that are not finite or beyond 1e7")
     length = output_length(at, length)
     order = np.argsort(at)
     at_sorted = check_keyframes(at, length, what="key frames")

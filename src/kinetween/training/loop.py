@@ -168,6 +168,36 @@ def _plot(csv_path: Path, png_path: Path):
 
 def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
           progress: bool = True, stop_after: int | None = None, val_benchmark=None) -> TrainResult:
+    """``_train`` (below) with the run folder locked (a second run on it is refused, naming the process that holds
+    it) and what a killed save left behind repaired first: a checkpoint swap cut between its renames is completed
+    from ``.last.old``, stale ``.last.tmp*`` folders are removed; the only good checkpoint is never deleted."""
+    from kinetween.fileio import RunLock, recover_dir
+
+    if not isinstance(config.train.steps, int) or config.train.steps < 1:
+        raise ConfigError(f"train.steps: must be >= 1, got {config.train.steps!r}")
+    if stop_after is not None and stop_after < 1:
+        raise ConfigError(f"stop_after: must be >= 1, got {stop_after!r}")
+    rank = int(os.environ.get("RANK", "0"))
+    if rank != 0:  # rank 0 holds the lock for the whole group
+        return _train(config, data_dir, out_dir, resume=resume, device=device, progress=progress,
+                      stop_after=stop_after, val_benchmark=val_benchmark)
+    handler = signal.getsignal(signal.SIGINT)
+    try:
+        with RunLock(out_dir) as lock:
+            for name in ("last", "best"):
+                recover_dir(Path(out_dir) / name, locked=True)
+            try:
+                return _train(config, data_dir, out_dir, resume=resume, device=device, progress=progress,
+                              stop_after=stop_after, val_benchmark=val_benchmark)
+            except BaseException:
+                lock.discard_if_new()  # a new run that failed before any checkpoint (a full disk) leaves nothing
+                raise
+    finally:
+        signal.signal(signal.SIGINT, handler)  # also when the final save failed (a full disk)
+
+
+def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
+           progress: bool = True, stop_after: int | None = None, val_benchmark=None) -> TrainResult:
     """Train ``config`` on a prepared dataset into ``out_dir``. ``stop_after`` ends this run after that many
     steps as an interruption would (for tests of resuming).
 
