@@ -3,7 +3,7 @@ the previous recipe, and all of them together, scored on the validation split by
 ``train`` uses to choose ``best/`` (``evaluation.evaluate.validation_benchmark``: one sample per window, the
 default sampler, L2P over interpolation's at 5 / 15 / 30 frames, velocity pop over real motion's).
 
-    python benchmarks/quality_ablation.py [--steps 600] [--only NAME ...] [--table]
+    python benchmarks/quality_ablation.py [--steps 400] [--only NAME ...] [--table]
 
 Every run trains from scratch with the same seed, model size and budget into ``runs/ablation/NAME`` (skipped when
 its result exists; an interrupted run resumes), then writes ``docs/results/ablation/NAME.json`` atomically.
@@ -75,7 +75,7 @@ def table(results: Path) -> str:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default="datasets/bandai15")
-    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--runs", default="runs/ablation")
     ap.add_argument("--out", default="docs/results/ablation")
     ap.add_argument("--only", nargs="*", choices=[*CHANGES, *ON_ALL])
