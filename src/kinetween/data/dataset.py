@@ -28,7 +28,6 @@ import numpy as np
 import torch
 
 from kinetween.data.features import FeatureLayout, Normalizer, rotate_about_up
-from kinetween.data.features import canonicalize_window  # noqa: F401  (re-exported for evaluator.py)
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.errors import DatasetError
 
@@ -40,7 +39,7 @@ SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 
 # --------------------------------------------------------------------------------------- windows
 
-def _gather(arrays, rows, T, offsets=None):
+def window_frame_indices(arrays, rows, T, offsets=None):
     """Frame indices (B, T) of window rows (B, 3), edge-padded past each length, and the lengths (B,)."""
     seq, start, length = rows[:, 0], rows[:, 1] + (0 if offsets is None else offsets), np.minimum(rows[:, 2], T)
     steps = np.minimum(np.arange(T)[None, :], length[:, None] - 1)
@@ -152,7 +151,7 @@ class Batch:
 
 def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None, extra_yaw=None) -> Batch:
     windows = dataset.windows(split)
-    idx, length = _gather(dataset.arrays, windows[rows], T, offsets)
+    idx, length = window_frame_indices(dataset.arrays, windows[rows], T, offsets)
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:
         angle = angle + extra_yaw

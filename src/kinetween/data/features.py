@@ -191,11 +191,6 @@ def rotate_about_up(features, yaw, angle):
     return _turn(features, angle), new_yaw
 
 
-def reframe(features, yaw, origin):
-    """``to_frame(features, CanonicalFrame(yaw, origin))``; kept for callers not yet moved to ``to_frame``."""
-    return to_frame(features, CanonicalFrame(yaw, origin))
-
-
 def _turn(features, angle):
     """Features turned by ``angle`` (broadcastable to (..., T)) radians about +Y through the origin."""
     angle = _as(angle, features)

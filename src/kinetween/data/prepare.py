@@ -20,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from kinetween.data.bvh import load_bvh
-from kinetween.data.dataset import FORMAT_NAME, FORMAT_VERSION, SPLIT_FRACTIONS, SPLITS, _gather, data_hash
+from kinetween.data.dataset import FORMAT_NAME, FORMAT_VERSION, SPLIT_FRACTIONS, SPLITS, window_frame_indices, data_hash
 from kinetween.data.features import (WORLD, Normalizer, canonicalize_window, facing_yaw, make_layout,
                                      motion_to_features)
 from kinetween.data.kinematics import forward_kinematics
@@ -349,7 +349,7 @@ def _fit_normalizer(arrays, window: int, chunk: int = 256) -> Normalizer:
     F = arrays["features"].shape[1]
     total, total_sq, count = np.zeros(F), np.zeros(F), 0
     for a in range(0, len(rows), chunk):
-        idx, length = _gather(arrays, rows[a:a + chunk], window)
+        idx, length = window_frame_indices(arrays, rows[a:a + chunk], window)
         x = canonicalize_window(arrays["features"][idx].astype(np.float64), arrays["yaw"][idx].astype(np.float64), 0)
         x = x[np.arange(window)[None, :] < length[:, None]]  # (frames, F) without padding
         total, total_sq, count = total + x.sum(0), total_sq + (x * x).sum(0), count + len(x)

@@ -26,7 +26,7 @@ from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
 
 # reference_frame lives in data.features; it stays importable from here for evaluation/evaluator.py.
-__all__ = ["ScoredMotion", "reference_frame", "global_poses", "canonicalize", "position_stats"]
+__all__ = ["ScoredMotion", "global_poses", "canonicalize", "position_stats"]
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ import dataclasses
 import numpy as np
 
 from kinetween.data.features import (CanonicalFrame, facing_yaw, features_to_motion,
-                                     motion_to_features, reframe)
+                                     motion_to_features, to_frame)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, _continuous_quats, interpolate_poses
 from kinetween.data.rotations import quat_slerp
@@ -108,7 +108,7 @@ def place_after(prev: Motion, nxt: Motion, layout, gap_s: float) -> Motion:
     v_exit = exit_velocity(prev, layout)
     v_entry = _yaw_matrix(turn) @ entry_velocity(nxt, layout)
     world = motion_to_features(nxt, layout, WORLD).astype(np.float64)
-    moved = reframe(world, np.float64(-turn), p_start)  # R(turn) (p - p_start)
+    moved = to_frame(world, CanonicalFrame(np.float64(-turn), p_start))  # R(turn) (p - p_start)
     moved[:, :3] += p_end + gap_s * 0.5 * (v_exit + v_entry)
     placed = features_to_motion(moved, layout, nxt.skeleton, nxt.fps, WORLD)
     # Only the trajectory joint moves; every other channel stays B's own, bit for bit.
