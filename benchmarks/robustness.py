@@ -706,16 +706,19 @@ def full_disk(case: Case, out: Path, tmpfs: Path | None):
             signal.signal(signal.SIGXFSZ, old)
 
 
+def _prepare_case(case: Case, out: Path):
+    """A fresh folder for one case, set up; (folder, identity of its inputs, names already in the folder)."""
+    out.mkdir(parents=True)
+    if callable(case.setup):
+        case.setup(out)
+    inputs = [Path(str(p).replace("{out}", str(out))) for p in case.inputs]
+    return out, _identity(inputs), {p.name for p in out.iterdir()}
+
+
 def run_matrix(cases: list[Case], root: Path, timeout: float, tmpfs_ok: bool, progress: bool) -> Tally:
     t = Tally()
     for i, case in enumerate(cases):
-        out = root / "out" / f"{i:04d}"
-        out.mkdir(parents=True)
-        if callable(case.setup):
-            case.setup(out)
-        inputs = [Path(str(p).replace("{out}", str(out))) for p in case.inputs]
-        before = _identity(inputs)
-        pre = {p.name for p in out.iterdir()}
+        out, before, pre = _prepare_case(case, root / "out" / f"{i:04d}")
         ctx = full_disk(case, out, tmpfs_ok) if isinstance(case.setup, str) else contextlib.nullcontext()
         with ctx:
             rc, o, e, crashed, hung, secs = run_inprocess(case, out, timeout)
@@ -753,13 +756,7 @@ def run_subprocess_sample(cases: list[Case], root: Path, timeout: float, n: int,
     t = Tally()
     peak, big_peaks = 0.0, {}
     for i, case in enumerate(sample):
-        out = root / "sub" / f"{i:04d}"
-        out.mkdir(parents=True)
-        if callable(case.setup):
-            case.setup(out)
-        inputs = [Path(str(p).replace("{out}", str(out))) for p in case.inputs]
-        before = _identity(inputs)
-        pre = {p.name for p in out.iterdir()}
+        out, before, pre = _prepare_case(case, root / "sub" / f"{i:04d}")
         rc, o, e, crashed, hung, secs, rss = run_subprocess(case, out, timeout)
         account(t, case, out, before, rc, e, crashed, hung, secs, pre)
         if rss == rss:

@@ -19,12 +19,7 @@ from kinetween.evaluation.evaluator import CLASSES, CORRUPTIONS, corrupt, load_e
 from kinetween.evaluation.metrics import fid
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

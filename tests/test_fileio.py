@@ -1,23 +1,14 @@
 """kinetween.fileio: atomic file and folder writes, their modes, and what a failure leaves behind."""
 
 import os
-import stat
 
 import pytest
 
+from conftest import file_mode
 from kinetween.fileio import (atomic_open, atomic_path, display_path, write_bytes_atomic, write_dir_atomic,
                               write_text_atomic)
 
 
-@pytest.fixture
-def umask022():
-    old = os.umask(0o022)
-    yield
-    os.umask(old)
-
-
-def _mode(path) -> int:
-    return stat.S_IMODE(os.stat(path).st_mode)
 
 
 def test_write_text_and_bytes_replace_the_file(tmp_path):
@@ -61,16 +52,16 @@ def test_file_mode_follows_the_umask_also_when_overwriting(tmp_path, umask022, b
         path.write_text("old")
         os.chmod(path, before)
     write_text_atomic(path, "new")
-    assert _mode(path) == 0o644
+    assert file_mode(path) == 0o644
     os.umask(0o077)
     write_text_atomic(path, "newer")
-    assert _mode(path) == 0o600
+    assert file_mode(path) == 0o600
 
 
 def test_folder_mode_follows_the_umask(tmp_path, umask022):
     write_dir_atomic(tmp_path / "ckpt", {"a.json": lambda p: p.write_text("{}")})
-    assert _mode(tmp_path / "ckpt") == 0o755
-    assert _mode(tmp_path / "ckpt" / "a.json") == 0o644
+    assert file_mode(tmp_path / "ckpt") == 0o755
+    assert file_mode(tmp_path / "ckpt" / "a.json") == 0o644
 
 
 def test_folder_swap_replaces_the_contents(tmp_path):
@@ -124,7 +115,7 @@ def test_every_writer_goes_through_the_helper(tmp_path, umask022):
         path.write_text("old")
         os.chmod(path, 0o600)
         write(path)
-        assert _mode(path) == 0o644, name
+        assert file_mode(path) == 0o644, name
         assert path.read_bytes() != b"old", name
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(writers)
 
@@ -148,7 +139,7 @@ def test_staged_files_appear_together_or_not_at_all(tmp_path, umask022):
         staged.write(tmp_path / "b.bvh", lambda p: p.write_text("B"))
         assert not (tmp_path / "c.gif").exists()  # nothing before the end of the block
     assert (tmp_path / "c.gif").read_text() == "C" and (tmp_path / "b.bvh").read_text() == "B"
-    assert _mode(tmp_path / "c.gif") == 0o644 and sorted(p.name for p in tmp_path.iterdir()) == ["b.bvh", "c.gif"]
+    assert file_mode(tmp_path / "c.gif") == 0o644 and sorted(p.name for p in tmp_path.iterdir()) == ["b.bvh", "c.gif"]
 
 
 def test_recover_dir_completes_an_interrupted_swap_and_removes_dead_temp_folders(tmp_path):

@@ -11,7 +11,6 @@ import os
 import resource
 import shutil
 import signal
-import stat
 import time
 import tracemalloc
 import warnings
@@ -21,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinetween.cli import main
+from conftest import file_mode, run_cli
 from kinetween.data.bvh import load_bvh, read_bvh_text, save_bvh
 from kinetween.errors import BVHError
 
@@ -32,14 +31,6 @@ SYNTH = FIXTURES / "synthetic_root_positions.bvh"
 FAST = ["--num-inference-steps", "2"]
 
 
-def run(capsys, *argv):
-    """(exit status, stdout, stderr) of the CLI in-process; argparse's SystemExit becomes its status."""
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as e:
-        rc = e.code
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def assert_clean(rc, err, *needles):
@@ -87,7 +78,7 @@ def test_an_output_that_is_an_input_is_refused_and_the_input_kept(work, capsys, 
         shutil.copy(clip, tmp / "in.png")
         before = listing(tmp)
         argv = ["render", tmp / "in.png", "--out", tmp / "in.png"]
-    rc, out, err = run(capsys, *argv)
+    rc, out, err = run_cli(capsys, *argv)
     assert_clean(rc, err, "refusing to overwrite")
     assert listing(tmp) == before and out == ""
 
@@ -101,7 +92,7 @@ def test_a_job_list_whose_output_is_another_jobs_input_is_refused(work, capsys):
             {"poses": str(other), "at": [0], "out": str(tmp / "b.bvh")}]
     (tmp / "jobs.json").write_text(json.dumps(jobs))
     before = listing(tmp)
-    rc, _, err = run(capsys, "inbetween", "--jobs", tmp / "jobs.json")
+    rc, _, err = run_cli(capsys, "inbetween", "--jobs", tmp / "jobs.json")
     assert_clean(rc, err, "other.bvh", "refusing to overwrite")
     assert listing(tmp) == before
 
@@ -114,18 +105,18 @@ def test_an_output_extension_kinetween_does_not_write_is_refused(work, capsys, n
     for argv in (["convert", clip, tmp / name],
                  ["inbetween", "--clip", clip, "--keyframes", "0,20", "--out", tmp / name, *FAST],
                  ["stitch", clip, WALK, "--transition", "10", "--out", tmp / name, *FAST]):
-        rc, _, err = run(capsys, *argv)
+        rc, _, err = run_cli(capsys, *argv)
         assert_clean(rc, err, str(tmp / name), ".bvh, .glb, .gltf")
     assert sorted(p.name for p in tmp.iterdir()) == ["in.bvh"]
 
 
 def test_gltf_and_glb_outputs_are_gltf(work, capsys):
     tmp, clip = work
-    assert run(capsys, "convert", clip, tmp / "a.gltf")[0] == 0
+    assert run_cli(capsys, "convert", clip, tmp / "a.gltf")[0] == 0
     assert json.loads((tmp / "a.gltf").read_text())["asset"]["version"] == "2.0"
-    assert run(capsys, "convert", clip, tmp / "a.GLB")[0] == 0
+    assert run_cli(capsys, "convert", clip, tmp / "a.GLB")[0] == 0
     assert (tmp / "a.GLB").read_bytes()[:4] == b"glTF"
-    assert run(capsys, "inbetween", "--clip", clip, "--keyframes", "0,10", "--out", tmp / "i.gltf", *FAST)[0] == 0
+    assert run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0,10", "--out", tmp / "i.gltf", *FAST)[0] == 0
     assert json.loads((tmp / "i.gltf").read_text())["asset"]["generator"] == "kinetween"
 
 
@@ -159,14 +150,14 @@ def test_a_slow_clip_or_a_huge_rate_is_refused_before_resampling(work, capsys):
     slow = tmp / "slow.bvh"
     slow.write_text(_with_frame_time(WALK.read_text(), "1000"))
     with bounded(20, 150):
-        rc, _, err = run(capsys, "inbetween", "--clip", slow, "--keyframes", "0,20", "--out", tmp / "o.bvh", *FAST)
+        rc, _, err = run_cli(capsys, "inbetween", "--clip", slow, "--keyframes", "0,20", "--out", tmp / "o.bvh", *FAST)
     assert_clean(rc, err, str(slow), "more than kinetween makes")
     with bounded(5, 50):
         for argv in (["convert", clip, tmp / "o.bvh", "--fps", "1e6"], ["render", clip, "--out", tmp / "o.gif", "--fps",
                                                                          "1e6"]):
-            rc, _, err = run(capsys, *argv)
+            rc, _, err = run_cli(capsys, *argv)
             assert_clean(rc, err, "--fps")
-        rc, _, err = run(capsys, "convert", slow, tmp / "o.bvh", "--fps", "9000")
+        rc, _, err = run_cli(capsys, "convert", slow, tmp / "o.bvh", "--fps", "9000")
         assert_clean(rc, err, "more than kinetween makes")
     assert sorted(p.name for p in tmp.iterdir()) == ["in.bvh", "slow.bvh"]
 
@@ -175,7 +166,7 @@ def test_a_slow_clip_or_a_huge_rate_is_refused_before_resampling(work, capsys):
 def test_a_huge_frame_list_is_refused_before_it_is_made(work, capsys, spec):
     tmp, clip = work
     with bounded(5, 20):
-        rc, _, err = run(capsys, "inbetween", "--clip", clip, "--keyframes", spec, "--out", tmp / "o.bvh")
+        rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", spec, "--out", tmp / "o.bvh")
     assert_clean(rc, err, "--keyframes")
     assert not (tmp / "o.bvh").exists()
 
@@ -189,7 +180,7 @@ def test_reading_stops_at_the_declared_frames(tmp_path, capsys):
     with bounded(10, 200):
         with pytest.raises(BVHError, match="more frame lines than the"):
             load_bvh(big)
-        rc, _, err = run(capsys, "info", big)
+        rc, _, err = run_cli(capsys, "info", big)
     assert_clean(rc, err, str(big))
     assert (tmp_path / "zeros.bvh").stat().st_size == 2 << 30
 
@@ -199,7 +190,7 @@ def test_info_on_a_huge_file_of_zeros_reads_only_its_start(tmp_path, capsys):
     with open(sparse, "wb") as f:
         f.truncate(2 << 30)
     with bounded(10, 120):
-        rc, _, err = run(capsys, "info", sparse)
+        rc, _, err = run_cli(capsys, "info", sparse)
     assert_clean(rc, err, "missing HIERARCHY")
     assert len(err) < 300
 
@@ -217,13 +208,13 @@ def test_deep_nesting_and_too_many_joints_are_refused_quickly(tmp_path, capsys):
     deep.write_text(_chain(100_000))
     with bounded(10):
         for cmd in (["info", deep], ["convert", deep, tmp_path / "o.bvh"]):
-            rc, out, err = run(capsys, *cmd)
+            rc, out, err = run_cli(capsys, *cmd)
             assert_clean(rc, err, "nested more than")
             assert out == ""
     wide = tmp_path / "wide.bvh"
     wide.write_text(_chain(20_000, nested=False))
     with bounded(10):
-        rc, _, err = run(capsys, "info", wide)
+        rc, _, err = run_cli(capsys, "info", wide)
     assert_clean(rc, err, "more than 10000 joints")
     assert not (tmp_path / "o.bvh").exists()
 
@@ -258,7 +249,7 @@ def test_error_messages_quote_only_a_prefix_of_a_huge_name(tmp_path, capsys, mut
     text = mutation(WALK.read_text(), name)
     assert name in text
     (tmp_path / "long.bvh").write_text(text)
-    rc, _, err = run(capsys, "info", tmp_path / "long.bvh")
+    rc, _, err = run_cli(capsys, "info", tmp_path / "long.bvh")
     assert_clean(rc, err, needle)
     assert len(err) < 300
 
@@ -328,7 +319,7 @@ def test_a_bad_value_is_one_clean_line_naming_it_and_writes_nothing(work, capsys
     tmp, clip = work
     argv = [a.format(clip=clip, tmp=tmp) for a in BAD_ARGS[case]]
     before = sorted(p.name for p in tmp.iterdir())
-    rc, out, err = run(capsys, *argv)
+    rc, out, err = run_cli(capsys, *argv)
     flag = case.split()[1]
     assert_clean(rc, err, case.split()[2].split("=")[0] if flag == "--set" else flag)
     assert "wrote" not in out
@@ -337,7 +328,7 @@ def test_a_bad_value_is_one_clean_line_naming_it_and_writes_nothing(work, capsys
 
 def test_the_device_error_says_what_is_available(work, capsys):
     tmp, clip = work
-    rc, _, err = run(capsys, "inbetween", "--clip", clip, "--keyframes", "0,10", "--out", tmp / "o.bvh", "--device",
+    rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0,10", "--out", tmp / "o.bvh", "--device",
                      "foo")
     assert_clean(rc, err, "--device", "'foo' is not available", "available: cpu")
 
@@ -346,7 +337,7 @@ def test_render_of_a_clip_with_a_frame_time_of_1e_300_is_a_bvh_error(work, capsy
     tmp, clip = work
     fast = tmp / "fast.bvh"
     fast.write_text(_with_frame_time(WALK.read_text(), "1e-300"))
-    rc, _, err = run(capsys, "render", fast, "--out", tmp / "o.gif")
+    rc, _, err = run_cli(capsys, "render", fast, "--out", tmp / "o.gif")
     assert_clean(rc, err, f"{fast}:", "Frame Time")
     assert not (tmp / "o.gif").exists()
 
@@ -356,7 +347,7 @@ def test_stitch_with_a_one_frame_clip_gives_motion_or_a_clean_error(work, capsys
     one = _one_frame(tmp)
     for clips in ([one, clip], [clip, one], [one, one]):
         out = tmp / "s.bvh"
-        rc, _, err = run(capsys, "stitch", *clips, "--transition", "10", "--out", out, *FAST)
+        rc, _, err = run_cli(capsys, "stitch", *clips, "--transition", "10", "--out", out, *FAST)
         if rc == 0:
             assert load_bvh(out).num_frames == sum(load_bvh(c).num_frames for c in clips) + 10
             out.unlink()
@@ -382,7 +373,7 @@ def test_a_wrong_value_in_a_job_is_one_line_naming_the_job(work, capsys, change)
     bad.update(change)
     bad = {k: v for k, v in bad.items() if v is not None}
     (tmp / "jobs.json").write_text(json.dumps([good, bad]))
-    rc, out, err = run(capsys, "inbetween", "--jobs", tmp / "jobs.json")
+    rc, out, err = run_cli(capsys, "inbetween", "--jobs", tmp / "jobs.json")
     assert_clean(rc, err, "job 2")
     assert out == "" and sorted(p.name for p in tmp.iterdir()) == ["in.bvh", "jobs.json"]
 
@@ -394,7 +385,7 @@ def test_a_job_file_that_is_not_a_job_list_is_one_line(work, capsys, content):
     tmp, _ = work
     (tmp / "jobs.json").write_bytes(content)
     with bounded(10, 100):
-        rc, _, err = run(capsys, "inbetween", "--jobs", tmp / "jobs.json")
+        rc, _, err = run_cli(capsys, "inbetween", "--jobs", tmp / "jobs.json")
     assert_clean(rc, err, str(tmp / "jobs.json"))
     assert len(err) < 400
 
@@ -406,12 +397,12 @@ def test_every_job_is_checked_before_any_runs(work, capsys):
             {"clip": str(clip), "keyframes": "0,5000", "length": 5001, "out": str(tmp / "b.bvh")},
             {"clip": str(clip), "keyframes": "0,30", "out": str(tmp / "c.bvh")}]
     (tmp / "jobs.json").write_text(json.dumps(jobs))
-    rc, out, err = run(capsys, "inbetween", "--jobs", tmp / "jobs.json", *FAST)
+    rc, out, err = run_cli(capsys, "inbetween", "--jobs", tmp / "jobs.json", *FAST)
     assert_clean(rc, err, "job 2", "past the end of the clip")
     assert out == "" and sorted(p.name for p in tmp.iterdir()) == ["in.bvh", "jobs.json"]
     jobs[1] = {"clip": str(clip), "keyframes": [0, 25], "out": str(tmp / "b.bvh")}
     (tmp / "jobs.json").write_text(json.dumps(jobs))
-    assert run(capsys, "inbetween", "--jobs", tmp / "jobs.json", *FAST)[0] == 0
+    assert run_cli(capsys, "inbetween", "--jobs", tmp / "jobs.json", *FAST)[0] == 0
     assert all((tmp / n).exists() for n in ("a.bvh", "b.bvh", "c.bvh"))
 
 
@@ -426,7 +417,7 @@ def test_duplicate_outputs_two_sources_and_fractional_frames_are_refused(work, c
     tmp, clip = work
     text = json.dumps(jobs).replace("{clip}", str(clip)).replace("{tmp}", str(tmp))
     (tmp / "jobs.json").write_text(text)
-    rc, _, err = run(capsys, "inbetween", "--jobs", tmp / "jobs.json")
+    rc, _, err = run_cli(capsys, "inbetween", "--jobs", tmp / "jobs.json")
     assert_clean(rc, err, needle)
     assert sorted(p.name for p in tmp.iterdir()) == ["in.bvh", "jobs.json"]
 
@@ -461,7 +452,7 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(work, capsys, argv):
     tmp, clip = work
     argv = [a.format(clip=clip, tmp=tmp) for a in argv]
     with file_size_limit(24_000):  # the BVH of 31 frames fits, a GIF or a whole clip does not
-        rc, out, err = run(capsys, *argv)
+        rc, out, err = run_cli(capsys, *argv)
     # (ffmpeg, a process of its own, only fails to finish the MP4: there the message says so)
     assert_clean(rc, err, "cannot write file" if argv[-1].endswith(".mp4") else "no space left")
     assert out == "" and sorted(p.name for p in tmp.iterdir()) == ["in.bvh"]
@@ -481,7 +472,7 @@ def test_multi_file_outputs_are_all_or_nothing(work, capsys, monkeypatch):
         real(motion, path)
 
     monkeypatch.setattr(api, "save_motion", flaky)
-    rc, out, err = run(capsys, "inbetween", "--clip", clip, "--keyframes", "0,30", "--out", tmp / "o.bvh",
+    rc, out, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0,30", "--out", tmp / "o.bvh",
                        "--samples", "3", *FAST)
     assert_clean(rc, err, "no space left", str(tmp / "o_2.bvh"))
     assert len(calls) == 3 and sorted(p.name for p in tmp.iterdir()) == ["in.bvh"]
@@ -493,22 +484,13 @@ def test_prepare_on_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, capsys)
     for p in sorted(REAL.glob("*.bvh"))[:3]:
         shutil.copy(p, src / p.name)
     with file_size_limit(200_000):
-        rc, _, err = run(capsys, "prepare", src, "--out", tmp_path / "ds", "--workers", "1")
+        rc, _, err = run_cli(capsys, "prepare", src, "--out", tmp_path / "ds", "--workers", "1")
     assert_clean(rc, err, "no space left", str(tmp_path / "ds"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clips"]
 
 
 # --- 10. file modes ----------------------------------------------------------------------------------------
 
-@pytest.fixture
-def umask022():
-    old = os.umask(0o022)
-    yield
-    os.umask(old)
-
-
-def _mode(path) -> int:
-    return stat.S_IMODE(os.stat(path).st_mode)
 
 
 def test_outputs_follow_the_umask_also_over_an_existing_file(work, capsys, umask022):
@@ -516,15 +498,15 @@ def test_outputs_follow_the_umask_also_over_an_existing_file(work, capsys, umask
     for name in ("o.bvh", "o.glb", "o.gltf"):
         (tmp / name).write_text("old")
         os.chmod(tmp / name, 0o600 if name != "o.glb" else 0o644)
-        assert run(capsys, "convert", clip, tmp / name)[0] == 0
-        assert _mode(tmp / name) == 0o644, name
-    assert run(capsys, "inbetween", "--clip", clip, "--keyframes", "0,20", "--out", tmp / "s.bvh", "--samples", "2",
+        assert run_cli(capsys, "convert", clip, tmp / name)[0] == 0
+        assert file_mode(tmp / name) == 0o644, name
+    assert run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0,20", "--out", tmp / "s.bvh", "--samples", "2",
                "--gif", *FAST)[0] == 0
     for name in ("s_0.bvh", "s_1.bvh", "s_0.gif", "s_1.gif"):
-        assert _mode(tmp / name) == 0o644, name
+        assert file_mode(tmp / name) == 0o644, name
     os.umask(0o077)
-    assert run(capsys, "convert", clip, tmp / "o.bvh")[0] == 0
-    assert _mode(tmp / "o.bvh") == 0o600
+    assert run_cli(capsys, "convert", clip, tmp / "o.bvh")[0] == 0
+    assert file_mode(tmp / "o.bvh") == 0o600
 
 
 def test_prepared_dataset_files_follow_the_umask(tmp_path, umask022):
@@ -532,8 +514,8 @@ def test_prepared_dataset_files_follow_the_umask(tmp_path, umask022):
 
     prepare([sorted(REAL.glob("*.bvh"))[0], sorted(REAL.glob("*.bvh"))[1]], tmp_path / "ds", workers=1, progress=False,
             window=20)
-    assert _mode(tmp_path / "ds") == 0o755
-    assert _mode(tmp_path / "ds" / "arrays.npz") == 0o644 and _mode(tmp_path / "ds" / "meta.json") == 0o644
+    assert file_mode(tmp_path / "ds") == 0o755
+    assert file_mode(tmp_path / "ds" / "arrays.npz") == 0o644 and file_mode(tmp_path / "ds" / "meta.json") == 0o644
 
 
 # --- 11. non-finite input ----------------------------------------------------------------------------------
@@ -552,7 +534,7 @@ def test_a_key_pose_of_1e308_names_the_input_and_frame_without_warnings(work, ca
                  ["render", bad, "--out", tmp / "o.png"]):
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            rc, _, err = run(capsys, *argv)
+            rc, _, err = run_cli(capsys, *argv)
         assert_clean(rc, err, "frame 4")
         assert ("huge.bvh" in err) or ("clip 2" in err) or ("o.png" in err), err
     assert not (tmp / "o.bvh").exists() and not (tmp / "o.png").exists()
@@ -578,12 +560,12 @@ def test_a_fifo_or_a_folder_is_not_read_as_a_clip(tmp_path, capsys):
     (tmp_path / "dir.bvh").mkdir()
     with bounded(5, 20):
         for p in ("fifo.bvh", "dir.bvh"):
-            rc, _, err = run(capsys, "info", tmp_path / p)
+            rc, _, err = run_cli(capsys, "info", tmp_path / p)
             assert_clean(rc, err, p)
 
 
 def test_arguments_errors_are_one_line(capsys):
     for argv in (["inbetween", "--nonsense"], ["frobnicate"], ["render", "x.bvh"], ["convert", "a", "b", "--fps",
                                                                                      "x" * 100_000]):
-        rc, out, err = run(capsys, *argv)
+        rc, out, err = run_cli(capsys, *argv)
         assert rc in (1, 2) and len(err.strip().splitlines()) == 1 and len(err) < 600, err

@@ -8,7 +8,6 @@ import json
 import os
 import shutil
 import signal
-import stat
 import subprocess
 import sys
 import textwrap
@@ -18,21 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import tiny_config
-from kinetween.cli import main
+from conftest import file_mode, run_cli, tiny_config
 from kinetween.errors import CheckpointError, KinetweenError
 
 SHIPPED = Path(__file__).parents[1] / "src" / "kinetween" / "assets" / "model"
 WALK = Path(__file__).parent / "fixtures" / "real" / "dataset-1_walk_happy_002.bvh"
 
 
-def run(capsys, *argv):
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as e:
-        rc = e.code
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def one_line(err: str) -> str:
@@ -236,7 +227,7 @@ def test_resume_from_a_corrupt_checkpoint_is_one_line(run_copy, sample_dataset, 
         if not sums:
             (last / "SHA256SUMS").unlink()
         before = {p.name: p.read_bytes() for p in last.iterdir()}
-        rc, _, err = run(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
+        rc, _, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
                          "--steps", "3")
         assert rc == 1 and str(last) in one_line(err), err
         assert {p.name: p.read_bytes() for p in last.iterdir()} == before  # nothing changed
@@ -253,7 +244,7 @@ def test_a_kill_between_the_renames_of_the_swap_is_recovered_and_nothing_deleted
     (run_copy / ".last.tmpabc123" / "config.json").write_text("{half")
     (run_copy / ".last.tmp999999-xyz").mkdir()  # a pid that is not running
     # A plain train refuses (the run is there), and deletes nothing.
-    rc, _, err = run(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--steps", "3")
+    rc, _, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--steps", "3")
     assert rc == 1 and "already there" in one_line(err)
     assert (run_copy / "last" / "config.json").is_file()
     assert not (run_copy / ".last.old").exists()
@@ -261,7 +252,7 @@ def test_a_kill_between_the_renames_of_the_swap_is_recovered_and_nothing_deleted
     step = json.loads((last / "state.json").read_text())["info"]["step"]
     assert step == 2
     # --resume continues from the recovered checkpoint.
-    rc, out, err = run(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
+    rc, out, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
                        "--steps", "3")
     assert rc == 0, err
     assert json.loads((last / "state.json").read_text())["info"]["step"] == 3
@@ -269,7 +260,7 @@ def test_a_kill_between_the_renames_of_the_swap_is_recovered_and_nothing_deleted
 
 def test_resume_recovers_from_dot_old_too(run_copy, sample_dataset, capsys):
     os.replace(run_copy / "last", run_copy / ".last.old")
-    rc, _, err = run(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
+    rc, _, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
                      "--steps", "3")
     assert rc == 0, err
     assert json.loads((run_copy / "last" / "state.json").read_text())["info"]["step"] == 3
@@ -398,7 +389,7 @@ def test_a_second_run_on_a_locked_folder_is_refused_naming_the_holder(run_copy, 
     with RunLock(run_copy):
         with pytest.raises(KinetweenError, match=rf"in use by process {os.getpid()} on "):
             train(tiny_config(3), sample_dataset, run_copy, resume=True, progress=False)
-        rc, _, err = run(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
+        rc, _, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
                          "--steps", "3")
         assert rc == 1 and f"process {os.getpid()}" in one_line(err)
     assert (run_copy / "log.csv").read_text() == before  # no duplicate rows
@@ -435,7 +426,7 @@ def test_the_lock_holds_across_processes_and_dies_with_its_holder(tmp_path):
 
 
 def test_a_failed_train_leaves_no_run_folder(tmp_path, capsys):
-    rc, _, err = run(capsys, "train", "--data", tmp_path / "none", "--out", tmp_path / "run", "--config", "tiny")
+    rc, _, err = run_cli(capsys, "train", "--data", tmp_path / "none", "--out", tmp_path / "run", "--config", "tiny")
     assert rc == 1 and "none" in one_line(err)
     assert not (tmp_path / "run").exists()
 
@@ -466,9 +457,9 @@ def test_checkpoint_files_and_folders_follow_the_umask(tmp_path):
         os.chmod(out, 0o700)
         save_checkpoint(out, config=config_from_json(meta["config"]), data=meta["data"],
                         ema_state=load_ema(SHIPPED), info={})
-        assert stat.S_IMODE(os.stat(out).st_mode) == 0o755
+        assert file_mode(out) == 0o755
         for p in out.iterdir():
-            assert stat.S_IMODE(os.stat(p).st_mode) == 0o644, p.name
+            assert file_mode(p) == 0o644, p.name
     finally:
         os.umask(old)
 
@@ -483,7 +474,7 @@ def test_a_full_disk_during_a_checkpoint_save_is_one_line_and_keeps_the_old_one(
     old = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
     try:
-        rc, _, err = run(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
+        rc, _, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", run_copy, "--config", "tiny", "--resume",
                          "--steps", "3")
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
@@ -500,7 +491,7 @@ def test_a_new_run_on_a_full_disk_leaves_no_run_folder(sample_dataset, tmp_path,
     old = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, hard))
     try:
-        rc, _, err = run(capsys, "train", "--data", sample_dataset, "--out", tmp_path / "run", "--config", "tiny",
+        rc, _, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", tmp_path / "run", "--config", "tiny",
                          "--steps", "2")
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
