@@ -142,11 +142,6 @@ def _generate(model, method: str, known, kmask, pad, cfg: SampleConfig, gen, bar
     return torch.cat(out)
 
 
-def _overwrite(pre, known, kmask, blend: int):
-    """Impose the keys on every row (each with its own mask), as ``inbetween`` does."""
-    return impose_keys(pre, known, kmask, blend)
-
-
 def _frame0(x, layout, parents):
     """Re-canonicalise (N, W, F) at frame 0 (the evaluator's convention)."""
     f = reference_frame(x, layout, parents, 0)
@@ -261,7 +256,7 @@ def _distribution(model, evaluator, ds, real, s, cfg, gen, bar, rng, result):
             known, km = real[idx], kmask[idx]
             for m in methods:
                 pre = _generate(model, m, known, km, torch.zeros_like(km), cfg, gen, bar)
-                post = _overwrite(pre, known, km, cfg.blend_frames)
+                post = impose_keys(pre, known, km, cfg.blend_frames)
                 emb = evaluator.embed_features(_frame0(post, lay, parents))
                 row = rows[m][str(k)]
                 row["fid"].append(M.fid(emb[part_a], emb_real[part_b]))  # same sizes as the Real row
@@ -288,14 +283,14 @@ def _physical_random(phys, method, k, pre, real, kmask, cfg, real_s, skate, ds):
     mask = kmask.numpy()
     pop = phys.setdefault("velocity_pop_mps", {})
     pop.setdefault("real", {})[str(k)] = M.velocity_pop(real_s.body_positions, mask, UNIT_TO_M, ds.fps)
-    post0 = sc(_overwrite(pre, real, kmask, 0))
+    post0 = sc(impose_keys(pre, real, kmask, 0))
     pop.setdefault(method, {})[str(k)] = M.velocity_pop(post0.body_positions, mask, UNIT_TO_M, ds.fps)
     if method == "model":
-        post2 = sc(_overwrite(pre, real, kmask, 2))
+        post2 = sc(impose_keys(pre, real, kmask, 2))
         pop.setdefault("model_blend2", {})[str(k)] = M.velocity_pop(post2.body_positions, mask, UNIT_TO_M, ds.fps)
         phys.setdefault("keyframe_error_m", {}).setdefault("model", {})[f"keys_{k}"] = M.keyframe_error(
             sc(pre).body_positions, real_s.body_positions, mask, UNIT_TO_M)
-    phys["foot_skating"].setdefault(method, {})[str(k)] = skate(sc(_overwrite(pre, real, kmask, cfg.blend_frames)))
+    phys["foot_skating"].setdefault(method, {})[str(k)] = skate(sc(impose_keys(pre, real, kmask, cfg.blend_frames)))
 
 
 def _stitches(model, ds, real, cfg, gen, bar, result):
