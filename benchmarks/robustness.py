@@ -50,7 +50,7 @@ REAL = sorted((FIX / "real").glob("*.bvh"))
 WALK = FIX / "real" / "dataset-1_walk_happy_002.bvh"
 RUNCLIP = FIX / "real" / "dataset-2_run_active_001.bvh"
 SHIPPED = REPO / "src" / "kinetween" / "assets" / "model"
-SHARED = [Path("/work/shared/data/samples"), Path("/work/shared/data/bandai_namco")]
+SHARED = [REPO.parent / "shared" / "data" / "samples", REPO.parent / "shared" / "data" / "bandai_namco"]  # if beside the repo
 GB = 1 << 30
 
 
