@@ -207,3 +207,15 @@ def test_cli_evaluate_without_an_evaluator_names_the_flag(sample_dataset, tmp_pa
                  str(tmp_path / "none")])
     assert code == 1
     assert "--evaluator" in capsys.readouterr().err
+
+
+def test_validation_benchmark_scores_ratios_and_both_pops(tiny_model, sample_dataset):
+    from kinetween.evaluation.evaluate import validation_benchmark
+
+    ds = load_dataset(sample_dataset)
+    a = validation_benchmark(tiny_model, ds, split="train", windows=8)  # the sample clips' val split is too short
+    assert set(a) == {"score", "ratio_5", "ratio_15", "ratio_30", "pop", "pop_keys"}
+    assert all(np.isfinite(v) and v > 0 for v in a.values())
+    penalty = max(0.0, a["pop"] - 1.5) + max(0.0, a["pop_keys"] - 1.5)
+    assert a["score"] == pytest.approx(np.mean([a["ratio_5"], a["ratio_15"], a["ratio_30"]]) + 0.1 * penalty)
+    assert validation_benchmark(tiny_model, ds, split="train", windows=8) == a  # seeded: the same checkpoint scores the same

@@ -133,8 +133,8 @@ def test_tiny_model_learns(sample_dataset):
 def test_training_writes_log_and_plot(tiny_checkpoint):
     run = tiny_checkpoint.parent
     rows = (run / "log.csv").read_text().splitlines()
-    assert rows[0].startswith("step,lr,loss,l_g,l_r,l_c,l_r_vel,l_p_vel,val_loss")
-    assert len(rows) > 10 and any(r.split(",")[8] for r in rows[1:])
+    assert rows[0].startswith("step,lr,loss,l_g,l_r,l_c,l_r_vel,l_p_vel,l_p_acc,val_loss")
+    assert len(rows) > 10 and any(r.split(",")[9] for r in rows[1:])
     assert (run / "loss.png").stat().st_size > 1000
 
 
@@ -215,3 +215,65 @@ np.save({str(tmp_path)!r} + f"/rank{{dist.get_rank()}}.npy", flat.numpy())
     assert np.array_equal(w0, w1)
     meta = json.loads((tmp_path / "run" / "last" / "config.json").read_text())
     assert meta["info"]["world_size"] == 2 and meta["info"]["step"] == 4
+
+
+def test_acceleration_term_sees_the_pop_that_velocity_terms_miss():
+    """A kink at a key pose and a ramp through it have the same velocity errors; only the kink is a pop."""
+    B, T, J = 1, 9, 2
+    k = 4
+    t = torch.arange(T, dtype=torch.float32)
+    pos = torch.zeros(B, T, J, 3)
+    keys = torch.zeros(B, T, dtype=torch.bool)
+    keys[0, k] = True
+    valid = torch.ones(B, T, dtype=torch.bool)
+    x0, rot = torch.zeros(B, T, 3), torch.zeros(B, T, 6)
+    kink = pos + (t - k).abs()[None, :, None, None] * 0.01
+    ramp = pos + (t - k)[None, :, None, None] * 0.01
+    a = motion_losses(x0, x0, kink, pos, rot, rot, keys, valid)
+    b = motion_losses(x0, x0, ramp, pos, rot, rot, keys, valid)
+    assert a["l_p_vel"].item() == pytest.approx(b["l_p_vel"].item())
+    assert b["l_p_acc"].item() < 1e-5 < a["l_p_acc"].item()
+
+
+def test_paper_and_old_checkpoints_have_no_acceleration_term(tiny_checkpoint):
+    assert get_preset("paper").train.losses.l_p_acc == 0.0
+    saved = json.loads((tiny_checkpoint / "config.json").read_text())["config"]
+    del saved["train"]["losses"]["l_p_acc"]  # a checkpoint written before the term existed
+    assert config_from_json(saved).train.losses.l_p_acc == 0.0
+
+
+def test_fine_tuning_starts_from_the_checkpoints_weights(tiny_checkpoint, tiny_model, sample_dataset, tmp_path):
+    from kinetween.data.dataset import load_dataset
+    from kinetween.model.denoiser import Denoiser
+    from kinetween.training.loop import init_weights
+
+    ds = load_dataset(sample_dataset)
+    cfg = tiny_model.config
+    model, ema = Denoiser(cfg.model), Denoiser(cfg.model)
+    scale = init_weights(model, ema, tiny_checkpoint, cfg, ds)
+    assert np.allclose(scale, tiny_model.residual_scale)
+    ref = tiny_model.denoiser.state_dict()
+    assert all(torch.equal(model.state_dict()[k], ref[k]) and torch.equal(ema.state_dict()[k], ref[k]) for k in ref)
+    wider = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=cfg.model.d_model * 2))
+    with pytest.raises(ConfigError, match="model.d_model"):
+        init_weights(Denoiser(wider.model), Denoiser(wider.model), tiny_checkpoint, wider, ds)
+    with pytest.raises(ConfigError, match="not a checkpoint"):
+        init_weights(model, ema, tmp_path, cfg, ds)
+    # a fine-tuning run: step 0, its own schedule, the checkpoint's residual scale
+    run = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=3, eval_every=3)), sample_dataset,
+                tmp_path / "ft", progress=False, init_from=tiny_checkpoint)
+    saved = json.loads((tmp_path / "ft" / "last" / "config.json").read_text())
+    assert run.step == 3 and np.allclose(saved["data"]["residual_scale"], tiny_model.residual_scale)
+
+
+def test_an_older_runs_log_gets_the_new_columns(tmp_path):
+    import csv
+
+    from kinetween.training.loop import _start_log
+
+    log = tmp_path / "log.csv"
+    log.write_text("step,loss,val_pop\n10,0.5,\n20,0.4,1.3\n")
+    _start_log(log, ["step", "loss", "l_p_acc", "val_pop", "val_pop_keys"])
+    rows = list(csv.DictReader(log.open()))
+    assert list(rows[0]) == ["step", "loss", "l_p_acc", "val_pop", "val_pop_keys"]
+    assert rows[1] == {"step": "20", "loss": "0.4", "l_p_acc": "", "val_pop": "1.3", "val_pop_keys": ""}

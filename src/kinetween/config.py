@@ -16,13 +16,14 @@ from kinetween.model.denoiser import MODEL_PRESETS, ModelConfig
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the paper's five loss terms (``training/losses.py``)."""
+    """Weights of the paper's five loss terms and our acceleration term (``training/losses.py``)."""
 
     l_g: float = 1.0
     l_r: float = 1.0
     l_c: float = 1.0
     l_r_vel: float = 1.0
     l_p_vel: float = 1.0
+    l_p_acc: float = 0.0  # not in the paper
 
 
 @dataclass(frozen=True)

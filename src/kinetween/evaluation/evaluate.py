@@ -320,9 +320,11 @@ _STATS: dict = {}
 def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: int | None = None, seed: int = 0,
                          config: SampleConfig = SampleConfig()) -> dict:
     """The LaFAN1 benchmark on ``split`` with one sample per window at the default sampler, for choosing
-    checkpoints and settings: {"score", "ratio_5", "ratio_15", "ratio_30", "pop"} where ratio_T is the model's L2P
-    over interpolation's, pop the model's velocity pop at the last context frame over real motion's, and
-    score = mean ratio + 0.1 * max(0, pop - 1.5) (a pop within 1.5x real motion's costs nothing)."""
+    checkpoints and settings: {"score", "ratio_5", "ratio_15", "ratio_30", "pop", "pop_keys"} where ratio_T is the
+    model's L2P over interpolation's, pop the model's velocity pop at the last context frame over real motion's,
+    pop_keys the same at 10 random key poses of whole windows (the report's |c| = 10 pop), and
+    score = mean ratio + 0.1 * (max(0, pop - 1.5) + max(0, pop_keys - 1.5)) (a pop within 1.5x real motion's
+    costs nothing)."""
     L = CONTEXT + max(TRANSITIONS) + 1
     if not len(dataset.windows(split)):
         split = "train"
@@ -339,8 +341,28 @@ def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: i
     b, pops = result["inbetweening"], result["physical"]["lafan_velocity_pop_mps"]
     out = {f"ratio_{T}": b["model"][str(T)]["l2p"] / b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS}
     out["pop"] = float(np.mean([pops["model"][str(T)] / max(pops["real"][str(T)], 1e-6) for T in TRANSITIONS]))
-    out["score"] = float(np.mean([out[f"ratio_{T}"] for T in TRANSITIONS]) + 0.1 * max(0.0, out["pop"] - 1.5))
+    out["pop_keys"] = _random_key_pop(model, dataset, split, windows or model.config.train.val_windows, seed, config)
+    penalty = max(0.0, out["pop"] - 1.5) + (max(0.0, out["pop_keys"] - 1.5) if np.isfinite(out["pop_keys"]) else 0.0)
+    out["score"] = float(np.mean([out[f"ratio_{T}"] for T in TRANSITIONS]) + 0.1 * penalty)
     return out
+
+
+def _random_key_pop(model, dataset: Dataset, split: str, windows: int, seed: int, config: SampleConfig) -> float:
+    """The model's velocity pop at 10 random key poses of whole ``split`` windows over real motion's (NaN when no
+    window is long enough)."""
+    W = model.window
+    real = _windows(dataset, W, W, None, windows, split)
+    if len(real) == 0:
+        return float("nan")
+    kmask = _random_masks(len(real), W, min(10, W), np.random.default_rng(seed))
+    with tqdm(disable=True) as bar:
+        pre = _generate(model, "model", real, kmask, torch.zeros_like(kmask), config,
+                        torch.Generator().manual_seed(seed), bar)
+    lay, sk = dataset.layout, dataset.skeleton
+    frame = reference_frame(real, lay, sk.parents, 0)
+    pop = [M.velocity_pop(canonicalize(x, lay, sk, frame=frame).body_positions, kmask.numpy(), UNIT_TO_M, dataset.fps)
+           for x in (impose_keys(pre, real, kmask, 0), real)]
+    return float(pop[0] / max(pop[1], 1e-6))
 
 
 # --------------------------------------------------------------------------------------- entry point

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import dataclasses
 import math
 import os
 import signal
@@ -157,7 +158,7 @@ def _plot(csv_path: Path, png_path: Path):
     val = [(int(r["step"]), float(r["val_loss"])) for r in rows if r["val_loss"]]
     if val:
         ax.plot(*zip(*val), "o-", ms=3, label="validation loss (EMA)")
-    ax.set_xlabel("step"), ax.set_ylabel("sum of the five RMSE terms"), ax.set_yscale("log"), ax.legend()
+    ax.set_xlabel("step"), ax.set_ylabel("weighted sum of the RMSE terms"), ax.set_yscale("log"), ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
     tmp = png_path.with_suffix(".tmp.png")
@@ -167,7 +168,7 @@ def _plot(csv_path: Path, png_path: Path):
 
 
 def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
-          progress: bool = True, stop_after: int | None = None, val_benchmark=None) -> TrainResult:
+          progress: bool = True, stop_after: int | None = None, val_benchmark=None, init_from=None) -> TrainResult:
     """``_train`` (below) with the run folder locked (a second run on it is refused, naming the process that holds
     it) and what a killed save left behind repaired first: a checkpoint swap cut between its renames is completed
     from ``.last.old``, stale ``.last.tmp*`` folders are removed; the only good checkpoint is never deleted."""
@@ -180,7 +181,7 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     rank = int(os.environ.get("RANK", "0"))
     if rank != 0:  # rank 0 holds the lock for the whole group
         return _train(config, data_dir, out_dir, resume=resume, device=device, progress=progress,
-                      stop_after=stop_after, val_benchmark=val_benchmark)
+                      stop_after=stop_after, val_benchmark=val_benchmark, init_from=init_from)
     handler = signal.getsignal(signal.SIGINT)
     try:
         with RunLock(out_dir) as lock:
@@ -188,7 +189,7 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
                 recover_dir(Path(out_dir) / name, locked=True)
             try:
                 return _train(config, data_dir, out_dir, resume=resume, device=device, progress=progress,
-                              stop_after=stop_after, val_benchmark=val_benchmark)
+                              stop_after=stop_after, val_benchmark=val_benchmark, init_from=init_from)
             except BaseException:
                 lock.discard_if_new()  # a new run that failed before any checkpoint (a full disk) leaves nothing
                 raise
@@ -197,9 +198,13 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
 
 
 def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
-           progress: bool = True, stop_after: int | None = None, val_benchmark=None) -> TrainResult:
+           progress: bool = True, stop_after: int | None = None, val_benchmark=None, init_from=None) -> TrainResult:
     """Train ``config`` on a prepared dataset into ``out_dir``. ``stop_after`` ends this run after that many
     steps as an interruption would (for tests of resuming).
+
+    ``init_from``: a checkpoint folder to fine-tune (``init_weights``): the run starts at step 0 with a new optimizer
+    and learning-rate schedule from that checkpoint's EMA weights and residual scale (ignored when resuming: the
+    run's own checkpoint has them).
 
     ``val_benchmark(model: KinetweenModel, dataset) -> {"score": float, ...}`` scores the EMA model on the task
     (``evaluation.evaluate.validation_benchmark``); it is required when ``train.select_on`` is "benchmark" (it is
@@ -232,6 +237,9 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     schedule = make_schedule(config.diffusion).to(dev)
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     step, best_val, t_spent = 0, float("inf"), 0.0
+    residual_scale = None
+    if init_from is not None and not resume:
+        residual_scale = init_weights(model, ema, init_from, config, dataset)
     if resume:
         info, np_state = load_train_state(out_dir / "last", model, optimizer)
         ema.load_state_dict(load_ema(out_dir / "last"))
@@ -247,7 +255,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     if tcfg.batch_size % world:
         raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
-    if not resume:  # the same on every rank: drawn from its own seeded stream
+    if not resume and init_from is None:  # the same on every rank: drawn from its own seeded stream
         residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))
     data = dataset_json(dataset, residual_scale)
     sampler_model = KinetweenModel(ema, schedule, config, dataset.skeleton, dataset.layout, dataset.normalizer,
@@ -255,10 +263,9 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "log.csv"
     fields = ["step", "lr", "loss", *LOSS_TERMS, "val_loss", *[f"val_{k}" for k in LOSS_TERMS], "val_score",
-              "val_ratio_5", "val_ratio_15", "val_ratio_30", "val_pop", "steps_per_s", "elapsed_s"]
-    if rank == 0 and not csv_path.exists():
-        with csv_path.open("w", newline="") as f:
-            csv.writer(f).writerow(fields)
+              "val_ratio_5", "val_ratio_15", "val_ratio_30", "val_pop", "val_pop_keys", "steps_per_s", "elapsed_s"]
+    if rank == 0:
+        _start_log(csv_path, fields)
 
     stop = {"flag": False}
     previous = signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
@@ -343,6 +350,54 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
         if world > 1:
             dist.barrier()
     return TrainResult(step, best_val, stop["flag"], out_dir)
+
+
+def init_weights(model, ema, checkpoint, config: Config, dataset) -> np.ndarray | None:
+    """Load ``checkpoint``'s EMA weights into ``model`` and ``ema`` (fine-tuning); returns its residual scale.
+
+    The checkpoint must have this run's model settings and features (the weights would not fit, or mean something
+    else); a ConfigError names the first difference."""
+    checkpoint = Path(checkpoint)
+    if not (checkpoint / "config.json").is_file():
+        raise ConfigError(f"init: {checkpoint} is not a checkpoint folder (no config.json)")
+    saved = read_config(checkpoint)
+    theirs = config_from_json(saved["config"]).model
+    for f in dataclasses.fields(theirs):
+        a, b = getattr(theirs, f.name), getattr(config.model, f.name)
+        if a != b:
+            raise ConfigError(f"init: {checkpoint} has model.{f.name}={a!r}, this run model.{f.name}={b!r}; "
+                              f"fine-tune with the checkpoint's model settings")
+    names = saved["data"].get("skeleton", {}).get("names")
+    if names is not None and list(names) != list(dataset.skeleton.names):
+        raise ConfigError(f"init: {checkpoint} was trained on another skeleton than the dataset's")
+    state = load_ema(checkpoint, config)
+    model.load_state_dict(state)
+    ema.load_state_dict(state)
+    scale = saved["data"].get("residual_scale")
+    if scale is None and config.model.parameterization == "residual" and config.train.residual_scaling:
+        raise ConfigError(f"init: {checkpoint} has no residual scale; set train.residual_scaling=false to fine-tune it")
+    return None if scale is None or not config.train.residual_scaling else np.asarray(scale, dtype=np.float32)
+
+
+def _start_log(csv_path: Path, fields: list[str]) -> None:
+    """Create the run's log.csv, or bring an older one's header up to ``fields`` (a resumed run of an older
+    version): the rows are rewritten under the new header, columns it lacks left empty."""
+    if not csv_path.exists():
+        with csv_path.open("w", newline="") as f:
+            csv.writer(f).writerow(fields)
+        return
+    with csv_path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+        f.seek(0)
+        header = next(csv.reader(f), [])
+    if header == fields:
+        return
+    tmp = csv_path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields + [h for h in header if h not in fields])
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, csv_path)
 
 
 def _to(batch, device):

@@ -1,11 +1,14 @@
-"""The paper's five loss terms, as plain functions of tensors, and the frames they are scored on.
+"""The paper's five loss terms (and one of ours), as plain functions of tensors, and the frames they are scored on.
 
 Each term is a (weighted) root-mean-square error over frames:
 - ``l_g``     features: x̂0 against x0 (normalised feature space);
 - ``l_r``     forward-kinematics joint positions (metres);
 - ``l_c``     FK positions at the key frames only (metres);
 - ``l_r_vel`` rotation velocity: frame-to-frame change of the 6D rotation features;
-- ``l_p_vel`` position velocity: frame-to-frame change of the FK joint positions (metres per frame).
+- ``l_p_vel`` position velocity: frame-to-frame change of the FK joint positions (metres per frame);
+- ``l_p_acc`` position acceleration (not in the paper; weight 0 there): the second difference of the FK joint
+  positions (metres per frame²). Velocity terms score each side of a key pose separately; this one scores the
+  change of velocity across it, which is the pop, and the frame-to-frame jitter between keys.
 Positions are in metres so that the terms are of comparable size.
 
 Which frames count (``TrainConfig.loss_frames``):
@@ -13,7 +16,8 @@ Which frames count (``TrainConfig.loss_frames``):
 - ``task``: the frames the task asks for. In-between frames (a key frame on each side, not a key frame) weigh 1;
   frames before the first / after the last key weigh ``extrapolation_weight`` in patterns where generating them is
   the job, 0 elsewhere; key frames 0 (with a key envelope they are exact by construction). A velocity counts when
-  either of its two frames does (the velocity into and out of a key pose is where a pop shows).
+  either of its two frames does (the velocity into and out of a key pose is where a pop shows), an acceleration
+  when any of its three does.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import torch
 
 from kinetween.data.interpolation import surrounding_keys
 
-LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel")
+LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel", "l_p_acc")
 LOSS_FRAMES = ("all", "task")
 
 
@@ -61,7 +65,7 @@ def masked_rmse(pred: torch.Tensor, true: torch.Tensor, frame_mask: torch.Tensor
 def motion_losses(x0_pred: torch.Tensor, x0: torch.Tensor, pos_pred: torch.Tensor, pos_true: torch.Tensor,
                   rot_pred: torch.Tensor, rot_true: torch.Tensor, keyframe_mask: torch.Tensor,
                   valid: torch.Tensor, weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-    """The five terms.
+    """The six terms.
 
     x0_pred, x0: (B, T, F) normalised features; pos_*: (B, T, J, 3) FK positions in metres; rot_*: (B, T, R)
     un-normalised rotation features; keyframe_mask, valid: (B, T) bool (valid = not padding); weights (B, T): the
@@ -70,12 +74,15 @@ def motion_losses(x0_pred: torch.Tensor, x0: torch.Tensor, pos_pred: torch.Tenso
     w = valid.float() if weights is None else weights
     both = (valid[:, 1:] & valid[:, :-1]).float()  # a velocity needs two real frames
     w_vel = torch.maximum(w[:, 1:], w[:, :-1]) * both
+    three = both[:, 1:] * both[:, :-1]  # an acceleration needs three
+    w_acc = torch.maximum(w_vel[:, 1:], w_vel[:, :-1]) * three
     return {
         "l_g": weighted_rmse(x0_pred, x0, w),
         "l_r": weighted_rmse(pos_pred, pos_true, w),
         "l_c": masked_rmse(pos_pred, pos_true, valid & keyframe_mask),
         "l_r_vel": weighted_rmse(rot_pred.diff(dim=1), rot_true.diff(dim=1), w_vel),
         "l_p_vel": weighted_rmse(pos_pred.diff(dim=1), pos_true.diff(dim=1), w_vel),
+        "l_p_acc": weighted_rmse(pos_pred.diff(n=2, dim=1), pos_true.diff(n=2, dim=1), w_acc),
     }
 
 
