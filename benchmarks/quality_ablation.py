@@ -3,17 +3,19 @@ the previous recipe, and all of them together, scored on the validation split by
 ``train`` uses to choose ``best/`` (``evaluation.evaluate.validation_benchmark``: one sample per window, the
 default sampler, L2P over interpolation's at 5 / 15 / 30 frames, velocity pop over real motion's).
 
-    python benchmarks/quality_ablation.py [--steps 400] [--only NAME ...] [--table]
+    python benchmarks/quality_ablation.py [--steps 400] [--only NAME ...] [--init CK] [--table]
 
 Every run trains from scratch with the same seed, model size and budget into ``runs/ablation/NAME`` (skipped when
 its result exists; an interrupted run resumes), then writes ``docs/results/ablation/NAME.json`` atomically.
-Short runs rank the changes; they are not the shipped model's figures.
+Short runs rank the changes; they are not the shipped model's figures. The ``ft_*`` rows instead fine-tune a
+trained checkpoint (``--init``, default the shipped run's ``runs/task1/best``) for 300 steps on 2 processes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -38,6 +40,36 @@ CHANGES = {  # name -> overrides on the previous recipe (BEFORE), or None = the 
 ON_ALL = {  # name -> overrides on the current preset: the noise schedule, measured on top of everything else
     "all_cosine_schedule": ["diffusion.beta_schedule=cosine"],
 }
+# name -> overrides of a short fine-tuning of a trained checkpoint (--init; FINE_TUNE_STEPS steps on 2 processes):
+# the changes made after the recipe above, each alone and together, against the same fine-tuning without them.
+FINE_TUNE = {
+    "ft_control": ["train.losses.l_p_acc=0"],
+    "ft_acc2": ["train.losses.l_p_acc=2"],
+    "ft_acc10": ["train.losses.l_p_acc=10"],
+    "ft_hermite": ["train.losses.l_p_acc=0", "model.baseline=hermite"],
+    "ft_hermite_acc10": ["train.losses.l_p_acc=10", "model.baseline=hermite"],
+}
+FINE_TUNE_STEPS = 300
+FINE_TUNE_SETTINGS = ["train.warmup_steps=30", "train.lr=2e-4", "train.eval_every=150", "train.eval_batches=4",
+                      "train.num_threads=1"]
+
+
+def fine_tune(name: str, init: str, data: str, out_root: Path, results: Path) -> dict:
+    result_path = results / f"{name}.json"
+    if result_path.exists():
+        return json.loads(result_path.read_text())
+    run_dir = out_root / name
+    sets = FINE_TUNE_SETTINGS + FINE_TUNE[name]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "kinetween.cli",
+           "train", "--data", data, "--out", str(run_dir), "--config", "small", "--steps", str(FINE_TUNE_STEPS)]
+    cmd += ["--resume"] if (run_dir / "last").exists() else ["--init", init]
+    for s in sets:
+        cmd += ["--set", s]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    bench = validation_benchmark(load_model(run_dir / "last"), load_dataset(data), windows=128)
+    out = {"name": name, "steps": FINE_TUNE_STEPS, "init": init, "overrides": sets, "validation": bench}
+    write_text_atomic(result_path, json.dumps(out, indent=1))
+    return out
 
 
 def run(name: str, steps: int, data: str, out_root: Path, results: Path) -> dict:
@@ -69,6 +101,14 @@ def table(results: Path) -> str:
         if p.exists():
             v = json.loads(p.read_text())["validation"]
             rows.append(f"| {name} | {v['ratio_5']:.3f} | {v['ratio_15']:.3f} | {v['ratio_30']:.3f} | {v['pop']:.2f} |")
+    ft = [json.loads((results / f"{n}.json").read_text()) for n in FINE_TUNE if (results / f"{n}.json").exists()]
+    if ft:
+        rows += ["", f"| fine-tuning {ft[0]['init']} for {FINE_TUNE_STEPS} steps | L2P / interp. 5 | 15 | 30 | "
+                 "pop / real (context) | pop / real (10 random keys) |", "|---|---|---|---|---|---|"]
+        for r in ft:
+            v = r["validation"]
+            rows.append(f"| {r['name']} (`{' '.join(FINE_TUNE[r['name']])}`) | {v['ratio_5']:.3f} | {v['ratio_15']:.3f}"
+                        f" | {v['ratio_30']:.3f} | {v['pop']:.2f} | {v['pop_keys']:.2f} |")
     return "\n".join(rows)
 
 
@@ -78,14 +118,16 @@ def main():
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--runs", default="runs/ablation")
     ap.add_argument("--out", default="docs/results/ablation")
-    ap.add_argument("--only", nargs="*", choices=[*CHANGES, *ON_ALL])
+    ap.add_argument("--only", nargs="*", choices=[*CHANGES, *ON_ALL, *FINE_TUNE])
+    ap.add_argument("--init", default="runs/task1/best", help="the checkpoint the ft_* rows fine-tune")
     ap.add_argument("--table", action="store_true", help="only print the table of what --out holds")
     args = ap.parse_args()
     results = Path(args.out)
     results.mkdir(parents=True, exist_ok=True)
     if not args.table:
-        for name in args.only or [*CHANGES, *ON_ALL]:
-            r = run(name, args.steps, args.data, Path(args.runs), results)
+        for name in args.only or [*CHANGES, *ON_ALL, *FINE_TUNE]:
+            r = (fine_tune(name, args.init, args.data, Path(args.runs), results) if name in FINE_TUNE
+                 else run(name, args.steps, args.data, Path(args.runs), results))
             print(name, json.dumps(r["validation"]), flush=True)
     print(table(results))
 

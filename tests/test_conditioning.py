@@ -101,3 +101,34 @@ def test_residual_scale_is_the_weighted_std_floored():
     s = fit_residual_scale(r, w)
     assert s[0] == pytest.approx(float(r[:, 1:, 0].pow(2).mean().sqrt()), rel=1e-5)
     assert s[1] == pytest.approx(0.05) and s[2] == pytest.approx(0.05)
+
+
+def test_hermite_baseline_meets_keys_follows_a_straight_path_and_has_no_kink(real_clips):
+    """Catmull-Rom reproduces motion at constant velocity; on real motion its kink at isolated key poses is
+    smaller than linear interpolation's (the pop a residual model would otherwise have to cancel)."""
+    from kinetween.data.bvh import load_bvh
+    from kinetween.data.features import make_layout, motion_to_features
+    from kinetween.data.interpolation import hermite_interpolation, interpolation, key_tangents
+
+    T = 30
+    keys = torch.zeros(1, T, dtype=torch.bool)
+    keys[0, [0, 7, 15, 29]] = True
+    x = _known(1, T)
+    x[..., :3] = torch.arange(T, dtype=torch.float32)[None, :, None] * torch.tensor([1.0, 0.2, -3.0])
+    h = hermite_interpolation(x, keys)
+    assert torch.equal(h[keys], x[keys])
+    assert torch.allclose(h[..., :3], x[..., :3], atol=1e-4)  # the root at constant velocity, exactly
+    assert torch.allclose(key_tangents(x, keys)[0, 7, :3], torch.tensor([1.0, 0.2, -3.0]))
+    lone = torch.zeros(1, T, dtype=torch.bool)
+    lone[0, 12] = True
+    assert torch.allclose(hermite_interpolation(x, lone), interpolation(x, lone))  # one key pose: held
+    motion = load_bvh(real_clips[0]).resample(15)
+    layout = make_layout([motion])
+    feats = torch.as_tensor(motion_to_features(motion, layout)[:40], dtype=torch.float32)[None]
+    keys = torch.zeros(1, 40, dtype=torch.bool)
+    keys[0, ::6] = True
+
+    def kink(y):  # second difference of the root and rotation features at the inner key frames
+        d2 = y[:, 2:] - 2 * y[:, 1:-1] + y[:, :-2]
+        return d2[keys[:, 1:-1]].norm(dim=-1).mean()
+    assert kink(hermite_interpolation(feats, keys)) < 0.8 * kink(interpolation(feats, keys))

@@ -250,16 +250,17 @@ def test_fine_tuning_starts_from_the_checkpoints_weights(tiny_checkpoint, tiny_m
     ds = load_dataset(sample_dataset)
     cfg = tiny_model.config
     model, ema = Denoiser(cfg.model), Denoiser(cfg.model)
-    scale = init_weights(model, ema, tiny_checkpoint, cfg, ds)
-    assert np.allclose(scale, tiny_model.residual_scale)
+    init_weights(model, ema, tiny_checkpoint, cfg, ds)
     ref = tiny_model.denoiser.state_dict()
     assert all(torch.equal(model.state_dict()[k], ref[k]) and torch.equal(ema.state_dict()[k], ref[k]) for k in ref)
     wider = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, d_model=cfg.model.d_model * 2))
     with pytest.raises(ConfigError, match="model.d_model"):
         init_weights(Denoiser(wider.model), Denoiser(wider.model), tiny_checkpoint, wider, ds)
+    other_curve = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, baseline="hermite"))
+    init_weights(Denoiser(other_curve.model), Denoiser(other_curve.model), tiny_checkpoint, other_curve, ds)
     with pytest.raises(ConfigError, match="not a checkpoint"):
         init_weights(model, ema, tmp_path, cfg, ds)
-    # a fine-tuning run: step 0, its own schedule, the checkpoint's residual scale
+    # a fine-tuning run: step 0, its own schedule; the residual scale refitted, as the same settings fitted it
     run = train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=3, eval_every=3)), sample_dataset,
                 tmp_path / "ft", progress=False, init_from=tiny_checkpoint)
     saved = json.loads((tmp_path / "ft" / "last" / "config.json").read_text())

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from kinetween.data.features import FeatureLayout, Normalizer
-from kinetween.data.interpolation import interpolation, surrounding_keys
+from kinetween.data.interpolation import hermite_interpolation, interpolation, surrounding_keys
 from kinetween.diffusion.schedule import NoiseSchedule
 
 
@@ -84,7 +84,8 @@ def make_condition(model_cfg, normalizer: Normalizer, known: torch.Tensor, keyfr
     x_known = normalizer.normalize(known)
     baseline = None
     if residual or model_cfg.context_baseline:
-        baseline = normalizer.normalize(interpolation(known, keyframe_mask))
+        curve = hermite_interpolation if model_cfg.baseline == "hermite" else interpolation
+        baseline = normalizer.normalize(curve(known, keyframe_mask))
     envelope = key_envelope(keyframe_mask, model_cfg.key_envelope) if residual and model_cfg.key_envelope > 0 else None
     scale = None
     if residual and residual_scale is not None:

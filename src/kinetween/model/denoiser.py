@@ -30,6 +30,9 @@ from kinetween.errors import ConfigError
 PARAMETERIZATIONS = ("direct", "residual")
 
 
+BASELINE_CURVES = ("linear", "hermite")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     feature_dim: int = 0  # D; 0 = not yet known, filled from the dataset before building a model
@@ -47,6 +50,10 @@ class ModelConfig:
     # residual only: frames over which the correction fades in from each key frame, 1 - exp(-d / key_envelope);
     # 0 = off (the paper has no such factor). See diffusion/conditioning.py.
     key_envelope: float = 0.0
+    # residual / context_baseline: the curve the correction is added to. "linear" (LERP / SLERP, the field's
+    # interpolation baseline) or "hermite" (Catmull-Rom curves, velocity continuous through every key pose; not in
+    # the paper). See data/interpolation.py.
+    baseline: str = "linear"
 
     def __post_init__(self):
         if self.parameterization not in PARAMETERIZATIONS:
@@ -60,6 +67,8 @@ class ModelConfig:
         if self.d_model % self.num_heads or self.d_model % 2:
             raise ConfigError(f"model.d_model: {self.d_model} must be even and divisible by "
                               f"model.num_heads={self.num_heads}")
+        if self.baseline not in BASELINE_CURVES:
+            raise ConfigError(f"model.baseline: expected one of {BASELINE_CURVES}, got {self.baseline!r}")
         if not self.key_envelope >= 0.0:
             raise ConfigError(f"model.key_envelope: must be >= 0, got {self.key_envelope}")
         if not 0.0 <= self.dropout < 1.0:

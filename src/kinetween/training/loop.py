@@ -202,9 +202,9 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     """Train ``config`` on a prepared dataset into ``out_dir``. ``stop_after`` ends this run after that many
     steps as an interruption would (for tests of resuming).
 
-    ``init_from``: a checkpoint folder to fine-tune (``init_weights``): the run starts at step 0 with a new optimizer
-    and learning-rate schedule from that checkpoint's EMA weights and residual scale (ignored when resuming: the
-    run's own checkpoint has them).
+    ``init_from``: a checkpoint folder to fine-tune (``init_weights``): the run starts at step 0 from that
+    checkpoint's EMA weights with a new optimizer, learning-rate schedule and residual scale (ignored when resuming:
+    the run's own checkpoint has them).
 
     ``val_benchmark(model: KinetweenModel, dataset) -> {"score": float, ...}`` scores the EMA model on the task
     (``evaluation.evaluate.validation_benchmark``); it is required when ``train.select_on`` is "benchmark" (it is
@@ -239,7 +239,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     step, best_val, t_spent = 0, float("inf"), 0.0
     residual_scale = None
     if init_from is not None and not resume:
-        residual_scale = init_weights(model, ema, init_from, config, dataset)
+        init_weights(model, ema, init_from, config, dataset)
     if resume:
         info, np_state = load_train_state(out_dir / "last", model, optimizer)
         ema.load_state_dict(load_ema(out_dir / "last"))
@@ -255,8 +255,8 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     if tcfg.batch_size % world:
         raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
-    if not resume and init_from is None:  # the same on every rank: drawn from its own seeded stream
-        residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))
+    if not resume:  # the same on every rank: drawn from its own seeded stream (a fine-tuning run's baseline or
+        residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))  # mixture may differ)
     data = dataset_json(dataset, residual_scale)
     sampler_model = KinetweenModel(ema, schedule, config, dataset.skeleton, dataset.layout, dataset.normalizer,
                                    dataset.fps, dataset.window, {}, residual_scale)
@@ -352,11 +352,16 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     return TrainResult(step, best_val, stop["flag"], out_dir)
 
 
-def init_weights(model, ema, checkpoint, config: Config, dataset) -> np.ndarray | None:
-    """Load ``checkpoint``'s EMA weights into ``model`` and ``ema`` (fine-tuning); returns its residual scale.
+# Model settings a fine-tuning run may change: they shape no weight (the baseline curve, the key envelope and
+# dropout only change what the same network is asked to do).
+FINE_TUNABLE = ("baseline", "key_envelope", "dropout")
 
-    The checkpoint must have this run's model settings and features (the weights would not fit, or mean something
-    else); a ConfigError names the first difference."""
+
+def init_weights(model, ema, checkpoint, config: Config, dataset) -> None:
+    """Load ``checkpoint``'s EMA weights into ``model`` and ``ema`` (fine-tuning).
+
+    The checkpoint must have this run's model settings (but ``FINE_TUNABLE``) and skeleton (the weights would not
+    fit, or mean something else); a ConfigError names the first difference."""
     checkpoint = Path(checkpoint)
     if not (checkpoint / "config.json").is_file():
         raise ConfigError(f"init: {checkpoint} is not a checkpoint folder (no config.json)")
@@ -364,7 +369,7 @@ def init_weights(model, ema, checkpoint, config: Config, dataset) -> np.ndarray 
     theirs = config_from_json(saved["config"]).model
     for f in dataclasses.fields(theirs):
         a, b = getattr(theirs, f.name), getattr(config.model, f.name)
-        if a != b:
+        if a != b and f.name not in FINE_TUNABLE:
             raise ConfigError(f"init: {checkpoint} has model.{f.name}={a!r}, this run model.{f.name}={b!r}; "
                               f"fine-tune with the checkpoint's model settings")
     names = saved["data"].get("skeleton", {}).get("names")
@@ -373,10 +378,6 @@ def init_weights(model, ema, checkpoint, config: Config, dataset) -> np.ndarray 
     state = load_ema(checkpoint, config)
     model.load_state_dict(state)
     ema.load_state_dict(state)
-    scale = saved["data"].get("residual_scale")
-    if scale is None and config.model.parameterization == "residual" and config.train.residual_scaling:
-        raise ConfigError(f"init: {checkpoint} has no residual scale; set train.residual_scaling=false to fine-tune it")
-    return None if scale is None or not config.train.residual_scaling else np.asarray(scale, dtype=np.float32)
 
 
 def _start_log(csv_path: Path, fields: list[str]) -> None:
