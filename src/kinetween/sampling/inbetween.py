@@ -20,11 +20,13 @@ from kinetween.data.features import (CanonicalFrame, canonical_frame, features_t
                                      motion_to_features, reference_frame, to_frame)
 from kinetween.data.motion import Motion
 from kinetween.diffusion.conditioning import (encode_context, known_target, make_condition, predict_target,
-                                             x0_from_target)
+                                             target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import check_keyframes, output_length
 from kinetween.diffusion.samplers import SAMPLERS, make_sampler, sample_loop
 from kinetween.errors import CheckpointError, ConfigError, KeyframeError
 from kinetween.sampling.baselines import BASELINES
+from kinetween.sampling.constraints import (FeatureConstraints, RootPath, constrained_condition, impose_yaw,
+                                            key_feature_mask, masked_interpolation, path_in_frame)
 
 METHODS = ("model", *BASELINES)
 
@@ -100,8 +102,10 @@ def _sampler_for(model, cfg: SampleConfig):
 
 @torch.no_grad()
 def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask, cfg: SampleConfig,
-                      generator: torch.Generator) -> torch.Tensor:
+                      generator: torch.Generator, constraints: FeatureConstraints | None = None) -> torch.Tensor:
     """Rows already canonical at their first key frame -> un-normalised canonical features (N, W, F)."""
+    if constraints is not None and constraints.any():
+        return _sample_constrained(model, canon, keyframe_mask, pad_mask, cfg, generator, constraints)
     N, W, F = canon.shape
     cond = make_condition(model.config.model, model.normalizer, canon, keyframe_mask, pad_mask, model.residual_scale)
     context = None
@@ -122,15 +126,68 @@ def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, p
 
 
 @torch.no_grad()
+def _sample_constrained(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask, cfg: SampleConfig,
+                        generator: torch.Generator, constraints: FeatureConstraints) -> torch.Tensor:
+    """``_sample_canonical`` with partial constraints (``sampling/constraints.py``): the baseline and envelope
+    follow the known dims; at every step the known dims of x_t are replaced by their noised target and those of
+    ẑ0 by the target itself (and a facing is imposed by turning the root), and once more on the result."""
+    N, W, F = canon.shape
+    dims = constraints.dims.expand(N, W, F)
+    yaw = None if constraints.yaw is None else constraints.yaw.expand(N, W)
+    cond = constrained_condition(model.config.model, model.normalizer, canon, keyframe_mask, dims, pad_mask,
+                                 model.residual_scale)
+    target = target_from_x0(cond, model.normalizer.normalize(canon))  # z of the known values (0 for the residual)
+    whole_known = known_target(cond)
+    rot_dims = torch.zeros(F, dtype=torch.bool, device=canon.device)
+    rot_dims[3:9] = True
+    layout, parents = model.layout, model.skeleton.parents
+    context = None
+    if not model.config.model.step_in_context:
+        context = encode_context(model.denoiser, cond)
+
+    def project(z0):
+        z0 = torch.where(dims, target, z0)
+        if yaw is not None and torch.isfinite(yaw).any():
+            x0 = model.normalizer.denormalize(x0_from_target(cond, z0))
+            turned = target_from_x0(cond, model.normalizer.normalize(impose_yaw(x0, yaw, layout, parents)))
+            z0 = torch.where(torch.isfinite(yaw)[..., None] & rot_dims, turned, z0)
+        return z0
+
+    def model_fn(x_t, t):
+        return project(predict_target(model.denoiser, cond, x_t, t, bf16=cfg.bf16, context=context))
+
+    def impute(x_t, t):
+        steps = torch.full((N,), t, device=x_t.device)
+        if cfg.impute:
+            noise = torch.randn(x_t.shape, generator=generator, device=x_t.device)
+            x_t = torch.where(keyframe_mask[..., None], model.schedule.add_noise(whole_known, noise, steps), x_t)
+        noise = torch.randn(x_t.shape, generator=generator, device=x_t.device)
+        return torch.where(dims, model.schedule.add_noise(target, noise, steps), x_t)
+
+    z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator, impute=impute,
+                    device=canon.device)
+    return model.normalizer.denormalize(x0_from_target(cond, project(z)))
+
+
+@torch.no_grad()
 def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
              config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
-             method: str = "model", chunk: int = 64) -> torch.Tensor:
+             method: str = "model", chunk: int = 64, constraints: FeatureConstraints | None = None) -> torch.Tensor:
     """known (N, W, F) un-normalised features (read at key frames only), keyframe_mask (N, W) or (W,), pad_mask
     likewise (True = padding) -> (N, W, F) in the same frame as ``known``, before any final overwrite of the keys.
 
-    Each row is canonicalised at its first key frame, as in training, generated and brought back."""
+    Each row is canonicalised at its first key frame, as in training, generated and brought back.
+    ``constraints``: dims of other frames whose ``known`` value is imposed, and facings (``sampling/constraints``);
+    the interpolation baseline then interpolates each dim through the frames where it is known."""
     N, W, F = known.shape
     mask = keyframe_mask.expand(N, W)
+    if constraints is not None and not constraints.any():
+        constraints = None
+    if constraints is not None:
+        constraints = FeatureConstraints(constraints.dims.expand(N, W, F),
+                                         None if constraints.yaw is None else constraints.yaw.expand(N, W))
+    if method == "interpolation" and constraints is not None:
+        return masked_interpolation(known, mask[..., None] | constraints.dims)
     if method in BASELINES:
         return BASELINES[method](known, mask)
     if method != "model":
@@ -146,7 +203,15 @@ def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: 
         p = None if pad is None else pad[a:a + chunk].to(device)
         frame = reference_frame(k, model.layout, model.skeleton.parents, m.float().argmax(1))
         canon = to_frame(k.float(), frame)
-        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator).cpu()
+        c = None
+        if constraints is not None:
+            c = constraints.rows(a, a + chunk)
+            if c.yaw is not None:  # facings in the row's own canonical frame
+                turn = torch.as_tensor(frame.yaw, dtype=torch.float64)[:, None]
+                c = FeatureConstraints(c.dims, (torch.remainder(c.yaw.double() - turn + np.pi, 2 * np.pi)
+                                                - np.pi).float())
+            c = c.to(device)
+        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c).cpu()
         out.append(from_frame(g, frame))
     return torch.cat(out)
 
@@ -192,11 +257,17 @@ def blend_keyframes(features: torch.Tensor, known: torch.Tensor, keyframe_mask: 
 
 def inbetween(model, poses: Motion, at, *, length: int | None = None, num_samples: int = 1, seed: int = 0,
               config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
-              return_features: bool = False):
+              return_features: bool = False, joints=None, path: RootPath | None = None, fix_feet: bool = False):
     """Generate ``num_samples`` motions of ``length`` frames at the model's fps through the key poses.
 
     poses: a Motion whose frame i is the key pose placed at output frame ``at[i]`` (its fps is ignored).
     Returns a list of Motions on ``poses``' skeleton, in ``poses``' world coordinates, every key pose exact.
+
+    joints: which joints each key pose constrains (``constraints.key_feature_mask``): None (whole poses), a
+    (len(at), J) bool mask, or {frame: "legs,root"}; constrained joints are met exactly, the others generated.
+    At least one key must be a whole pose. path: a ``RootPath`` (world x, z [, facing] of the trajectory joint
+    on output frames), imposed the same way; a whole key pose on a path frame wins. fix_feet: lock planted feet
+    with two-bone IK (``sampling/feet.py``), key poses untouched.
     """
     if method not in METHODS:
         raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
@@ -215,7 +286,14 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     per_window = model.max_keyframes
     check_skeleton(model, poses, "key poses")
     layout = model.layout
-    frame = canonical_frame(poses, layout, int(order[0]))  # outputs come back in the input's world frame
+    key_dims = key_feature_mask(poses.skeleton, layout, at, joints)[order]  # (K, F) in frame order
+    whole = key_dims.all(axis=1)
+    if not key_dims.any(axis=1).all():
+        raise KeyframeError(f"joints: key frame {at_sorted[int(np.argmin(key_dims.any(axis=1)))]} constrains no joint")
+    if not whole.any():
+        raise KeyframeError("joints: at least one key frame must be a whole pose (the model places the motion from it)")
+    first_whole = int(np.argmax(whole))
+    frame = canonical_frame(poses, layout, int(order[first_whole]))  # outputs come back in the input's world frame
     key_feats = torch.as_tensor(motion_to_features(poses, layout, frame)[order], dtype=torch.float32)
     W, F, S = model.window, layout.feature_dim, num_samples
     if S < 1:
@@ -224,10 +302,15 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     out = torch.zeros(S, length, F)
     done = torch.zeros(length, dtype=torch.bool)
     user_mask = torch.zeros(length, dtype=torch.bool)
-    user_mask[at_sorted] = True
+    whole_frames = [a for a, w in zip(at_sorted, whole) if w]
+    user_mask[whole_frames] = True
     out[:, at_sorted] = key_feats
+    dim_mask = torch.zeros(length, F, dtype=torch.bool)  # constrained dims of frames that are not whole keys
+    dim_mask[[a for a, w in zip(at_sorted, whole) if not w]] = torch.from_numpy(key_dims[~whole])
+    yaw_target = torch.full((length,), float("nan"))
+    world_path = _place_path(path, frame, length, user_mask, dim_mask, out, yaw_target, layout, model)
     starts = _window_starts(length, W, config.overlap)
-    for wi in _order_windows(starts, W, at_sorted[0]):
+    for wi in _order_windows(starts, W, whole_frames[0]):
         s = starts[wi]
         e = min(s + W, length)
         mask = (user_mask | done)[s:e].clone()
@@ -243,16 +326,70 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
         kmask = torch.zeros(W, dtype=torch.bool)
         kmask[:e - s] = mask
         pad = torch.arange(W) >= e - s
-        pre = generate(model, known, kmask, pad, config, generator, method)[:, :e - s]
+        fixed = (user_mask | done)[s:e]
+        dims_w = dim_mask[s:e] & ~fixed[:, None]
+        yaw_w = torch.where(fixed, torch.full_like(yaw_target[s:e], float("nan")), yaw_target[s:e])
+        cons = None
+        if dims_w.any() or torch.isfinite(yaw_w).any():  # partial keys or a path in this window
+            d = torch.zeros(W, F, dtype=torch.bool)
+            d[:e - s] = dims_w
+            y = torch.full((W,), float("nan"))
+            y[:e - s] = yaw_w
+            cons = FeatureConstraints(d, y if torch.isfinite(y).any() else None)
+        pre = generate(model, known, kmask, pad, config, generator, method, constraints=cons)[:, :e - s]
         # Impose (with an optional blend) every frame already fixed: the user's key poses and the overlap with a
         # window generated before, which stays an exact copy.
-        fixed = (user_mask | done)[s:e]
         window_out = impose_keys(pre, out[:, s:e], fixed, config.blend_frames)
+        if cons is not None:  # and the constrained dims of partial keys and the path, exactly
+            window_out = torch.where(dims_w, out[:, s:e], window_out)
+            window_out = impose_yaw(window_out, yaw_w.expand(S, -1), layout, model.skeleton.parents)
         out[:, s:e] = torch.where(fixed[None, :, None], out[:, s:e], window_out)
         done[s:e] = True
     if return_features:
         return out, frame
-    return _to_motions(out, poses, at, order, frame, model)
+    motions = _to_motions(out, poses, at, order, frame, model, key_dims, world_path)
+    if fix_feet:
+        from kinetween.sampling.feet import fix_feet as _fix_feet, protected_frames
+
+        protect = protected_frames(poses.skeleton, layout, at_sorted, key_dims, length)
+        motions = [_fix_feet(m, layout, protect) for m in motions]
+    return motions
+
+
+def _place_path(path: RootPath | None, frame: CanonicalFrame, length: int, user_mask, dim_mask, out, yaw_target,
+                layout, model):
+    """Write a root path into the constraints (canonical x, z into ``out`` and ``dim_mask``; facings into
+    ``yaw_target``) on the frames that are not whole keys; -> the world path on those frames (for the exact
+    final placement), or None."""
+    if path is None:
+        return None
+    if not isinstance(path, RootPath):
+        raise KeyframeError(f"path: expected a RootPath (constraints.read_path_csv / path_from_motion), got "
+                            f"{type(path).__name__}")
+    frames = np.asarray(path.frames, dtype=np.int64)
+    if frames.max() >= length:
+        raise KeyframeError(f"path: frame {int(frames.max())} is past the output's last frame {length - 1} "
+                            "(give a longer length)")
+    xz, yaw = path_in_frame(path, frame)
+    on_key = user_mask[frames].numpy()
+    if on_key.any():
+        got = out[0, frames[on_key]][:, [0, 2]].double().numpy()
+        far = np.linalg.norm(got - xz[on_key], axis=1)
+        if far.max() > 1.0:
+            i = int(np.argmax(far))
+            warnings.warn(f"path: frame {int(frames[on_key][i])} is a key pose {far[i]:.1f} units from the path; "
+                          "the key pose is kept")
+    keep = ~on_key & ~dim_mask[frames, 0].numpy() & ~dim_mask[frames, 2].numpy()  # a keyed root wins too
+    f = frames[keep]
+    out[:, f, 0] = torch.as_tensor(xz[keep, 0], dtype=out.dtype)
+    out[:, f, 2] = torch.as_tensor(xz[keep, 1], dtype=out.dtype)
+    dim_mask[f, 0] = dim_mask[f, 2] = True
+    yaw_frames = None
+    if yaw is not None:
+        free_rot = ~on_key & ~dim_mask[frames, 3].numpy() & np.isfinite(yaw)
+        yaw_target[frames[free_rot]] = torch.as_tensor(yaw[free_rot], dtype=yaw_target.dtype)
+        yaw_frames = (frames[free_rot], np.asarray(path.yaw)[free_rot])
+    return (f, np.asarray(path.xz, dtype=np.float64)[keep]), yaw_frames
 
 
 def _thin_keys(mask: torch.Tensor, user: torch.Tensor, limit: int) -> torch.Tensor:
@@ -267,14 +404,66 @@ def _thin_keys(mask: torch.Tensor, user: torch.Tensor, limit: int) -> torch.Tens
     return mask
 
 
-def _to_motions(features, poses: Motion, at, order, frame: CanonicalFrame, model) -> list[Motion]:
-    """Features in the first key pose's canonical frame -> Motions on the input skeleton, keys copied exactly."""
+def _to_motions(features, poses: Motion, at, order, frame: CanonicalFrame, model, key_dims=None,
+                world_path=None) -> list[Motion]:
+    """Features in the first key pose's canonical frame -> Motions on the input skeleton, keys copied exactly:
+    whole key poses entirely, partial ones on their constrained joints (``key_dims`` (K, F) in sorted order), a
+    path's ground position and facing set in float64 (``world_path`` from ``_place_path``)."""
+    from kinetween.sampling.constraints import feature_joint_mask
+
     layout = dataclasses.replace(model.layout, static_rotations=poses.local_rotations[0].copy(),
                                  local_positions=poses.local_positions.mean(axis=0))
+    at = np.asarray(at)
+    if key_dims is None:
+        key_dims = np.ones((len(at), layout.feature_dim), dtype=bool)
+    whole_sorted = key_dims.all(axis=1)
+    whole = np.empty_like(whole_sorted)
+    whole[order] = whole_sorted  # back in the order of ``at``
+    dims = np.empty_like(key_dims)
+    dims[order] = key_dims
+    partial = np.flatnonzero(~whole)
+    pj = feature_joint_mask(dims[partial], poses.skeleton, layout)  # (P, J) joints whose rotation is keyed
+    traj = layout.trajectory_joint
     motions = []
     for f in features.numpy():
         m = features_to_motion(f, layout, poses.skeleton, model.fps, frame)
         rot, pos = m.local_rotations.copy(), m.local_positions.copy()
-        rot[at], pos[at] = poses.local_rotations, poses.local_positions
+        rot[at[whole]], pos[at[whole]] = poses.local_rotations[whole], poses.local_positions[whole]
+        for i, p in enumerate(partial):
+            rot[at[p], pj[i]] = poses.local_rotations[p, pj[i]]
+            if dims[p, :3].all():
+                pos[at[p], traj] = poses.local_positions[p, traj]
+        if world_path is not None:
+            rot, pos = _place_root_exactly(rot, pos, poses.skeleton, model.layout, *world_path)
         motions.append(Motion(poses.skeleton, model.fps, rot, pos))
     return motions
+
+
+def _place_root_exactly(rot, pos, skeleton, layout, ground, facing):
+    """Set the trajectory joint's world x, z (``ground`` = (frames, xz)) and facing (``facing`` = (frames, yaw
+    radians) or None) in float64, through its (static) parent chain."""
+    from kinetween.data.features import facing_yaw
+    from kinetween.data.kinematics import forward_kinematics
+    from kinetween.data.rotations import quat_multiply, rotmat_to_quat
+
+    traj, parent = layout.trajectory_joint, skeleton.parents[layout.trajectory_joint]
+    frames, xz = ground
+    if len(frames):
+        g_rot, g_pos = forward_kinematics(rot[frames], pos[frames], skeleton.parents)
+        delta = np.zeros((len(frames), 3))
+        delta[:, [0, 2]] = xz - g_pos[:, traj][:, [0, 2]]
+        if parent >= 0:  # the world offset in the parent's frame
+            delta = np.einsum("kji,kj->ki", g_rot[:, parent], delta)
+        pos[frames, traj] += delta
+    if facing is not None and len(facing[0]):
+        frames, yaw = facing
+        g_rot, g_pos = forward_kinematics(rot[frames], pos[frames], skeleton.parents)
+        d = yaw - facing_yaw(g_pos, g_rot[:, traj], layout)
+        turn = np.zeros((len(frames), 3, 3))
+        turn[:, 0, 0] = turn[:, 2, 2] = np.cos(d)
+        turn[:, 0, 2], turn[:, 2, 0], turn[:, 1, 1] = np.sin(d), -np.sin(d), 1.0
+        if parent >= 0:  # local' = P^T R_y P local
+            P = g_rot[:, parent]
+            turn = np.einsum("kji,kjl,klm->kim", P, turn, P)
+        rot[frames, traj] = quat_multiply(rotmat_to_quat(turn), rot[frames, traj])
+    return rot, pos
