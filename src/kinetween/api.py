@@ -9,7 +9,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -19,11 +21,18 @@ from kinetween.data.motion import Motion
 from kinetween.errors import CheckpointError, KeyframeError, KinetweenError, quote
 from kinetween.fileio import (MAX_FPS, MAX_GENERATED_FRAMES, MAX_JOINT_FRAMES, MAX_JSON_BYTES, MAX_OUTPUT_FRAMES,
                               MAX_SAMPLES, MIN_FPS, check_outputs, json_depth_ok, read_bytes_limited)
-from kinetween.sampling.inbetween import SampleConfig, inbetween
-from kinetween.sampling.stitch import stitch as _stitch
-from kinetween.training.checkpoint import load_model as _load_checkpoint
 
 SHIPPED_MODEL = Path(__file__).parent / "assets" / "model"
+
+
+def __getattr__(name):
+    """``inbetween`` and ``SampleConfig`` are imported on first use: they import torch, which reading, converting and
+    drawing motions (``kinetween info`` / ``convert`` / ``render``, ``kinetween --help``) never need."""
+    if name in ("inbetween", "SampleConfig"):
+        from kinetween.sampling import inbetween as sampling
+
+        return getattr(sampling, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["load_model", "load_bvh", "save_bvh", "load_motion", "save_motion", "inbetween", "inbetween_clip",
            "inbetween_poses", "stitch", "Motion", "SampleConfig", "SHIPPED_MODEL"]
@@ -32,6 +41,8 @@ __all__ = ["load_model", "load_bvh", "save_bvh", "load_motion", "save_motion", "
 def load_model(checkpoint=None, device: str = "cpu"):
     """A checkpoint folder (``run/best``), or the model shipped with kinetween when None (verified against its
     SHA256SUMS: a shipped model without them, or not matching them, is refused)."""
+    from kinetween.training.checkpoint import load_model as _load_checkpoint
+
     if checkpoint is None:
         if not (SHIPPED_MODEL / "config.json").exists():
             raise CheckpointError(f"no shipped model at {SHIPPED_MODEL}; pass --checkpoint RUN/best")
@@ -163,15 +174,67 @@ def check_request(keys, length=None, num_samples: int = 1) -> None:
                             f"generate, more than kinetween makes in one request ({MAX_GENERATED_FRAMES:,})")
 
 
+def joint_groups(model) -> dict[str, list[str]]:
+    """The named joint groups a key pose can constrain on this model's skeleton: {group: joint names}."""
+    from kinetween.sampling.constraints import joint_groups as _groups
+
+    return {g: [model.skeleton.names[j] for j in js] for g, js in _groups(model.skeleton, model.layout).items()}
+
+
+def read_path(path):
+    """A root path file (``frame, x, z[, yaw]`` rows; see ``sampling.constraints.read_path_csv``) -> RootPath."""
+    from kinetween.sampling.constraints import read_path_csv
+
+    return read_path_csv(path)
+
+
+def path_from_clip(model, clip, *, length: int | None = None, facing: bool = True):
+    """The trajectory joint's ground path (and facing) of ``clip`` (a Motion or a motion file), at the model's
+    fps from the clip's first frame, at most ``length`` frames -> RootPath."""
+    from kinetween.sampling.constraints import path_from_motion
+
+    where = str(clip) if not isinstance(clip, Motion) else "path clip"
+    clip = _as_motion(clip)
+    check_values(clip, where)
+    check_resample(clip, model.fps, "path_from", source=where)
+    return path_from_motion(clip, model.layout, model.fps, facing=facing, length=length)
+
+
+def _constraints(model, keys, kwargs: dict) -> dict:
+    """``path`` given as a file and ``path_from`` (a clip) -> ``path`` as a RootPath (``path_from`` is cut to
+    the output's length); the other keyword arguments unchanged."""
+    from kinetween.sampling.constraints import RootPath
+
+    kwargs = dict(kwargs)
+    path, source = kwargs.pop("path", None), kwargs.pop("path_from", None)
+    if path is not None and source is not None:
+        raise KeyframeError("path: give a path or path_from (a clip), not both")
+    if path is not None and not isinstance(path, RootPath):
+        path = read_path(path)
+    if source is not None:
+        length = kwargs.get("length") or max(keys) + 1
+        path = path_from_clip(model, source, length=length, facing=kwargs.pop("path_facing", True))
+    kwargs.pop("path_facing", None)
+    if path is not None:
+        kwargs["path"] = path
+    return kwargs
+
+
 def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) -> list[Motion]:
     """Key poses taken from ``clip`` (resampled to the model's fps from source frame ``start_frame``) at the
-    output frames ``keyframes``; the clip need only reach the last key frame."""
+    output frames ``keyframes``; the clip need only reach the last key frame.
+
+    Constraints (all optional, see ``sampling.inbetween.inbetween``): ``joints`` — {output frame: "legs,root"}
+    or a (len(keyframes), J) bool mask: the joints each key pose constrains (others generated); ``path`` — a
+    RootPath or a ``frame, x, z[, yaw]`` CSV file; ``path_from`` — a clip whose root path (and facing, unless
+    ``path_facing=False``) is followed from output frame 0; ``fix_feet`` — lock planted feet."""
     where = str(clip) if not isinstance(clip, Motion) else "clip"
     clip = _as_motion(clip)
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
     if not keys:
         raise KeyframeError("keyframes: no key frame given")
     check_request(keys, kwargs.get("length"), kwargs.get("num_samples", 1))
+    kwargs = _constraints(model, keys, kwargs)
     if isinstance(start_frame, bool) or not isinstance(start_frame, (int, np.integer)) \
             or not 0 <= start_frame < clip.num_frames:
         raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{clip.num_frames - 1}")
@@ -183,18 +246,24 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
                             f"at {model.fps:g} fps from source frame {start_frame})")
     take = np.clip(keys, 0, source.num_frames - 1)
     poses = Motion(source.skeleton, model.fps, source.local_rotations[take], source.local_positions[take])
+    from kinetween.sampling.inbetween import inbetween
+
     return inbetween(model, poses, keys, **kwargs)
 
 
 def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
-    """Every frame of ``poses`` is a key pose, placed at the output frame given in ``at``."""
+    """Every frame of ``poses`` is a key pose, placed at the output frame given in ``at``; the constraints of
+    ``inbetween_clip`` (``joints``, ``path``, ``path_from``, ``fix_feet``) apply."""
     where = str(poses) if not isinstance(poses, Motion) else "key poses"
     poses = _as_motion(poses)
     at = [int(a) for a in at]
     if len(at) != poses.num_frames:
         raise KeyframeError(f"at: {len(at)} frames given for the {poses.num_frames} poses in the file")
     check_request(at, kwargs.get("length"), kwargs.get("num_samples", 1))
+    kwargs = _constraints(model, at, kwargs)
     check_values(poses, where)
+    from kinetween.sampling.inbetween import inbetween
+
     return inbetween(model, poses, at, **kwargs)
 
 
@@ -213,6 +282,8 @@ def stitch(model, clips, **kwargs) -> Motion:
         if total * clips[0].skeleton.num_joints > MAX_JOINT_FRAMES:
             raise KeyframeError(f"stitch: the output would be {total:,} frames of {clips[0].skeleton.num_joints} "
                                 f"joints, more than kinetween makes ({MAX_JOINT_FRAMES:,} frames x joints)")
+    from kinetween.sampling.stitch import stitch as _stitch
+
     return _stitch(model, clips, **kwargs)
 
 
@@ -246,7 +317,8 @@ def parse_frames(text, what: str = "keyframes", limit: int = MAX_OUTPUT_FRAMES) 
         raise KeyframeError(f"{what}: {str(err)[:200]}") from None
 
 
-JOB_KEYS = ("clip", "start_frame", "keyframes", "poses", "at", "out", "length", "seed")
+JOB_KEYS = ("clip", "start_frame", "keyframes", "poses", "at", "out", "length", "seed", "joints", "path", "path_from",
+            "fix_feet")
 
 
 MAX_JOBS = 1000
@@ -288,10 +360,19 @@ def read_jobs(path) -> list[dict]:
         if unknown:
             raise KinetweenError(f"{where}: unknown key(s) {', '.join(quote(u) for u in unknown[:5])}; expected "
                                  f"{', '.join(JOB_KEYS)}")
-        for key in ("clip", "poses", "out"):
+        for key in ("clip", "poses", "out", "path", "path_from"):
             if job.get(key) is not None and (not isinstance(job[key], str) or not job[key].strip()
                                              or "\0" in job[key]):
                 raise KinetweenError(f"{where}: {key} must be a path, got {quote(job[key])}")
+        if job.get("path") is not None and job.get("path_from") is not None:
+            raise KinetweenError(f"{where}: give path or path_from, not both")
+        if job.get("fix_feet") is not None and not isinstance(job["fix_feet"], bool):
+            raise KinetweenError(f"{where}: fix_feet must be true or false, got {quote(json.dumps(job['fix_feet']))}")
+        if job.get("joints") is not None:
+            try:
+                job_joints(job)
+            except KeyframeError as err:
+                raise KinetweenError(f"{where}: {err}") from None
         if (job.get("clip") is None) == (job.get("poses") is None):
             raise KinetweenError(f"{where}: give exactly one of clip (with keyframes) or poses (with at)")
         need, other = ("keyframes", "at") if job.get("clip") is not None else ("at", "keyframes")
@@ -330,8 +411,33 @@ def read_jobs(path) -> list[dict]:
             check_motion_path(job["out"], "out")
         except KinetweenError as err:
             raise KinetweenError(f"{where}: {err}") from None
-    check_outputs([j["out"] for j in jobs], [j.get("clip") or j.get("poses") for j in jobs] + [path], "out")
+    inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from") if j.get(k)]
+    check_outputs([j["out"] for j in jobs], inputs + [path], "out")
     return jobs
+
+
+def job_joints(job: dict) -> dict[int, str] | None:
+    """A job's ``joints``: "40:legs,root;45:arms" or {"40": "legs,root" | ["legs", "root"]} -> {frame: groups}.
+    Group names are checked against the skeleton when the job runs."""
+    from kinetween.sampling.constraints import parse_joints_spec
+
+    v = job.get("joints")
+    if v is None:
+        return None
+    if isinstance(v, str):
+        return parse_joints_spec(v, "joints")
+    if not isinstance(v, dict) or not v:
+        raise KeyframeError("joints: expected \"FRAME:GROUPS;...\" or an object {\"FRAME\": \"GROUPS\" or [GROUPS]}")
+    out = {}
+    for k, g in v.items():
+        if not re.fullmatch(r"\d{1,7}", str(k)):
+            raise KeyframeError(f"joints: {quote(k)} is not a frame number")
+        if isinstance(g, list) and g and all(isinstance(x, str) for x in g):
+            g = ",".join(g)
+        if not isinstance(g, str) or not g.strip():
+            raise KeyframeError(f"joints: frame {k}: expected group names, got {quote(json.dumps(g))}")
+        out[int(k)] = g
+    return out
 
 
 def job_frames(job: dict) -> list[int]:
@@ -347,6 +453,11 @@ def run_inbetween_job(model, job: dict, *, defaults: dict | None = None, **kwarg
     length = job.get("length")
     kw = dict(kwargs, length=length if length is not None else defaults.get("length"),
               seed=job["seed"] if job.get("seed") is not None else defaults.get("seed", 0))
+    for key in ("path", "path_from", "fix_feet"):
+        if job.get(key) is not None:
+            kw[key] = job[key]
+    if job.get("joints") is not None:
+        kw["joints"] = job_joints(job)
     if job.get("poses"):
         if job.get("at") is None:
             raise KinetweenError(f"{job['poses']}: poses need at (the output frame of each pose)")

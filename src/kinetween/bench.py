@@ -1,11 +1,13 @@
-"""``kinetween bench``: how fast sampling, training, BVH parsing and ``prepare`` run on this machine.
+"""``kinetween bench``: how fast sampling, training, BVH parsing, ``prepare``, start-up and ``kinetween serve`` run
+on this machine.
 
 ``run_bench(plan)`` returns a JSON-ready dict (medians of several runs, with the machine they came from);
 ``format_report`` turns it into the table the CLI prints. Speed does not depend on the weights, so models
 without a checkpoint get random ones. Other processes on the machine slow every figure: the report records the
 load average at the start and end, and figures taken under load are not comparable with idle ones.
 
-The training figures come from ``kinetween.bench_training`` (its DDP worker runs under ``torch.distributed.run``).
+The training figures come from ``kinetween.bench_training`` (its DDP worker runs under ``torch.distributed.run``),
+the start-up and server figures from ``kinetween.bench_server``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from kinetween.fileio import write_text_atomic
 PACKAGE = Path(__file__).resolve().parent
 CLIPS = PACKAGE / "assets" / "clips"
 PARSE_SAMPLE = CLIPS / "dataset-1_kick_normal_001.bvh"
-SECTIONS = ("sampling", "training", "parse", "prepare")
+SECTIONS = ("sampling", "training", "parse", "prepare", "startup", "server")
 WINDOW = 75
 KEYS = list(range(10)) + list(range(WINDOW - 10, WINDOW))  # 10 context frames each side, as in LaFAN1 tests
 
@@ -57,11 +59,14 @@ class BenchPlan:
     cell_budget_s: float = 20.0
     parse_mb: float = 5.0
     parse_runs: int = 7
+    server_requests: int = 20  # timed round trips of kinetween serve (bench_server.py); start-up runs: repeats
+    server_clients: tuple = (1, 4, 16)  # clients sending at once, for the throughput
 
 
 QUICK = BenchPlan(sample_models=("shipped",), steps=(20, 5), bf16_batches=(1,), train_configs=("tiny", "small"),
                   train_procs=(1,), train_batch={"tiny": 16, "small": 16}, train_steps=3, train_budget_s=4.0,
-                  cell_budget_s=6.0, parse_mb=2.0, parse_runs=3, repeats=3)
+                  cell_budget_s=6.0, parse_mb=2.0, parse_runs=3, repeats=3, server_requests=10,
+                  server_clients=(1, 4))
 
 
 def check_plan(plan: BenchPlan) -> BenchPlan:
@@ -80,7 +85,9 @@ def check_plan(plan: BenchPlan) -> BenchPlan:
     bad("dtype", plan.train_dtypes, ("fp32", "bf16"))
     bad("process count", plan.train_procs, (1, 2))
     for what, values in (("step count", plan.steps), ("batch", plan.batches),
-                         ("training steps", [plan.train_steps]), ("repeats", [plan.repeats])):
+                         ("training steps", [plan.train_steps]), ("repeats", [plan.repeats]),
+                         ("server request count", [plan.server_requests]),
+                         ("server client count", plan.server_clients)):
         if not values or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in values):
             raise ConfigError(f"bench: every {what} must be a positive integer, got {list(values)}")
     for name in plan.train_configs:
@@ -324,6 +331,18 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
             notes.append(result["parse"]["note"])
     if "prepare" in plan.sections:
         result["prepare"] = prepare_speed(runs=plan.repeats)
+    if {"startup", "server"} & set(plan.sections):
+        from kinetween.api import SHIPPED_MODEL
+        from kinetween.bench_server import server_speed, startup_speed
+
+        if checkpoint is None and not (SHIPPED_MODEL / "config.json").exists():
+            notes.append(f"no shipped model at {SHIPPED_MODEL}: no start-up or server figures")
+        else:
+            if "server" in plan.sections:
+                result["server"] = server_speed(requests=plan.server_requests, clients=plan.server_clients,
+                                                checkpoint=checkpoint)
+            if "startup" in plan.sections:
+                result["startup"] = startup_speed(runs=plan.repeats)
     result["machine"].update(loadavg_end=list(os.getloadavg()), busy_end=cpu_busy())
     result["seconds"] = time.perf_counter() - t0
     return result
@@ -380,6 +399,9 @@ def format_report(result: dict) -> str:
     if q:
         lines.append(f"prepare (1 worker) on the {q['files']} shipped clips, {q['minutes']:.2f} min of motion: "
                      f"{q['seconds']:.2f} s, i.e. {q['seconds_per_minute']:.2f} s per minute of motion")
+    from kinetween.bench_server import format_lines
+
+    lines += format_lines(result)
     lines += [""] + [f"note: {n}" for n in result["notes"]] + [f"bench took {result['seconds']:.0f} s"]
     return "\n".join(lines)
 

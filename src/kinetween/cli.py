@@ -11,14 +11,9 @@ import re
 import sys
 from pathlib import Path
 
-from kinetween.diffusion.samplers import SAMPLERS
 from kinetween.errors import KinetweenError, quote
 from kinetween.fileio import (MAX_FPS, MAX_OUTPUT_FRAMES, MAX_RENDER_FRAMES, MAX_SAMPLES, MIN_FPS, StagedFiles,
                               check_outputs)
-from kinetween.sampling.inbetween import SampleConfig
-
-_DEFAULT = SampleConfig()  # the CLI's sampling defaults are the library's
-SAMPLER_NAMES = list(SAMPLERS)
 
 
 # --- subcommands -----------------------------------------------------------------------------------------
@@ -89,15 +84,20 @@ def cmd_train(args) -> int:
     from kinetween.training.checkpoint import recover_run
     from kinetween.training.loop import resolve_config, train
 
-    recover_run(args.out)  # a save cut short by a kill is completed before the run folder is read
+    if int(os.environ.get("RANK", "0")) == 0:  # under torchrun rank 0 holds the run's lock; the others would fail on it
+        recover_run(args.out)  # a save cut short by a kill is completed before the run folder is read
     cfg = resolve_config(args.config, args.set, resume_from=args.out if args.resume else None,
                          steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, bf16=args.bf16)
+    if args.init is not None and args.resume:
+        from kinetween.errors import ConfigError
+        raise ConfigError("--init: a resumed run continues from its own checkpoint; give --init or --resume, not both")
     result = train(cfg, args.data, args.out, resume=args.resume, device=args.device,
-                   val_benchmark=validation_benchmark)
+                   val_benchmark=validation_benchmark, init_from=args.init)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 tracks best/ and reports
         return 130 if result.interrupted else 0
     state = "interrupted; resume with --resume" if result.interrupted else "done"
-    print(f"{state}: step {result.step}, best validation loss {result.best_val:.4f}, checkpoints in {result.out_dir}")
+    what = "benchmark score" if cfg.train.select_on == "benchmark" else "loss"
+    print(f"{state}: step {result.step}, best validation {what} {result.best_val:.4f}, checkpoints in {result.out_dir}")
     return 130 if result.interrupted else 0
 
 
@@ -163,6 +163,8 @@ def cmd_train_evaluator(args) -> int:
 
 
 def _sample_config(args):
+    from kinetween.sampling.inbetween import SampleConfig
+
     return SampleConfig(sampler=args.sampler, num_inference_steps=args.num_inference_steps or None, eta=args.eta,
                         impute=getattr(args, "impute", False), blend_frames=args.blend_frames,
                         bf16=getattr(args, "bf16", False))
@@ -227,9 +229,10 @@ def cmd_inbetween(args) -> int:
 
     if args.jobs:
         jobs = read_jobs(args.jobs)
-        given = [k for k in ("clip", "poses", "keyframes", "at", "out") if getattr(args, k)]
+        given = [k for k in ("clip", "poses", "keyframes", "at", "out", "joints", "path", "path_from") if getattr(args, k)]
         if given:
-            raise KinetweenError(f"inbetween: --jobs takes the inputs from the job list; drop --{given[0]}")
+            raise KinetweenError(f"inbetween: --jobs takes the inputs from the job list; drop "
+                                 f"--{given[0].replace('_', '-')}")
     else:
         if not args.out:
             raise KinetweenError("inbetween: --out is required")
@@ -238,14 +241,25 @@ def cmd_inbetween(args) -> int:
         if args.clip and args.poses:
             raise KinetweenError("inbetween: give --clip or --poses, not both")
         check_motion_path(args.out, "--out")
+        if args.path and args.path_from:
+            raise KinetweenError("inbetween: give --path or --path-from, not both")
+        if args.path_no_facing and not args.path_from:
+            raise KinetweenError("inbetween: --path-no-facing goes with --path-from (a --path file has a yaw column "
+                                 "or not)")
+        from kinetween.sampling.constraints import parse_joints_spec
+
         jobs = [{"clip": args.clip, "start_frame": args.start_frame, "keyframes": args.keyframes, "poses": args.poses,
-                 "at": args.at, "out": args.out, "length": args.length, "seed": args.seed}]
+                 "at": args.at, "out": args.out, "length": args.length, "seed": args.seed,
+                 "joints": parse_joints_spec(args.joints, "--joints") if args.joints else None,
+                 "path": args.path, "path_from": args.path_from}]
     plans = [(job, _output_paths(job["out"], args.samples)) for job in jobs]
     outputs = [q for _, paths in plans for p in paths for q in [p, *_preview_paths(p, args)]]
-    check_outputs(outputs, [j.get("clip") or j.get("poses") for j in jobs] + [args.jobs, args.checkpoint])
+    inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from") if j.get(k)]
+    check_outputs(outputs, inputs + [args.jobs, args.checkpoint])
     model = _load(args)
     cfg = _sample_config(args)
     defaults = dict(length=args.length, seed=args.seed)
+    constraint_kw = dict(fix_feet=args.fix_feet, path_facing=not args.path_no_facing)
 
     def where(i, err):
         return KinetweenError(f"job {i + 1}: {err}" if args.jobs else str(err))
@@ -256,7 +270,7 @@ def cmd_inbetween(args) -> int:
         try:
             check_request(job_frames(job), job.get("length") or args.length, args.samples)
             dry, _ = run_inbetween_job(model, job, defaults=defaults, num_samples=1, config=cfg,
-                                       method="interpolation", device="cpu")
+                                       method="interpolation", device="cpu", **constraint_kw)
             _check_written(dry[0], paths[0], args)
         except KinetweenError as err:
             raise where(i, err) from None
@@ -264,7 +278,7 @@ def cmd_inbetween(args) -> int:
         for i, (job, paths) in enumerate(plans):
             try:
                 motions, at = run_inbetween_job(model, job, defaults=defaults, num_samples=args.samples, config=cfg,
-                                                method=args.method, device=args.device)
+                                                method=args.method, device=args.device, **constraint_kw)
                 _stage_outputs(staged, motions, paths, args, highlight=at)
             except KinetweenError as err:
                 raise where(i, err) from None
@@ -324,12 +338,24 @@ def cmd_bench(args) -> int:
     def progress(line):
         print(line, file=sys.stderr, flush=True)
 
-    result = run_bench(QUICK if args.quick else BenchPlan(), checkpoint=args.checkpoint, print_fn=progress)
+    plan = QUICK if args.quick else BenchPlan()
+    if args.only:
+        import dataclasses
+
+        plan = dataclasses.replace(plan, sections=tuple(s.strip() for s in args.only.split(",") if s.strip()))
+    result = run_bench(plan, checkpoint=args.checkpoint, print_fn=progress)
     print(format_report(result))
     if args.json:
         write_json(result, args.json)
         print(f"wrote {args.json}")
     return 0
+
+
+def cmd_serve(args) -> int:
+    from kinetween.server import serve
+
+    return serve(args.host, args.port, checkpoint=args.checkpoint, device=args.device, open_browser=args.open,
+                 upload_bytes=int(args.max_upload_mb * (1 << 20)), print_fn=lambda line: print(line, flush=True))
 
 
 # --- argument types: every value is checked when the command line is read (argparse reports "argument --x: ...")
@@ -399,7 +425,28 @@ def _device(text):
 
 class _Parser(argparse.ArgumentParser):
     """Argument errors are one line (no usage block), naming the argument. A value the argument types reject is a
-    KinetweenError like any other bad input (exit status 1); a malformed command line is argparse's (status 2)."""
+    KinetweenError like any other bad input (exit status 1); a malformed command line is argparse's (status 2).
+    ``deferred``: functions that add arguments to this parser when it is first used (see ``_add_sampler_args``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.deferred = []
+
+    def _complete(self):
+        while self.deferred:
+            self.deferred.pop(0)(self)
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._complete()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self):
+        self._complete()
+        return super().format_help()
+
+    def format_usage(self):
+        self._complete()
+        return super().format_usage()
 
     def _get_value(self, action, arg_string):
         try:
@@ -417,12 +464,22 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_sampler_args(p):
-    """The sampling settings shared by inbetween, stitch and evaluate; defaults are the library's."""
-    p.add_argument("--sampler", default=_DEFAULT.sampler, choices=SAMPLER_NAMES)
-    p.add_argument("--num-inference-steps", type=_int_in(0, 10_000), default=_DEFAULT.num_inference_steps,
+    """The sampling settings shared by inbetween, stitch and evaluate; defaults are the library's. Reading them
+    imports torch, so they are added when the subcommand is parsed or its help shown (``_Parser.deferred``), and
+    ``kinetween --help``, ``info``, ``convert`` and ``render`` start without torch."""
+    p.deferred.append(_sampler_args)
+
+
+def _sampler_args(p):
+    from kinetween.diffusion.samplers import SAMPLERS
+    from kinetween.sampling.inbetween import SampleConfig
+
+    default = SampleConfig()  # the CLI's sampling defaults are the library's
+    p.add_argument("--sampler", default=default.sampler, choices=list(SAMPLERS))
+    p.add_argument("--num-inference-steps", type=_int_in(0, 10_000), default=default.num_inference_steps,
                    help="sampling steps (0 = all of the model's diffusion steps)")
-    p.add_argument("--eta", type=_float_in(0.0, 1.0), default=_DEFAULT.eta, help="DDIM stochasticity (ddim only)")
-    p.add_argument("--blend-frames", type=_int_in(0, MAX_OUTPUT_FRAMES), default=_DEFAULT.blend_frames,
+    p.add_argument("--eta", type=_float_in(0.0, 1.0), default=default.eta, help="DDIM stochasticity (ddim only)")
+    p.add_argument("--blend-frames", type=_int_in(0, MAX_OUTPUT_FRAMES), default=default.blend_frames,
                    help="frames over which the final key-pose correction is spread")
     p.add_argument("--seed", type=_SEED, default=0)
 
@@ -458,7 +515,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer models, step counts and runs (about a minute)")
     p.add_argument("--json", default=None, metavar="OUT", help="also write the figures to this JSON file")
     p.add_argument("--checkpoint", default=None, help="time this checkpoint instead of the shipped model")
+    p.add_argument("--only", default=None, metavar="SECTIONS", help="comma-separated sections to measure, of "
+                   "sampling, training, parse, prepare, startup, server (default: all)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("serve", help="local HTTP server with the model loaded once: JSON API and a browser editor",
+                       formatter_class=fmt)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (another than localhost makes the "
+                   "server reachable from other machines; it has no authentication)")
+    p.add_argument("--port", type=_int_in(0, 65535), default=8765, help="port (0: any free one)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
+    p.add_argument("--open", action="store_true", help="open the editor in the default browser")
+    p.add_argument("--max-upload-mb", type=_float_in(0.0, 1024.0, low_open=True), default=16.0,
+                   help="largest request body (an uploaded BVH) in MiB")
+    p.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps (where available)")
+    p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("info", help="joints, frames, fps, duration and channel layout of a BVH file", formatter_class=fmt)
     p.add_argument("clip")
@@ -508,6 +579,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_SEED, default=None)
     p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None, help="bfloat16 autocast")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--init", metavar="CHECKPOINT", default=None,
+                   help="fine-tune: start from this checkpoint's weights (e.g. RUN/best or the shipped model's folder) "
+                        "with a new optimizer and learning-rate schedule; its model settings must match --config")
     p.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps (where available)")
     p.set_defaults(func=cmd_train)
 
@@ -556,6 +630,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--length", type=_int_in(1, MAX_OUTPUT_FRAMES), default=None,
                    help="output frames (default: up to the last key frame; longer extrapolates past it)")
     p.add_argument("--samples", type=_int_in(1, MAX_SAMPLES), default=1)
+    p.add_argument("--joints", action="append", metavar="FRAMES:GROUPS",
+                   help="key only these joints at these key frames, e.g. 40:legs,root (repeat, or separate with ';'); "
+                   "groups: all, root, root-position, legs, left-leg, right-leg, feet, arms, left-arm, right-arm, "
+                   "hands, head, spine, upper-body, lower-body, or joint names; other key frames stay whole poses")
+    p.add_argument("--path", metavar="PATH.csv", help="root path to follow: lines of frame, x, z[, yaw] (output "
+                   "frames; x, z in the clip's units and world frame; yaw in degrees about +Y, 0 = facing +Z)")
+    p.add_argument("--path-from", metavar="CLIP", help="follow the root path (and facing) of this clip, resampled to the "
+                   "model's fps, from output frame 0")
+    p.add_argument("--path-no-facing", action="store_true", help="with --path-from, take the ground path only")
+    p.add_argument("--fix-feet", action="store_true", help="lock planted feet (two-bone IK on the legs; key poses kept)")
     _add_sampling_options(p)
     p.set_defaults(func=cmd_inbetween)
 
@@ -579,7 +663,8 @@ _FLAGS = {"keyframes": "--keyframes", "at": "--at", "length": "--length", "start
           "num_samples": "--samples", "num_inference_steps": "--num-inference-steps", "eta": "--eta",
           "sampler": "--sampler", "blend_frames": "--blend-frames", "transition": "--transition",
           "context": "--context", "method": "--method", "config": "--config", "override": "--set",
-          "out_dir": "--out", "resume": "--resume", "batch_size": "--batch-size"}
+          "out_dir": "--out", "resume": "--resume", "batch_size": "--batch-size", "joints": "--joints",
+          "path": "--path", "path_from": "--path-from"}
 _PARAM = re.compile(r"(^|: )(" + "|".join(_FLAGS) + r")(?=[: ])")
 
 

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from kinetween.data.rotations import quat_to_rotmat
+from kinetween.data.rotations import is_tensor, quat_to_rotmat
 
 
 def forward_kinematics(local_rotations, local_positions, parents):
@@ -15,7 +14,7 @@ def forward_kinematics(local_rotations, local_positions, parents):
     each joint's translation in its parent's frame. Returns (global_rotmats (..., J, 3, 3),
     global_positions (..., J, 3)), numpy in -> numpy out, torch in -> torch out.
     """
-    is_numpy = not isinstance(local_rotations, torch.Tensor)
+    is_numpy = not is_tensor(local_rotations)  # torch is imported only where tensors come in
     R = local_rotations
     if R.shape[-1] == 4:
         R = quat_to_rotmat(R)
@@ -32,6 +31,8 @@ def forward_kinematics(local_rotations, local_positions, parents):
                 g_pos[..., j, :] = g_pos[..., p, :] + (g_rot[..., p, :, :] @ P[..., j, :, None])[..., 0]
         return g_rot, g_pos
     # torch: build lists and stack, so autograd sees no in-place writes.
+    import torch
+
     P = local_positions.to(R.dtype) if local_positions.dtype != R.dtype else local_positions
     rots, poss = [], []
     for j, p in enumerate(parents):

@@ -10,20 +10,47 @@ Glossary
   flattened row-major, (..., 6).
 
 Every function accepts numpy arrays or torch tensors and returns the same kind; numpy goes through
-roma on float64 tensors so both paths share one implementation.
+roma on float64 tensors so both paths share one implementation, except for the three conversions that reading,
+writing and drawing BVH and glTF need (``quat_to_rotmat``, ``quat_to_euler``, ``quat_fix_sign_flips``): on numpy
+they are roma's formulas written in numpy, so that ``kinetween info`` / ``convert`` / ``render`` never import
+torch (tests check them against the torch path).
 """
 
 from __future__ import annotations
 
+import importlib
+import sys
+
 import numpy as np
-import roma
-import torch
 
 EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 
 
+class _OnFirstUse:
+    """A module imported when one of its attributes is first read (then the module replaces this stand-in among
+    the globals): torch and roma take 2.6 s to import, which the numpy paths never need."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr):
+        module = importlib.import_module(self._name)
+        globals()[self._name] = module
+        return getattr(module, attr)
+
+
+torch = _OnFirstUse("torch")
+roma = _OnFirstUse("roma")
+
+
+def is_tensor(x) -> bool:
+    """Whether ``x`` is a torch tensor, without importing torch (nothing can be a tensor before it is imported)."""
+    t = sys.modules.get("torch")
+    return t is not None and isinstance(x, t.Tensor)
+
+
 def _as_torch(x):
-    if isinstance(x, torch.Tensor):
+    if is_tensor(x):
         return x, False
     return torch.as_tensor(np.asarray(x, dtype=np.float64)), True
 
@@ -59,11 +86,34 @@ def euler_to_quat(angles_deg, order: str):
     return roma.euler_to_unitquat(_check_order(order), angles_deg, degrees=True)
 
 
-@_wrap
 def quat_to_euler(quat, order: str):
     """(..., 4) XYZW -> (..., 3) degrees, intrinsic ``order``."""
+    if not is_tensor(quat):
+        return _quat_to_euler_numpy(np.asarray(quat, dtype=np.float64), _check_order(order))
     angles = roma.unitquat_to_euler(_check_order(order), quat, degrees=True)
     return torch.stack(angles, dim=-1) if isinstance(angles, (list, tuple)) else angles
+
+
+def _quat_to_euler_numpy(q: np.ndarray, order: str) -> np.ndarray:
+    """roma's ``unitquat_to_euler`` (after scipy) for an intrinsic Tait-Bryan ``order``, in numpy float64; in
+    gimbal lock the third angle is 0, as there."""
+    i, j, k = ("xyz".index(a) for a in order.lower()[::-1])  # intrinsic "ABC" = extrinsic "cba"
+    sign = (i - j) * (j - k) * (k - i) // 2  # +1 for an even permutation of xyz, -1 for an odd one
+    w = q[..., 3]
+    a, b = w - q[..., j], q[..., i] + q[..., k] * sign
+    c, d = q[..., j] + w, q[..., k] * sign - q[..., i]
+    second = 2 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    case1 = np.abs(second) <= 1e-7
+    case2 = np.abs(second - np.pi) <= 1e-7
+    half_sum, half_diff = np.arctan2(b, a), np.arctan2(d, c)
+    # Intrinsic: roma's "third" angle is the first of the order; it takes the degenerate values, then the sign.
+    first = np.where(case1, 2 * half_sum, np.where(case2, 2 * half_diff, half_sum + half_diff)) * sign
+    third = np.where(case1 | case2, 0.0, half_sum - half_diff)
+    second = second - np.pi / 2
+    out = np.stack([first, second, third], axis=-1)
+    out = np.where(out < -np.pi, out + 2 * np.pi, out)
+    out = np.where(out > np.pi, out - 2 * np.pi, out)
+    return np.rad2deg(out)
 
 
 @_wrap
@@ -73,10 +123,17 @@ def rotmat_to_euler(rotmat, order: str):
     return torch.stack(angles, dim=-1) if isinstance(angles, (list, tuple)) else angles
 
 
-@_wrap
 def quat_to_rotmat(quat):
     """(..., 4) XYZW -> (..., 3, 3)."""
-    return roma.unitquat_to_rotmat(quat)
+    if is_tensor(quat):
+        return roma.unitquat_to_rotmat(quat)
+    q = np.asarray(quat, dtype=np.float64)  # roma's formula (after scipy), in numpy
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.stack((x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw),
+                     2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw),
+                     2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2), axis=-1).reshape(q.shape[:-1] + (3, 3))
 
 
 @_wrap
@@ -161,6 +218,11 @@ def quat_fix_sign_flips(quat, dim: int = 0):
     Batched over every other axis. Each frame's sign is the product of the flips before it (measured on the
     input), so a cumulative product replaces the sequential loop.
     """
+    if not is_tensor(quat):
+        q = np.moveaxis(np.asarray(quat, dtype=np.float64), dim, 0)
+        step = np.where((q[1:] * q[:-1]).sum(-1, keepdims=True) < 0, -1.0, 1.0)  # (T-1, ..., 1)
+        sign = np.concatenate([np.ones_like(q[:1, ..., :1]), np.cumprod(step, axis=0)])
+        return np.moveaxis(q * sign, 0, dim)
     t, was_numpy = _as_torch(quat)
     t = t.movedim(dim, 0)
     dots = (t[1:] * t[:-1]).sum(-1, keepdim=True)  # (T-1, ..., 1)

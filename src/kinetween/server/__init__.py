@@ -1,0 +1,95 @@
+"""``kinetween serve``: a local HTTP server that loads the model once, answers JSON requests (in-between, stitch,
+clips, convert; OpenAPI schema at /openapi.json, docs at /docs) and serves the browser editor at /.
+
+The application is in ``app.py`` (why FastAPI: its docstring), the request and response shapes in
+``schemas.py``, the clips in ``clips.py``, the editor in ``static/`` (plain ES modules and three.js, vendored
+with its licence in ``static/vendor/three/``; no build step).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+import sys
+import threading
+import time
+import warnings
+
+from kinetween.errors import KinetweenError
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def listen(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> socket.socket:
+    """A listening TCP socket on ``host``:``port`` (0: a free port), or KinetweenError naming the address."""
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as err:
+        raise KinetweenError(f"--host: cannot resolve {host!r} ({err.strerror})") from None
+    family, kind, proto, _, addr = infos[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+        sock.listen(128)
+    except OSError as err:
+        sock.close()
+        raise KinetweenError(f"--port: cannot listen on {host}:{port} ({err.strerror or err})") from None
+    return sock
+
+
+def url_of(sock: socket.socket) -> str:
+    host, port = sock.getsockname()[:2]
+    return f"http://{f'[{host}]' if ':' in host else host}:{port}/"
+
+
+def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, checkpoint=None, device: str = "cpu",
+          open_browser: bool = False, upload_bytes: int | None = None, print_fn=print) -> int:
+    """Load the model, listen on ``host``:``port`` and serve until interrupted (Ctrl-C); returns 0.
+    ``print_fn`` gets the address line once the server answers."""
+    import uvicorn
+
+    from kinetween.api import load_model
+    from kinetween.server.app import MAX_UPLOAD_BYTES, create_app
+
+    sock = listen(host, port)  # first, so that a busy port is reported before the model loads
+    try:
+        if not is_loopback(host):
+            warnings.warn(f"--host {host}: the server is reachable from other machines and has no authentication")
+        model = load_model(checkpoint, device=device)
+        app = create_app(model, checkpoint=checkpoint, upload_bytes=upload_bytes or MAX_UPLOAD_BYTES)
+        config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=2)
+        server = uvicorn.Server(config)
+        url = url_of(sock)
+
+        def announce():
+            while not server.started and not server.should_exit:
+                time.sleep(0.02)
+            if server.started:
+                print_fn(f"kinetween serve: {url} (model {app.state.server.checkpoint_label}, {model.fps:g} fps, "
+                         f"window {model.window}); the editor is at {url}, the API at {url}docs; Ctrl-C stops")
+                if open_browser:
+                    import webbrowser
+
+                    if not webbrowser.open(url):
+                        print(f"kinetween serve: could not open a browser; open {url}", file=sys.stderr)
+
+        threading.Thread(target=announce, daemon=True).start()
+        try:
+            server.run(sockets=[sock])
+        except KeyboardInterrupt:  # uvicorn shuts down cleanly on Ctrl-C, then passes the signal on
+            pass
+        print_fn("kinetween serve: stopped")
+    finally:
+        sock.close()
+    return 0

@@ -1,0 +1,370 @@
+"""The HTTP application of ``kinetween serve``: JSON endpoints over the library, and the editor's static files.
+
+FastAPI (on Starlette, served by uvicorn) rather than bare Starlette: the request bodies are typed pydantic
+models (``schemas.py``), from which FastAPI makes the OpenAPI schema (``/openapi.json``, browsable at ``/docs``)
+and validates every request before a handler runs; with Starlette alone the schema would be hand-written and
+could drift from the code. What it costs is start-up (pydantic and FastAPI import in about 0.3 s), paid once.
+
+Every handler parses its input, calls one library function (``kinetween.api``) and encodes the result. Bad input
+is a 4xx whose body is ``{"error": "<the library's one-line message>"}``, and nothing on the server changes.
+The model is loaded once; handlers run in FastAPI's thread pool, and the model is used under one lock (torch
+modules are not safe to call from several threads at once, and on a few CPU cores requests in parallel would
+only compete for them): parsing and encoding of other requests go on while one generates.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException
+
+from kinetween import __version__
+from kinetween.data.bvh import bvh_text, read_bvh_text
+from kinetween.data.motion import Motion
+from kinetween.errors import KeyframeError, KinetweenError
+from kinetween.fileio import MAX_OUTPUT_FRAMES, MAX_SAMPLES
+from kinetween.server import schemas as S
+from kinetween.server.clips import ClipNotFound, ClipStore, ClipStoreFull, clean_label
+
+STATIC = Path(__file__).resolve().parent / "static"
+MAX_UPLOAD_BYTES = 16 << 20  # a request body (BVH text inside JSON): about 25 minutes of a 22-joint clip at 30 fps
+MAX_SEED = 2**63 - 1
+MAX_STEPS = 10_000
+_ERRORS = {"400": {"model": S.Error, "description": "bad input (the message names it)"},
+           "404": {"model": S.Error, "description": "no such clip"},
+           "413": {"model": S.Error, "description": "request body over the upload limit"},
+           "422": {"model": S.Error, "description": "a body that does not match the schema"}}
+
+
+def one_line(message: str, limit: int = 1000) -> str:
+    """The CLI's form of an error message: whitespace runs (newlines included) as one space, at most ``limit``."""
+    message = " ".join(str(message).split())
+    return message if len(message) <= limit else message[:limit - 3] + "..."
+
+
+def error(status: int, message) -> JSONResponse:
+    return JSONResponse({"error": one_line(message)}, status_code=status)
+
+
+class BodyLimit:
+    """ASGI middleware: a request body over ``limit`` bytes is refused with 413 before the application sees it,
+    by its Content-Length or, for a chunked body, as soon as the bytes received pass the limit (the body is read
+    here and handed on whole: the application would read all of it anyway)."""
+
+    def __init__(self, app, limit: int):
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        too_big = error(413, f"request body: more than the {self.limit:,} bytes this server accepts "
+                        "(kinetween serve --max-upload-mb)")
+        length = dict(scope.get("headers") or []).get(b"content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.limit):
+            return await too_big(scope, receive, send)
+        chunks, size = [], 0
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunks.append(message.get("body", b""))
+            size += len(chunks[-1])
+            if size > self.limit:
+                return await too_big(scope, receive, send)
+            if not message.get("more_body", False):
+                break
+        body, handed = b"".join(chunks), False
+
+        async def replay():
+            nonlocal handed
+            if handed:
+                return await receive()  # after the body: wait for the client to go
+            handed = True
+            return {"type": "http.request", "body": body, "more_body": False}
+
+        await self.app(scope, replay, send)
+
+
+class Server:
+    """What the handlers share: the model and its lock, the clips, counters."""
+
+    def __init__(self, model, checkpoint_label: str, clips: ClipStore, upload_bytes: int):
+        self.model, self.checkpoint_label, self.clips = model, checkpoint_label, clips
+        self.upload_bytes = upload_bytes
+        self.lock = threading.Lock()
+        self.started = time.time()
+        self.requests = 0
+
+    def generate(self, fn):
+        """Run ``fn()`` (a library call using the model) under the model lock, without autograd; returns
+        (result, seconds spent in ``fn``)."""
+        import torch
+
+        with self.lock:
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                out = fn()
+            seconds = time.perf_counter() - t0
+            self.requests += 1
+        return out, seconds
+
+
+# --- request helpers ----------------------------------------------------------------------------------------
+
+def _source(server: Server, clip_id, text, what: str) -> tuple[Motion, str]:
+    """The motion a request names: a clip id or BVH text (exactly one); (motion, its label for messages)."""
+    if (clip_id is None) == (text is None):
+        raise KinetweenError(f"{what}: give exactly one of a clip id (clip) or BVH text (motion)")
+    if clip_id is not None:
+        clip = server.clips.get(clip_id)
+        return clip.motion, clip.name
+    return read_bvh_text(text, what), what
+
+
+def _frames(value, what: str) -> list[int]:
+    from kinetween.api import parse_frames
+
+    if isinstance(value, str):
+        return parse_frames(value, what)
+    bad = [f for f in value if not 0 <= f < MAX_OUTPUT_FRAMES]
+    if bad:
+        raise KeyframeError(f"{what}: frame {bad[0]} is outside 0..{MAX_OUTPUT_FRAMES - 1}")
+    if not value:
+        raise KeyframeError(f"{what}: no key frame given")
+    return list(value)
+
+
+def _sample_config(req):
+    from kinetween.api import SampleConfig
+
+    default = SampleConfig()
+    steps = req.num_inference_steps
+    if steps is not None and not 0 <= steps <= MAX_STEPS:
+        raise KinetweenError(f"num_inference_steps: must be from 0 to {MAX_STEPS} (0 = all), got {steps}")
+    if not 0 <= req.seed <= MAX_SEED:
+        raise KinetweenError(f"seed: must be an integer from 0 to {MAX_SEED}, got {req.seed}")
+    blend = getattr(req, "blend_frames", None)
+    if blend is not None and not 0 <= blend <= MAX_OUTPUT_FRAMES:
+        raise KinetweenError(f"blend_frames: must be from 0 to {MAX_OUTPUT_FRAMES}, got {blend}")
+    eta = float(req.eta) if req.eta is not None else default.eta
+    return SampleConfig(sampler=req.sampler if req.sampler is not None else default.sampler,
+                        num_inference_steps=default.num_inference_steps if steps is None else (steps or None),
+                        eta=eta, blend_frames=default.blend_frames if blend is None else blend)
+
+
+def file_stem(label: str) -> str:
+    """A download's file name without a motion extension ("walk.bvh" -> "walk")."""
+    return re.sub(r"\.(bvh|glb|gltf)$", "", clean_label(label, "kinetween"), flags=re.IGNORECASE) or "kinetween"
+
+
+def motion_json(motion: Motion, *, bvh: bool = True, positions: bool = True) -> dict:
+    """A motion for a response: frame count, fps, BVH text, world joint positions (T, J, 3) for display."""
+    from kinetween.data.kinematics import global_positions
+
+    out = {"frames": motion.num_frames, "fps": motion.fps, "bvh": None, "positions": None}
+    if bvh:
+        out["bvh"] = bvh_text(motion)
+    if positions:
+        out["positions"] = np.round(global_positions(motion), 3).tolist()
+    return out
+
+
+def skeleton_json(skeleton, trajectory_joint: int = 0) -> dict:
+    """Names, parents, and the trajectory joint: joints above it (a static ``joint_Root``) are not drawn."""
+    return {"names": list(skeleton.names), "parents": [int(p) for p in skeleton.parents],
+            "trajectory_joint": int(trajectory_joint)}
+
+
+def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: str) -> Motion:
+    """The poses of ``motion`` (resampled to the model's fps from ``start_frame``) at ``pose_frames``."""
+    from kinetween.api import check_values, resample
+
+    if not 0 <= start_frame < motion.num_frames:
+        raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{motion.num_frames - 1}")
+    check_values(motion, label, slice(start_frame, None))
+    source = resample(motion.slice(start_frame), model.fps, "fps", source=label)
+    late = [f for f in pose_frames if f >= source.num_frames]
+    if late:
+        raise KeyframeError(f"pose_frames: frame {late[0]} is past the end of the clip ({source.num_frames} frames "
+                            f"at {model.fps:g} fps from source frame {start_frame})")
+    return Motion(source.skeleton, model.fps, source.local_rotations[pose_frames], source.local_positions[pose_frames])
+
+
+# --- the application ----------------------------------------------------------------------------------------
+
+def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
+               upload_bytes: int = MAX_UPLOAD_BYTES) -> FastAPI:
+    """The server for ``model`` (default: ``load_model(checkpoint)``, the shipped model when None)."""
+    if model is None:
+        from kinetween.api import load_model
+
+        model = load_model(checkpoint)
+    server = Server(model, str(checkpoint) if checkpoint is not None else "shipped", clips or ClipStore(),
+                    upload_bytes)
+    app = FastAPI(title="kinetween", version=__version__, description="Motion in-betweening and stitching: the "
+                  "API of `kinetween serve` and its browser editor. Errors are {\"error\": \"one line\"}.")
+    app.state.server = server
+    app.add_middleware(BodyLimit, limit=upload_bytes)
+
+    @app.exception_handler(KinetweenError)
+    async def _library_error(request: Request, err: KinetweenError):
+        status = 404 if isinstance(err, ClipNotFound) else 507 if isinstance(err, ClipStoreFull) else 400
+        return error(status, str(err))
+
+    @app.exception_handler(HTTPException)
+    async def _http_error(request: Request, err: HTTPException):
+        detail = err.detail if isinstance(err.detail, str) else "request refused"
+        what = f"{request.method} {request.url.path}"
+        return error(err.status_code, f"{what}: {detail.lower() if detail == 'Not Found' else detail}")
+
+    @app.exception_handler(RequestValidationError)
+    async def _schema_error(request: Request, err: RequestValidationError):
+        first = err.errors()[0] if err.errors() else {"loc": ("body",), "msg": "invalid request"}
+        loc = ".".join(str(p) for p in first.get("loc", ()) if p != "body") or "body"
+        return error(422, f"{loc}: {first.get('msg', 'invalid value')}")
+
+    @app.get("/api/health", response_model=S.Health)
+    def health():
+        return {"status": "ok", "version": __version__, "uptime_s": round(time.time() - server.started, 3),
+                "requests": server.requests}
+
+    @app.get("/api/version", response_model=S.Version)
+    def version():
+        from kinetween.api import SampleConfig
+        from kinetween.diffusion.samplers import SAMPLERS
+
+        m = server.model
+        d = SampleConfig()
+        return {"kinetween": __version__, "samplers": list(SAMPLERS),
+                "defaults": {"sampler": d.sampler, "num_inference_steps": d.num_inference_steps, "eta": d.eta,
+                             "blend_frames": d.blend_frames, "seed": 0, "num_samples": 1, "context": 10},
+                "limits": {"upload_bytes": server.upload_bytes, "max_clips": server.clips.max_clips,
+                           "max_samples": MAX_SAMPLES, "max_output_frames": MAX_OUTPUT_FRAMES},
+                "model": {"checkpoint": server.checkpoint_label, "parameters": m.denoiser.num_parameters(),
+                          "fps": m.fps, "window": m.window, "max_keyframes": m.max_keyframes,
+                          "trajectory_joint": m.skeleton.names[m.layout.trajectory_joint],
+                          "skeleton": skeleton_json(m.skeleton, m.layout.trajectory_joint)}}
+
+    @app.get("/api/clips", response_model=S.ClipList)
+    def list_clips():
+        return {"clips": [c.info(server.model) for c in server.clips.list()]}
+
+    @app.post("/api/clips", status_code=201, response_model=S.ClipInfo, responses=_ERRORS)
+    def upload_clip(body: S.ClipUpload):
+        return server.clips.add(body.bvh, body.name).info(server.model)
+
+    @app.get("/api/clips/{clip_id}", response_model=S.ClipData, responses=_ERRORS)
+    def get_clip(clip_id: str, fps: float | None = None, include_bvh: bool = True, include_positions: bool = True):
+        """The clip with its joint positions for display; ``fps``: resampled to this rate first (the editor
+        asks for the model's, so that its timeline counts output frames)."""
+        from kinetween.api import resample
+
+        clip = server.clips.get(clip_id)
+        motion = clip.motion if fps is None else resample(clip.motion, fps, "fps", source=clip.name)
+        skeleton = skeleton_json(motion.skeleton, motion.trajectory_joint())
+        return JSONResponse({**clip.info(server.model), "skeleton": skeleton,
+                             "motion": motion_json(motion, bvh=include_bvh, positions=include_positions)})
+
+    @app.get("/api/clips/{clip_id}/bvh", response_class=Response, responses=_ERRORS)
+    def get_clip_bvh(clip_id: str):
+        clip = server.clips.get(clip_id)
+        name = file_stem(clip.name) + ".bvh"
+        return Response(bvh_text(clip.motion), media_type="text/plain; charset=utf-8",
+                        headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+    @app.delete("/api/clips/{clip_id}", status_code=204, response_class=Response, responses=_ERRORS)
+    def delete_clip(clip_id: str):
+        server.clips.delete(clip_id)
+        return Response(status_code=204)
+
+    @app.post("/api/inbetween", response_model=S.InbetweenResponse, responses=_ERRORS)
+    def inbetween(req: S.InbetweenRequest):
+        """Key poses from a motion (clip id or BVH text) in, ``num_samples`` generated motions out. Forms:
+        ``keyframes`` (poses at those output frames of the motion from ``start_frame``), ``at`` alone (every
+        frame of the motion is a key pose, placed at ``at``), ``pose_frames`` + ``at`` (retimed key poses)."""
+        from kinetween.api import check_request, inbetween_clip, inbetween_poses
+
+        if (req.keyframes is None) == (req.at is None):
+            raise KeyframeError("keyframes: give exactly one of keyframes (poses taken at those frames) or at (the "
+                                "output frame of each key pose)")
+        if req.pose_frames is not None and req.at is None:
+            raise KeyframeError("pose_frames: needs at (the output frame of each of those poses)")
+        if req.at is not None and req.pose_frames is None and req.start_frame:
+            raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)")
+        motion, label = _source(server, req.clip, req.motion, "motion")
+        cfg = _sample_config(req)
+        kw = dict(length=req.length, num_samples=req.num_samples, seed=req.seed, config=cfg, method=req.method)
+        if req.keyframes is not None:
+            keys = _frames(req.keyframes, "keyframes")
+            run = lambda: inbetween_clip(server.model, motion, keys, start_frame=req.start_frame, **kw)  # noqa: E731
+        else:
+            keys = _frames(req.at, "at")
+            check_request(keys, req.length, req.num_samples)
+            poses = motion
+            if req.pose_frames is not None:
+                frames = _frames(req.pose_frames, "pose_frames")
+                if len(frames) != len(keys):
+                    raise KeyframeError(f"pose_frames: {len(frames)} frames given for the {len(keys)} in at")
+                poses = _retimed_poses(server.model, motion, frames, req.start_frame, label)
+            run = lambda: inbetween_poses(server.model, poses, keys, **kw)  # noqa: E731
+        motions, seconds = server.generate(run)
+        return JSONResponse({
+            "fps": server.model.fps, "frames": motions[0].num_frames, "keyframes": sorted(keys), "seed": req.seed,
+            "method": req.method, "sampler": cfg.sampler, "num_inference_steps": cfg.num_inference_steps,
+            "seconds": round(seconds, 4),
+            "skeleton": skeleton_json(motions[0].skeleton, server.model.layout.trajectory_joint),
+            "motions": [motion_json(m, bvh=req.include_bvh, positions=req.include_positions) for m in motions]})
+
+    @app.post("/api/stitch", response_model=S.StitchResponse, responses=_ERRORS)
+    def stitch(req: S.StitchRequest):
+        """Two or more clips joined with ``transition`` generated frames between each pair (the CLI's stitch)."""
+        from kinetween.api import stitch as stitch_clips
+
+        if len(req.clips) < 2:
+            raise KinetweenError(f"clips: stitching needs two or more clips, got {len(req.clips)}")
+        motions = [_source(server, c.clip, c.motion, f"clip {i}")[0] for i, c in enumerate(req.clips, start=1)]
+        cfg = _sample_config(req)
+        out, seconds = server.generate(lambda: stitch_clips(
+            server.model, motions, transition=req.transition, context=req.context, keep_placement=req.keep_placement,
+            seed=req.seed, config=cfg, method=req.method))
+        spans, start = [], 0
+        for m in motions[:-1]:
+            start += m.num_frames
+            spans.append([start, start + req.transition - 1])
+            start += req.transition
+        return JSONResponse({"fps": out.fps, "frames": out.num_frames, "transitions": spans, "seed": req.seed,
+                             "method": req.method, "seconds": round(seconds, 4),
+                             "skeleton": skeleton_json(out.skeleton, out.trajectory_joint()),
+                             "motion": motion_json(out, bvh=req.include_bvh, positions=req.include_positions)})
+
+    @app.post("/api/convert", response_class=Response, responses=_ERRORS)
+    def convert(req: S.ConvertRequest):
+        """A motion (clip id or BVH text) as a file to download: ``bvh``, ``glb`` (binary glTF 2.0) or ``gltf``."""
+        motion, label = _source(server, req.clip, req.motion, "motion")
+        stem = file_stem(req.name or label)
+        if req.format == "bvh":
+            body, media = bvh_text(motion).encode("utf-8"), "text/plain; charset=utf-8"
+        else:
+            from kinetween.gltf import gltf_bytes, gltf_json
+
+            if req.format == "glb":
+                body, media = gltf_bytes(motion, name=stem), "model/gltf-binary"
+            else:
+                body, media = gltf_json(motion, name=stem).encode("utf-8"), "model/gltf+json"
+        return Response(body, media_type=media,
+                        headers={"Content-Disposition": f'attachment; filename="{stem}.{req.format}"'})
+
+    @app.get("/", include_in_schema=False)
+    def index():
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    return app

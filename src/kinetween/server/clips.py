@@ -1,0 +1,109 @@
+"""The server's clips: the ones shipped with kinetween and the ones clients upload, held in memory.
+
+A client never names a path: an upload is BVH text (its name is only a label, used in messages), parsed once
+and kept as a Motion under a random id; the shipped clips are listed under their file stems. Nothing is
+written to disk.
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from kinetween.data.bvh import load_bvh, read_bvh_text
+from kinetween.data.motion import Motion
+from kinetween.errors import KinetweenError, quote
+
+SHIPPED_CLIPS = Path(__file__).resolve().parent.parent / "assets" / "clips"
+MAX_CLIPS = 64  # uploaded clips one server holds (each a parsed Motion: about 1 MB per minute at 30 fps)
+_LABEL = re.compile(r"[^\w .+()\[\]-]")
+
+
+class ClipNotFound(KinetweenError):
+    """An id that names no clip of this server (HTTP 404)."""
+
+
+class ClipStoreFull(KinetweenError):
+    """The server holds MAX_CLIPS uploads already (HTTP 507)."""
+
+
+@dataclass(frozen=True)
+class Clip:
+    id: str
+    name: str
+    source: str  # "shipped" or "upload"
+    motion: Motion
+
+    def info(self, model=None) -> dict:
+        m = self.motion
+        out = {"id": self.id, "name": self.name, "source": self.source, "frames": m.num_frames, "fps": m.fps,
+               "duration_s": round(m.duration, 4), "joints": m.skeleton.num_joints}
+        if model is not None:
+            sk = model.skeleton
+            out["matches_model"] = m.skeleton.names == sk.names and m.skeleton.parents == sk.parents
+        return out
+
+
+def clean_label(name, default: str = "upload.bvh") -> str:
+    """A display name for an upload: printable, one line, at most 80 characters (it appears in messages)."""
+    text = _LABEL.sub("_", str(name or "").strip())[:80].strip()
+    return text or default
+
+
+class ClipStore:
+    """Shipped clips (read once, lazily) and uploads; safe to use from several threads."""
+
+    def __init__(self, shipped_dir=SHIPPED_CLIPS, max_clips: int = MAX_CLIPS):
+        self._lock = threading.Lock()
+        self._uploads: dict[str, Clip] = {}
+        self._shipped: dict[str, Clip] | None = None
+        self._shipped_dir = Path(shipped_dir)
+        self.max_clips = max_clips
+
+    def shipped(self) -> dict[str, Clip]:
+        with self._lock:
+            if self._shipped is None:
+                files = sorted(self._shipped_dir.glob("*.bvh")) if self._shipped_dir.is_dir() else []
+                self._shipped = {p.stem: Clip(p.stem, p.name, "shipped", load_bvh(p)) for p in files}
+            return self._shipped
+
+    def list(self) -> list[Clip]:
+        shipped = list(self.shipped().values())
+        with self._lock:
+            return shipped + list(self._uploads.values())
+
+    def get(self, clip_id) -> Clip:
+        clip_id = str(clip_id)
+        clip = self.shipped().get(clip_id)
+        if clip is None:
+            with self._lock:
+                clip = self._uploads.get(clip_id)
+        if clip is None:
+            raise ClipNotFound(f"clip: no clip with id {quote(clip_id)} on this server (GET /api/clips lists them)")
+        return clip
+
+    def add(self, bvh: str, name=None) -> Clip:
+        """Parse ``bvh`` (raises BVHError naming ``name`` and the line) and keep it; nothing is kept on error."""
+        label = clean_label(name)
+        with self._lock:
+            if len(self._uploads) >= self.max_clips:
+                raise ClipStoreFull(f"clips: this server holds {self.max_clips} uploaded clips already; delete one "
+                                    "(DELETE /api/clips/ID) first")
+        motion = read_bvh_text(bvh, label)
+        clip = Clip("upload-" + secrets.token_hex(6), label, "upload", motion)
+        with self._lock:
+            if len(self._uploads) >= self.max_clips:  # another upload took the last place while this one parsed
+                raise ClipStoreFull(f"clips: this server holds {self.max_clips} uploaded clips already; delete one "
+                                    "(DELETE /api/clips/ID) first")
+            self._uploads[clip.id] = clip
+        return clip
+
+    def delete(self, clip_id) -> None:
+        clip = self.get(clip_id)
+        if clip.source != "upload":
+            raise KinetweenError(f"clip: {quote(clip.id)} is shipped with kinetween and cannot be deleted")
+        with self._lock:
+            self._uploads.pop(clip.id, None)

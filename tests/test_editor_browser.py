@@ -1,0 +1,204 @@
+"""The browser editor in a real Chromium (Debian's, driven by Playwright; skipped where either is missing): load a
+shipped clip, mark and retime key frames on the timeline with the mouse, generate, check what the page shows
+against the API, download BVH and glTF, variants, interpolation, stitching, an error, no console errors.
+
+Set KINETWEEN_EDITOR_SCREENSHOT=docs/editor.png to also write the README's screenshot there."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sync_api = pytest.importorskip("playwright.sync_api")
+httpx = pytest.importorskip("httpx")
+pytest.importorskip("uvicorn")
+CHROMIUM = next((p for p in ("/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser"))
+                 if p and os.path.exists(p)), None)
+if CHROMIUM is None:
+    pytest.skip("no system Chromium (apt-get install chromium)", allow_module_level=True)
+
+from conftest import FIXTURES  # noqa: E402
+from kinetween.server import listen, url_of  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+WALK, RUN = "dataset-1_walk_happy_002", "dataset-2_run_active_001"
+# SwiftShader gives WebGL without a GPU; as root Chromium needs --no-sandbox.
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+
+
+@pytest.fixture(scope="module")
+def server_url():
+    import uvicorn
+
+    from kinetween.api import load_model
+    from kinetween.server.app import create_app
+
+    sock = listen("127.0.0.1", 0)
+    server = uvicorn.Server(uvicorn.Config(create_app(load_model()), log_level="warning"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.02)
+    # One in-between first, as `kinetween bench` does: torch's first-call costs stay out of the timed click.
+    warm = httpx.post(url_of(sock) + "api/inbetween", json={"clip": WALK, "keyframes": [0, 20]}, timeout=60)
+    assert warm.status_code == 200, warm.text
+    yield url_of(sock)
+    server.should_exit = True
+    thread.join(10)
+    sock.close()
+
+
+@pytest.fixture
+def page(server_url):
+    with sync_api.sync_playwright() as p:
+        try:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        except Exception as err:  # a Chromium that does not start here is a missing browser, not a failure
+            pytest.skip(f"Chromium at {CHROMIUM} does not start: {str(err).splitlines()[0]}")
+        page = browser.new_page(viewport={"width": 1400, "height": 820}, accept_downloads=True)
+        page.problems = []
+        page.on("console", lambda m: page.problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
+        page.on("pageerror", lambda e: page.problems.append(f"page error: {e}"))
+        page.goto(server_url)
+        page.wait_for_function("window.kinetweenEditor && window.kinetweenEditor.ready", timeout=30_000)
+        yield page
+        browser.close()
+
+
+def timeline_point(page, frame: int, lane: str) -> tuple[float, float]:
+    """Page coordinates of ``frame`` on the timeline's key lane (upper half) or scrub lane (lower half)."""
+    box = page.locator("#timeline").bounding_box()
+    x = page.evaluate(f"window.kinetweenEditor.timeline.x({frame})")
+    return box["x"] + x, box["y"] + box["height"] * (0.25 if lane == "keys" else 0.75)
+
+
+def click_timeline(page, frame: int, lane: str) -> None:
+    page.mouse.click(*timeline_point(page, frame, lane))
+
+
+def wait_result(page, kind: str, previous: str | None = None) -> dict:
+    page.wait_for_function("([kind, prev]) => { const d = document.getElementById('result-info').dataset; "
+                           "return d.kind === kind && document.getElementById('result-info').textContent !== prev; }",
+                           arg=[kind, previous], timeout=30_000)
+    assert page.get_attribute("#status", "class") != "error", page.inner_text("#status")
+    return page.evaluate("Object.assign({}, document.getElementById('result-info').dataset)")
+
+
+def test_editor_workflow(page, server_url, tmp_path):
+    page.select_option("#clip-select", WALK)
+    page.wait_for_function(f"window.kinetweenEditor.state.clip && window.kinetweenEditor.state.clip.id === '{WALK}'")
+    assert "135 frames at 30 fps = 68 frames at the model's 15 fps" in page.inner_text("#clip-info")
+    page.fill("#length", "60")
+    page.dispatch_event("#length", "change")
+
+    for f in (0, 1, 2, 40):  # click the key lane: mark
+        click_timeline(page, f, "keys")
+    click_timeline(page, 10, "keys")
+    click_timeline(page, 10, "keys")  # a second click unmarks
+    click_timeline(page, 30, "scrub")  # scrub to 30, then the button keys the current frame
+    assert page.inner_text("#frame-label").startswith("frame 30")
+    page.click("#toggle-key")
+    page.mouse.move(*timeline_point(page, 40, "keys"))  # drag the key at 40 to 50: its pose is retimed
+    page.mouse.down()
+    page.mouse.move(*timeline_point(page, 45, "keys"), steps=3)
+    page.mouse.move(*timeline_point(page, 50, "keys"), steps=3)
+    page.mouse.up()
+    keys = page.evaluate("window.kinetweenEditor.state.keys")
+    assert keys == [{"src": 0, "at": 0}, {"src": 1, "at": 1}, {"src": 2, "at": 2}, {"src": 30, "at": 30},
+                    {"src": 40, "at": 50}]
+    assert page.inner_text("#key-list") == "keys at 0, 1, 2, 30, 50←40"
+
+    t0 = time.perf_counter()
+    page.click("#generate")
+    info = wait_result(page, "inbetween")
+    seconds = time.perf_counter() - t0
+    print(f"click to in-between on the page: {seconds:.3f} s")
+    assert seconds < 1.0, f"the in-between took {seconds:.2f} s to appear"
+    assert (info["frames"], info["keyframes"], info["variants"]) == ("60", "0,1,2,30,50", "1")
+    text = page.inner_text("#result-info")
+    assert text.startswith("1 variant of 60 frames at 15 fps, key poses at 0, 1, 2, 30, 50")
+
+    # Key poses are where they were placed: the result's joints at 0, 1, 2, 30, 50 are the clip's at 0, 1, 2, 30, 40.
+    result = np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions"))
+    clip = np.array(page.evaluate("window.kinetweenEditor.state.clip.positions"))
+    assert result.shape == (60, 22, 3)
+    assert np.allclose(result[[0, 1, 2, 30, 50]], clip[[0, 1, 2, 30, 40]], atol=2e-3)
+    page.evaluate("window.kinetweenEditor.setFrame(50)")
+    assert page.inner_text("#frame-label") == "frame 50 / 59 (key pose)"
+
+    # The downloaded BVH is the API's answer to the same request.
+    request = {"clip": WALK, "pose_frames": [0, 1, 2, 30, 40], "at": [0, 1, 2, 30, 50], "length": 60, "seed": 0,
+               "sampler": "ddim", "num_inference_steps": 5, "num_samples": 1}
+    api = httpx.post(server_url + "api/inbetween", json=request, timeout=30).json()
+    with page.expect_download() as dl:
+        page.click("#download-bvh")
+    assert dl.value.suggested_filename == "dataset-1_walk_happy_002_inbetween_seed0_0.bvh"
+    assert Path(dl.value.path()).read_text() == api["motions"][0]["bvh"]
+    with page.expect_download() as dl:
+        page.click("#download-glb")
+    assert Path(dl.value.path()).read_bytes()[:4] == b"glTF"
+
+    # Another variant: a new seed, another motion through the same key poses.
+    page.click("#variant")
+    info = wait_result(page, "inbetween", text)
+    assert page.input_value("#seed") == "1"
+    other = np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions"))
+    assert not np.allclose(other, result) and np.allclose(other[[0, 30, 50]], result[[0, 30, 50]], atol=2e-3)
+
+    # Three variants overlaid, with the interpolation for comparison; the screenshot of the README.
+    page.fill("#samples", "3")
+    page.check("#interp")
+    text = page.inner_text("#result-info")
+    page.click("#generate")
+    info = wait_result(page, "inbetween", text)
+    assert info["variants"] == "3" and page.locator("#variants input").count() == 3
+    assert page.evaluate("window.kinetweenEditor.state.result.interpolation.length") == 60
+    page.evaluate("window.kinetweenEditor.setFrame(16)")
+    shot = tmp_path / "editor.png"
+    page.screenshot(path=str(shot))
+    _check_screenshot(shot)
+    if os.environ.get("KINETWEEN_EDITOR_SCREENSHOT"):
+        shutil.copyfile(shot, os.environ["KINETWEEN_EDITOR_SCREENSHOT"])
+
+    # Stitch the walk and the run with a 20-frame transition.
+    page.select_option("#stitch-select", RUN)
+    page.fill("#transition", "20")
+    text = page.inner_text("#result-info")
+    page.click("#stitch")
+    info = wait_result(page, "stitch", text)
+    assert info["frames"] == str(135 + 20 + 68)
+    assert "transition 135-154" in page.inner_text("#result-info")
+    assert page.problems == []
+
+
+def _check_screenshot(path: Path) -> None:
+    from PIL import Image
+
+    image = np.asarray(Image.open(path).convert("RGB")).astype(float)
+    assert image.shape[:2] == (820, 1400)
+    view = image[60:650, 260:1150]  # the 3D view: figures drawn, not a blank canvas
+    assert view.std() > 8 and (np.abs(view - view.mean(axis=(0, 1))).sum(axis=2) > 60).mean() > 0.002
+
+
+def test_bad_file_shows_the_server_message_and_changes_nothing(page):
+    before = page.evaluate("window.kinetweenEditor.state.clip.id")
+    page.set_input_files("#file-input", str(FIXTURES / "malformed" / "unclosed_brace.bvh"))
+    page.wait_for_function("document.getElementById('status').className === 'error'", timeout=10_000)
+    message = page.inner_text("#status")
+    assert message.startswith("unclosed_brace.bvh:") and "\n" not in message
+    assert page.evaluate("window.kinetweenEditor.state.clip.id") == before
+    page.set_input_files("#file-input", str(FIXTURES / "real" / "dataset-1_bow_sad_001.bvh"))
+    page.wait_for_function("window.kinetweenEditor.state.clip.id.startsWith('upload-')", timeout=10_000)
+    assert page.inner_text("#status") == "loaded dataset-1_bow_sad_001.bvh"
+    page.click("#generate")  # no key poses yet: the editor says so
+    assert page.inner_text("#status") == "mark at least one key pose on the timeline first"
+    # Chromium logs every 4xx response it fetches; the refused upload is the only problem there is.
+    assert page.problems == ["console error: Failed to load resource: the server responded with a status of 400 "
+                             "(Bad Request)"]

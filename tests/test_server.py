@@ -1,0 +1,319 @@
+"""``kinetween serve``'s API in-process (FastAPI's TestClient): every endpoint, every kind of bad input (a 4xx with the
+library's one-line message, and nothing changed on the server), and agreement with the library and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("httpx")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from conftest import FIXTURES, REAL, run_cli  # noqa: E402
+from kinetween.cli import _as_flags  # noqa: E402
+from kinetween.data.bvh import bvh_text, load_bvh, read_bvh_text  # noqa: E402
+from kinetween.data.kinematics import global_positions  # noqa: E402
+from kinetween.server.app import create_app  # noqa: E402
+from kinetween.server.clips import SHIPPED_CLIPS, ClipStore  # noqa: E402
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+WALK, RUN = "dataset-1_walk_happy_002", "dataset-2_run_active_001"
+MALFORMED = FIXTURES / "malformed"
+
+
+@pytest.fixture(scope="module")
+def model():
+    from kinetween.api import load_model
+
+    return load_model()
+
+
+@pytest.fixture
+def client(model):
+    with TestClient(create_app(model)) as c:
+        yield c
+
+
+def state(client) -> list:
+    """Everything a request could change: the clips the server holds."""
+    return client.get("/api/clips").json()["clips"]
+
+
+def refused(client, method, path, status, **kw) -> str:
+    """The one-line message of a refused request, after checking its status and that nothing changed."""
+    before = state(client)
+    r = client.request(method, path, **kw)
+    assert r.status_code == status, r.text
+    message = r.json()["error"]
+    assert isinstance(message, str) and message and "\n" not in message
+    assert state(client) == before
+    return message
+
+
+def test_health_version_and_schema(client, model):
+    h = client.get("/api/health").json()
+    assert h["status"] == "ok" and h["version"] and h["requests"] == 0 and h["uptime_s"] >= 0
+    v = client.get("/api/version").json()
+    m = v["model"]
+    assert (m["fps"], m["window"], m["checkpoint"], m["trajectory_joint"]) == (15.0, 75, "shipped", "Hips")
+    assert m["skeleton"]["names"] == list(model.skeleton.names) and len(m["skeleton"]["parents"]) == 22
+    assert m["parameters"] == model.denoiser.num_parameters()
+    assert set(v["samplers"]) == {"ddim", "ddpm", "paper", "dpmsolver"}
+    assert v["defaults"]["sampler"] == "ddim" and v["defaults"]["num_inference_steps"] == 5
+    assert v["limits"]["upload_bytes"] == 16 << 20
+    paths = client.get("/openapi.json").json()["paths"]
+    assert {"/api/health", "/api/version", "/api/clips", "/api/clips/{clip_id}", "/api/clips/{clip_id}/bvh",
+            "/api/inbetween", "/api/stitch", "/api/convert"} <= set(paths)
+    schema = client.get("/openapi.json").json()["components"]["schemas"]["InbetweenRequest"]["properties"]
+    assert {"clip", "motion", "keyframes", "at", "pose_frames", "num_samples", "seed", "sampler",
+            "num_inference_steps", "length"} <= set(schema)
+    assert client.get("/docs").status_code == 200
+
+
+def test_editor_and_vendored_three_are_served(client):
+    page = client.get("/")
+    assert page.status_code == 200 and "importmap" in page.text and "/static/js/main.js" in page.text
+    for path in ("js/main.js", "js/viewer.js", "js/timeline.js", "js/api.js", "vendor/three/three.module.js",
+                 "vendor/three/three.core.js", "vendor/three/OrbitControls.js"):
+        r = client.get(f"/static/{path}")
+        assert r.status_code == 200 and "javascript" in r.headers["content-type"], path
+    licence = client.get("/static/vendor/three/LICENSE")
+    assert licence.status_code == 200 and "MIT License" in licence.text
+    assert refused(client, "GET", "/static/../app.py", 404)
+    assert refused(client, "GET", "/api/nothing", 404) == "GET /api/nothing: not found"
+
+
+def test_clips_list_fetch_upload_delete(client):
+    clips = {c["id"]: c for c in state(client)}
+    assert {p.stem for p in SHIPPED_CLIPS.glob("*.bvh")} == set(clips)
+    walk = clips[WALK]
+    assert (walk["source"], walk["frames"], walk["fps"], walk["joints"], walk["matches_model"]) == \
+        ("shipped", 135, 30.0, 22, True)
+
+    data = client.get(f"/api/clips/{WALK}").json()
+    motion = load_bvh(SHIPPED_CLIPS / f"{WALK}.bvh")
+    assert data["motion"]["bvh"] == bvh_text(motion)
+    assert np.allclose(data["motion"]["positions"], global_positions(motion), atol=1e-3)
+    at15 = client.get(f"/api/clips/{WALK}?fps=15&include_bvh=false").json()["motion"]
+    assert (at15["frames"], at15["fps"], at15["bvh"]) == (68, 15.0, None)
+    download = client.get(f"/api/clips/{WALK}/bvh")
+    assert download.text == bvh_text(motion) and f'filename="{WALK}.bvh"' in download.headers["content-disposition"]
+
+    text = (REAL / "dataset-1_bow_sad_001.bvh").read_text()
+    up = client.post("/api/clips", json={"name": "../../etc/bow.bvh", "bvh": text})
+    assert up.status_code == 201
+    info = up.json()
+    assert info["source"] == "upload" and info["name"] == ".._.._etc_bow.bvh" and info["matches_model"]
+    assert info["frames"] == load_bvh(REAL / "dataset-1_bow_sad_001.bvh").num_frames
+    assert info["id"] in {c["id"] for c in state(client)}
+    assert client.get(f"/api/clips/{info['id']}").json()["motion"]["bvh"] == bvh_text(read_bvh_text(text))
+    assert client.delete(f"/api/clips/{info['id']}").status_code == 204
+    assert info["id"] not in {c["id"] for c in state(client)}
+    assert "no clip with id" in refused(client, "GET", f"/api/clips/{info['id']}", 404)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in MALFORMED.glob("*.bvh")))
+def test_malformed_upload_gets_the_cli_message(client, capsys, monkeypatch, name):
+    """The message for a malformed BVH is the one `kinetween info` prints for the same file."""
+    monkeypatch.chdir(MALFORMED)
+    rc, _, err = run_cli(capsys, "info", name)
+    assert rc == 1
+    message = refused(client, "POST", "/api/clips", 400, json={"name": name, "bvh": (MALFORMED / name).read_text()})
+    assert err.strip() == f"kinetween: error: {message}"
+
+
+def test_clip_requests_refused(client, model):
+    assert "cannot be deleted" in refused(client, "DELETE", f"/api/clips/{WALK}", 400)
+    assert "no clip with id 'x'" in refused(client, "DELETE", "/api/clips/x", 404)
+    assert refused(client, "POST", "/api/clips", 422, json={"name": "a.bvh"}) == "bvh: Field required"
+    assert refused(client, "POST", "/api/clips", 422, json={"bvh": 5}) == "bvh: Input should be a valid string"
+    assert refused(client, "POST", "/api/clips", 422, json={"bvh": "x", "path": "/etc/passwd"}).startswith("path:")
+    assert refused(client, "POST", "/api/clips", 422, content=b"{not json",
+                   headers={"Content-Type": "application/json"}).startswith("1: JSON decode error")
+    assert refused(client, "GET", f"/api/clips/{WALK}?fps=0", 400).startswith("fps: must be a frame rate")
+
+
+def test_upload_limit_and_clip_limit(model):
+    text = (REAL / "dataset-1_bow_sad_001.bvh").read_text()
+    with TestClient(create_app(model, upload_bytes=len(text) // 2, clips=ClipStore(max_clips=1))) as c:
+        message = refused(c, "POST", "/api/clips", 413, json={"bvh": text})
+        assert message.startswith("request body: more than the") and "--max-upload-mb" in message
+
+        def chunks():  # no Content-Length: refused once the bytes received pass the limit
+            yield b'{"bvh": "'
+            for i in range(0, len(text), 4096):
+                yield json.dumps(text[i:i + 4096])[1:-1].encode()
+            yield b'"}'
+
+        assert refused(c, "POST", "/api/clips", 413, content=chunks(),
+                       headers={"Content-Type": "application/json"}) == message
+        small = (REAL / "dataset-2_run_active_001.bvh").read_text()
+        small = small[:small.index("MOTION")] + "MOTION\nFrames: 1\nFrame Time: 0.033333\n" + \
+            small.split("Frame Time:")[1].splitlines()[1] + "\n"
+        assert c.post("/api/clips", json={"bvh": small}).status_code == 201
+        assert "holds 1 uploaded clips already" in refused(c, "POST", "/api/clips", 507, json={"bvh": small})
+
+
+def _keyed_positions(clip: str, fps: float = 15.0):
+    return global_positions(load_bvh(SHIPPED_CLIPS / f"{clip}.bvh").resample(fps))
+
+
+def test_inbetween_forms_keep_key_poses(client, model):
+    keys = [0, 1, 2, 40, 60]
+    r = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-2,40,60", "length": 70, "seed": 1})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert (out["frames"], out["fps"], out["keyframes"], out["seed"], out["sampler"], out["num_inference_steps"]) == \
+        (70, 15.0, keys, 1, "ddim", 5)
+    [m] = out["motions"]
+    pos = np.array(m["positions"])
+    assert pos.shape == (70, 22, 3)
+    assert np.allclose(pos[keys], _keyed_positions(WALK)[keys], atol=2e-3)
+    assert np.allclose(global_positions(read_bvh_text(m["bvh"])), pos, atol=2e-3)
+    assert out["seconds"] > 0 and client.get("/api/health").json()["requests"] == 1
+
+    # Retimed: the poses of frames 0-2 and 40 at output frames 0-2 and 50.
+    r = client.post("/api/inbetween", json={"clip": WALK, "pose_frames": [0, 1, 2, 40], "at": [0, 1, 2, 50]}).json()
+    pos = np.array(r["motions"][0]["positions"])
+    assert r["frames"] == 51 and r["keyframes"] == [0, 1, 2, 50]
+    assert np.allclose(pos[[0, 1, 2, 50]], _keyed_positions(WALK)[[0, 1, 2, 40]], atol=2e-3)
+
+    # Poses form with BVH text: every frame of the motion is a key pose.
+    poses = load_bvh(SHIPPED_CLIPS / f"{RUN}.bvh").resample(15.0)
+    poses = poses.with_frames(poses.local_rotations[[0, 20]], poses.local_positions[[0, 20]])
+    r = client.post("/api/inbetween", json={"motion": bvh_text(poses), "at": [0, 30], "num_samples": 3,
+                                            "include_bvh": False}).json()
+    assert r["frames"] == 31 and len(r["motions"]) == 3 and r["motions"][0]["bvh"] is None
+    variants = [np.array(m["positions"]) for m in r["motions"]]
+    assert not np.allclose(variants[0], variants[1])
+    for v in variants:
+        assert np.allclose(v[[0, 30]], global_positions(poses), atol=2e-3)
+
+
+def test_inbetween_is_the_cli_output(client, capsys, tmp_path):
+    """The same request as `kinetween inbetween` gives the same BVH text, to the byte."""
+    clip = SHIPPED_CLIPS / f"{WALK}.bvh"
+    rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0-9,40", "--seed", 7, "--samples", 2,
+                         "--sampler", "ddpm", "--num-inference-steps", 4, "--out", tmp_path / "o.bvh")
+    assert rc == 0, err
+    r = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
+                                            "sampler": "ddpm", "num_inference_steps": 4}).json()
+    assert [m["bvh"] for m in r["motions"]] == [(tmp_path / f"o_{i}.bvh").read_text() for i in range(2)]
+    same = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
+                                               "sampler": "ddpm", "num_inference_steps": 4}).json()
+    assert same["motions"] == r["motions"]
+    interp = client.post("/api/inbetween", json={"clip": WALK, "keyframes": [0, 40], "method": "interpolation"})
+    assert interp.status_code == 200 and interp.json()["method"] == "interpolation"
+
+
+def test_inbetween_errors_are_the_cli_messages(client, capsys, tmp_path):
+    clip = SHIPPED_CLIPS / f"{RUN}.bvh"
+    rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0-9,40", "--out", tmp_path / "o.bvh")
+    assert rc == 1
+    message = refused(client, "POST", "/api/inbetween", 400, json={"clip": RUN, "keyframes": "0-9,40"})
+    assert message == "keyframes: frame 40 is past the end of the clip (34 frames at 15 fps from source frame 0)"
+    assert err.strip() == f"kinetween: error: {_as_flags(message)}"
+    rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0,5", "--samples", 3, "--sampler",
+                         "ddpm", "--eta", 0.5, "--out", tmp_path / "o.bvh")
+    message = refused(client, "POST", "/api/inbetween", 400, json={"clip": RUN, "keyframes": "0,5", "num_samples": 3,
+                                                                   "sampler": "ddpm", "eta": 0.5})
+    assert rc == 1 and err.strip() == f"kinetween: error: {_as_flags(message)}"
+
+
+OTHER_SKELETON = (FIXTURES / "synthetic_root_positions.bvh").read_text()
+BAD_INBETWEEN = [
+    ({"clip": WALK}, 400, "keyframes: give exactly one of keyframes"),
+    ({"clip": WALK, "keyframes": [0], "at": [0]}, 400, "keyframes: give exactly one of keyframes"),
+    ({"keyframes": [0, 9]}, 400, "motion: give exactly one of a clip id"),
+    ({"clip": WALK, "motion": OTHER_SKELETON, "keyframes": [0]}, 400, "motion: give exactly one of a clip id"),
+    ({"clip": "walk", "keyframes": [0]}, 404, "clip: no clip with id 'walk'"),
+    ({"motion": "HIERARCHY\n", "keyframes": [0]}, 400, "motion:1: unexpected end of file inside HIERARCHY"),
+    ({"motion": OTHER_SKELETON, "keyframes": [0, 5]}, 400, "key poses: skeleton does not match the checkpoint's"),
+    ({"clip": WALK, "keyframes": "0-x"}, 400, "keyframes: cannot read '0-x' in the frame list"),
+    ({"clip": WALK, "keyframes": [0, 99999]}, 400, "keyframes: frame 99999 is outside 0..9999"),
+    ({"clip": WALK, "keyframes": []}, 400, "keyframes: no key frame given"),
+    ({"clip": WALK, "keyframes": [0, 5, 5]}, 400, "key frames"),
+    ({"clip": WALK, "keyframes": [0, 5], "length": 0}, 400, "length: must be an integer from 1 to 10000"),
+    ({"clip": WALK, "keyframes": [0, 5], "length": 3}, 400, "key frames: frame 5 is outside the output's 0..2"),
+    ({"clip": WALK, "keyframes": [0, 5], "num_samples": 0}, 400, "num_samples: must be an integer from 1 to 100"),
+    ({"clip": WALK, "keyframes": [0, 5], "num_samples": 101}, 400, "num_samples: must be an integer from 1 to 100"),
+    ({"clip": WALK, "keyframes": [0, 5], "num_samples": "2"}, 422, "num_samples: Input should be a valid integer"),
+    ({"clip": WALK, "keyframes": [0, 5], "num_samples": True}, 422, "num_samples: Input should be a valid integer"),
+    ({"clip": WALK, "keyframes": [0, 5], "seed": -1}, 400, "seed: must be an integer from 0 to"),
+    ({"clip": WALK, "keyframes": [0, 5], "sampler": "euler"}, 400, "sampler: unknown sampler 'euler'"),
+    ({"clip": WALK, "keyframes": [0, 5], "num_inference_steps": -1}, 400, "num_inference_steps: must be from 0"),
+    ({"clip": WALK, "keyframes": [0, 5], "eta": 2}, 400, "eta: must be in [0, 1]"),
+    ({"clip": WALK, "keyframes": [0, 5], "blend_frames": -1}, 400, "blend_frames: must be from 0"),
+    ({"clip": WALK, "keyframes": [0, 5], "method": "magic"}, 422, "method: Input should be"),
+    ({"clip": WALK, "keyframes": [0, 5], "start_frame": 500}, 400, "start_frame: 500 is outside the clip's 0..134"),
+    ({"clip": WALK, "at": [0, 5], "start_frame": 3}, 400, "start_frame: does not go with at alone"),
+    ({"clip": WALK, "at": [0, 5]}, 400, "at: 2 frames given for the 135 poses"),
+    ({"clip": WALK, "keyframes": [0, 5], "pose_frames": [0, 5]}, 400, "pose_frames: needs at"),
+    ({"clip": WALK, "pose_frames": [0, 5, 6], "at": [0, 5]}, 400, "pose_frames: 3 frames given for the 2 in at"),
+    ({"clip": WALK, "pose_frames": [0, 90], "at": [0, 5]}, 400, "pose_frames: frame 90 is past the end of the clip"),
+    ({"clip": WALK, "pose_frames": [0, 5], "at": [0, 5], "start_frame": -1}, 400, "start_frame: -1 is outside"),
+    ({"clip": WALK, "keyframes": [0, 5], "out": "/tmp/x.bvh"}, 422, "out: Extra inputs are not permitted"),
+]
+
+
+@pytest.mark.parametrize("body,status,start", BAD_INBETWEEN, ids=[str(i) for i in range(len(BAD_INBETWEEN))])
+def test_bad_inbetween_requests(client, body, status, start):
+    message = refused(client, "POST", "/api/inbetween", status, json=body)
+    assert message.startswith(start) or start in message, message
+    assert client.get("/api/health").json()["requests"] == 0
+
+
+def test_stitch(client):
+    r = client.post("/api/stitch", json={"clips": [{"clip": RUN}, {"clip": WALK}], "transition": 20, "seed": 3})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert (out["frames"], out["fps"], out["transitions"]) == (68 + 20 + 135, 30.0, [[68, 87]])
+    run = load_bvh(SHIPPED_CLIPS / f"{RUN}.bvh")
+    pos = np.array(out["motion"]["positions"])
+    assert np.allclose(pos[:68], global_positions(run), atol=2e-3)  # A unchanged
+    assert read_bvh_text(out["motion"]["bvh"]).num_frames == out["frames"]
+    text = (SHIPPED_CLIPS / f"{RUN}.bvh").read_text()
+    three = client.post("/api/stitch", json={"clips": [{"clip": RUN}, {"motion": text}, {"clip": RUN}],
+                                             "transition": 10, "method": "interpolation"}).json()
+    assert three["frames"] == 3 * 68 + 20 and three["transitions"] == [[68, 77], [146, 155]]
+
+
+@pytest.mark.parametrize("body,status,start", [
+    ({"clips": [{"clip": RUN}], "transition": 20}, 400, "clips: stitching needs two or more clips, got 1"),
+    ({"clips": [{"clip": RUN}, {"clip": WALK}], "transition": 0}, 400, "transition: must be an integer from 1"),
+    ({"clips": [{"clip": RUN}, {"clip": WALK}]}, 422, "transition: Field required"),
+    ({"clips": [{"clip": RUN}, {}], "transition": 5}, 400, "clip 2: give exactly one of a clip id"),
+    ({"clips": [{"clip": RUN}, {"motion": "HIERARCHY"}], "transition": 5}, 400, "clip 2:1: "),
+    ({"clips": [{"clip": RUN}, {"clip": "nope"}], "transition": 5}, 404, "clip: no clip with id 'nope'"),
+    ({"clips": [{"clip": RUN}, {"clip": WALK}], "transition": 5, "method": "x"}, 422, "method: Input should be"),
+])
+def test_bad_stitch_requests(client, body, status, start):
+    assert refused(client, "POST", "/api/stitch", status, json=body).startswith(start)
+
+
+def test_stitch_clips_at_different_rates_is_the_library_message(client):
+    half = bvh_text(load_bvh(SHIPPED_CLIPS / f"{WALK}.bvh").resample(15.0))
+    message = refused(client, "POST", "/api/stitch", 400,
+                      json={"clips": [{"clip": RUN}, {"motion": half}], "transition": 5})
+    assert message == "clip 2 is at 15 fps, clip 1 at 30: resample them to one rate"
+
+
+def test_convert(client, tmp_path):
+    glb = client.post("/api/convert", json={"clip": RUN, "format": "glb", "name": "run/../x"})
+    assert glb.status_code == 200 and glb.content[:4] == b"glTF"
+    assert glb.headers["content-type"] == "model/gltf-binary" and 'filename="run_.._x.glb"' in \
+        glb.headers["content-disposition"]
+    from kinetween.gltf import gltf_bytes
+
+    assert glb.content == gltf_bytes(load_bvh(SHIPPED_CLIPS / f"{RUN}.bvh"), name="run_.._x")
+    text = (SHIPPED_CLIPS / f"{RUN}.bvh").read_text()
+    gltf = client.post("/api/convert", json={"motion": text, "format": "gltf"})
+    assert gltf.json()["asset"]["version"] == "2.0"
+    bvh = client.post("/api/convert", json={"motion": text, "format": "bvh"})
+    assert bvh.text == bvh_text(read_bvh_text(text))
+    assert refused(client, "POST", "/api/convert", 422, json={"clip": RUN, "format": "fbx"}).startswith("format:")
+    assert refused(client, "POST", "/api/convert", 400, json={"format": "glb"}).startswith("motion: give exactly one")
+
