@@ -13,7 +13,6 @@ nothing after it), which training gives a share of its batches of its own (``Tra
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from kinetween.errors import KeyframeError
 
@@ -119,6 +118,8 @@ def draw_keyframe_mask(lengths, window: int, mixture: dict[str, float], rng: np.
         pattern = names[rng.choice(len(names), p=weights / weights.sum())]
         drawn.append(pattern)
         out[b, :int(n)] = _draw_one(pattern, int(n), rng, max_keys)
+    import torch  # here, not at the top: the frame-list parser above serves torch-free commands (render)
+
     return (torch.from_numpy(out), drawn) if return_patterns else torch.from_numpy(out)
 
 
@@ -132,4 +133,6 @@ def lafan_masks(lengths, context: int, max_gap: int, rng: np.random.Generator, m
     frames = np.arange(W)[None, :]
     target = context + gaps[:, None]
     keys = (frames < context) | (frames == target)
+    import torch
+
     return torch.from_numpy(keys), torch.from_numpy(frames > target)
