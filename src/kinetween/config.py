@@ -118,9 +118,10 @@ class Config:
 MIXTURE_USERS = {"random": 0.15, "transition": 0.55, "ends": 0.2, "sparse": 0.05, "single": 0.05}
 MIXTURE_TASK = {"random": 0.25, "transition": 0.3, "ends": 0.25, "sparse": 0.1, "single": 0.1}
 # The recipe of the Quality work (README "Training recipe"): loss on the task's frames, half the batches the
-# benchmarked task, unit-std residual, key envelope, best/ chosen on the validation benchmark.
+# benchmarked task, unit-std residual, key envelope, an acceleration term, best/ chosen on the validation benchmark
+# (with the `small` model's hermite baseline).
 TASK_TRAINING = dict(loss_frames="task", lafan_fraction=0.5, residual_scaling=True, select_on="benchmark",
-                     keyframe_mixture=MIXTURE_TASK, losses=LossWeights(l_c=0.0))
+                     keyframe_mixture=MIXTURE_TASK, losses=LossWeights(l_c=0.0, l_p_acc=10.0))
 
 PRESETS: dict[str, Config] = {
     "paper": Config(MODEL_PRESETS["paper"], DiffusionConfig(), TrainConfig()),

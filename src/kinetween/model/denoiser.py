@@ -80,7 +80,8 @@ MODEL_PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(),
     # CPU-sized; residual over interpolation learns far faster at small budgets (reference.md section 5)
     "small": ModelConfig(d_model=128, ff_dim=512, num_heads=4, context_layers=3, denoiser_layers=3,
-                         dropout=0.1, parameterization="residual", context_baseline=True, key_envelope=2.0),
+                         dropout=0.1, parameterization="residual", context_baseline=True, key_envelope=2.0,
+                         baseline="hermite"),
     "tiny": ModelConfig(d_model=32, ff_dim=64, num_heads=2, context_layers=1, denoiser_layers=1,
                         dropout=0.0, parameterization="residual", key_envelope=2.0),
 }
