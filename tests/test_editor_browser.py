@@ -111,8 +111,9 @@ def test_editor_workflow(page, server_url, tmp_path):
     page.mouse.move(*timeline_point(page, 50, "keys"), steps=3)
     page.mouse.up()
     keys = page.evaluate("window.kinetweenEditor.state.keys")
-    assert keys == [{"src": 0, "at": 0}, {"src": 1, "at": 1}, {"src": 2, "at": 2}, {"src": 30, "at": 30},
-                    {"src": 40, "at": 50}]
+    assert [{"src": k["src"], "at": k["at"]} for k in keys] == [
+        {"src": 0, "at": 0}, {"src": 1, "at": 1}, {"src": 2, "at": 2}, {"src": 30, "at": 30}, {"src": 40, "at": 50}]
+    assert all(k["groups"] is None for k in keys)  # whole poses unless joint groups are chosen
     assert page.inner_text("#key-list") == "keys at 0, 1, 2, 30, 50←40"
 
     t0 = time.perf_counter()
@@ -176,6 +177,86 @@ def test_editor_workflow(page, server_url, tmp_path):
     assert info["frames"] == str(135 + 20 + 68)
     assert "transition 135-154" in page.inner_text("#result-info")
     assert page.problems == []
+
+
+def timeline_pixel(page, frame: int) -> list[int]:
+    """The RGB of the timeline's canvas inside the key diamond on ``frame``, 3 px right of its centre (clear of the
+    playhead and of a hollow key's outline)."""
+    return page.evaluate(f"""(() => {{
+        const c = document.getElementById('timeline'), tl = window.kinetweenEditor.timeline;
+        const dpr = window.devicePixelRatio || 1, x = (tl.x({frame}) + 3) * dpr, y = c.clientHeight / 4 * dpr;
+        const d = c.getContext('2d').getImageData(Math.round(x), Math.round(y), 1, 1).data;
+        return [d[0], d[1], d[2]]; }})()""")
+
+
+def test_constraints_partial_key_path_and_fixed_feet(page, server_url):
+    """A key on the legs only, the walk's own root path and fixed feet: shown on the page (hollow key, path on the
+    ground and on the timeline), and the downloaded BVH is the API's answer to the same request; a request with
+    no whole key shows the server's message."""
+    page.select_option("#clip-select", WALK)
+    page.wait_for_function(f"window.kinetweenEditor.state.clip && window.kinetweenEditor.state.clip.id === '{WALK}'")
+    page.fill("#length", "60")
+    page.dispatch_event("#length", "change")
+    for f in (0, 1, 2, 40):
+        click_timeline(page, f, "keys")
+    # Marking a key puts the playhead on it: its joint groups are shown, a whole pose ("all") at first.
+    assert page.inner_text("#frame-label").startswith("frame 40") and page.is_visible("#key-joints")
+    assert page.inner_text("#key-joints-title") == "the key at 40 keys"
+    groups = httpx.get(server_url + "api/joint-groups").json()["groups"]
+    boxes = page.locator("#group-boxes input")
+    assert [boxes.nth(i).get_attribute("value") for i in range(boxes.count())] == [g["name"] for g in groups]
+    assert page.is_checked("#group-boxes input[value=all]")
+    whole = timeline_pixel(page, 40)
+    page.check("#group-boxes input[value=legs]")
+    assert not page.is_checked("#group-boxes input[value=all]")
+    assert page.evaluate("window.kinetweenEditor.state.keys.map((k) => k.groups)") == [None, None, None, ["legs"]]
+    assert page.inner_text("#key-list") == "keys at 0, 1, 2, 40 (legs)"
+    hollow = timeline_pixel(page, 40)
+    assert whole[0] > 200 and whole[2] < 80 and min(hollow) > 230, (whole, hollow)  # orange diamond, then hollow
+    page.click("#group-boxes input[value=all]")  # "all" makes it whole again; then legs once more
+    assert page.evaluate("window.kinetweenEditor.state.keys[3].groups") is None
+    page.check("#group-boxes input[value=legs]")
+
+    page.check("#fix-feet")
+    page.select_option("#path-select", WALK)
+    page.wait_for_function("window.kinetweenEditor.state.path !== null && window.kinetweenEditor.viewer.path")
+    drawn = page.evaluate("window.kinetweenEditor.viewer.path.children[0].geometry.attributes.position.count")
+    assert drawn == 60 and page.evaluate("window.kinetweenEditor.timeline.path") == [0, 59]
+
+    page.click("#generate")
+    info = wait_result(page, "inbetween")
+    assert (info["frames"], info["keyframes"], info["joints"], info["path"], info["fixFeet"]) == \
+        ("60", "0,1,2,40", "40:legs", WALK, "true")
+    assert page.inner_text("#result-info").startswith(
+        f"1 variant of 60 frames at 15 fps, key poses at 0, 1, 2, 40; legs at 40, root path of {WALK}.bvh with its "
+        "facing, feet fixed")
+    page.evaluate("window.kinetweenEditor.setFrame(40)")
+    assert page.inner_text("#frame-label") == "frame 40 / 59 (key pose: legs)"
+    assert page.evaluate("window.kinetweenEditor.viewer.path.children[0].geometry.attributes.position.count") == 60
+
+    request = {"clip": WALK, "pose_frames": [0, 1, 2, 40], "at": [0, 1, 2, 40], "length": 60, "seed": 0,
+               "sampler": "ddim", "num_inference_steps": 5, "num_samples": 1, "joints": {"40": ["legs"]},
+               "path_clip": WALK, "path_facing": True, "fix_feet": True}
+    api = httpx.post(server_url + "api/inbetween", json=request, timeout=30).json()
+    free = httpx.post(server_url + "api/inbetween", json={k: v for k, v in request.items() if k not in
+                                                          ("joints", "path_clip", "path_facing", "fix_feet")}).json()
+    assert api["motions"][0]["bvh"] != free["motions"][0]["bvh"]
+    with page.expect_download() as dl:
+        page.click("#download-bvh")
+    assert Path(dl.value.path()).read_text() == api["motions"][0]["bvh"]
+    assert page.problems == []
+
+    # Every key partial: the server's message, and the result shown stays the last one.
+    for f in (0, 1, 2):
+        page.evaluate(f"window.kinetweenEditor.setFrame({f})")
+        page.check("#group-boxes input[value=arms]")
+    page.click("#generate")
+    page.wait_for_function("document.getElementById('status').className === 'error'", timeout=30_000)
+    assert page.inner_text("#status") == ("joints: at least one key frame must be a whole pose (the model places "
+                                          "the motion from it)")
+    assert page.get_attribute("#result-info", "data-joints") == "40:legs"
+    assert page.problems == ["console error: Failed to load resource: the server responded with a status of 400 "
+                             "(Bad Request)"]
 
 
 def _check_screenshot(path: Path) -> None:

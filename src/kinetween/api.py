@@ -188,6 +188,44 @@ def read_path(path):
     return read_path_csv(path)
 
 
+def path_from_rows(rows, what: str = "path"):
+    """``[[frame, x, z], ...]`` or ``[[frame, x, z, yaw_deg], ...]`` (a path file's rows as a list, e.g. from JSON)
+    -> RootPath, checked as ``read_path_csv`` checks a file, the messages naming ``what`` and the row (from 1)."""
+    from kinetween.sampling.constraints import RootPath
+
+    def shown(v):  # a value as the message shows it: a string as itself, anything else as JSON
+        return quote(v if isinstance(v, str) else json.dumps(v, default=str)[:80])
+
+    if isinstance(rows, (str, bytes)) or not isinstance(rows, (list, tuple)):
+        raise KeyframeError(f"{what}: expected a list of [frame, x, z] or [frame, x, z, yaw] rows, got {shown(rows)}")
+    if not rows:
+        raise KeyframeError(f"{what}: no path rows (expected rows of frame, x, z[, yaw])")
+    out, width, seen = [], None, set()
+    for n, row in enumerate(rows, start=1):
+        where = f"{what}: row {n}"
+        if not isinstance(row, (list, tuple)) or len(row) not in (3, 4):
+            got = len(row) if isinstance(row, (list, tuple)) else shown(row)
+            raise KeyframeError(f"{where}: expected 3 or 4 values (frame, x, z[, yaw]), got {got}")
+        if width is not None and len(row) != width:
+            raise KeyframeError(f"{where}: expected {width} values like the rows before, got {len(row)}")
+        width = len(row)
+        frame = row[0]
+        if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)) or not 0 <= frame < 10_000_000:
+            raise KeyframeError(f"{where}: frame must be a non-negative integer, got {shown(frame)}")
+        bad = next((v for v in row[1:] if isinstance(v, bool) or not isinstance(v, (int, float, np.number))), None)
+        if bad is not None:
+            raise KeyframeError(f"{where}: not a number: {shown(bad)}")
+        values = [float(v) for v in row[1:]]
+        if not all(math.isfinite(v) and abs(v) <= 1e7 for v in values):
+            raise KeyframeError(f"{where}: values must be finite and within 1e7, got {shown(list(row))}")
+        if int(frame) in seen:
+            raise KeyframeError(f"{where}: frame {int(frame)} is given twice")
+        seen.add(int(frame))
+        out.append((int(frame), *values))
+    a = np.asarray(out, dtype=np.float64)
+    return RootPath(a[:, 0].astype(np.int64), a[:, 1:3].copy(), np.deg2rad(a[:, 3]) if width == 4 else None)
+
+
 def path_from_clip(model, clip, *, length: int | None = None, facing: bool = True):
     """The trajectory joint's ground path (and facing) of ``clip`` (a Motion or a motion file), at the model's
     fps from the clip's first frame, at most ``length`` frames -> RootPath."""
@@ -201,15 +239,17 @@ def path_from_clip(model, clip, *, length: int | None = None, facing: bool = Tru
 
 
 def _constraints(model, keys, kwargs: dict) -> dict:
-    """``path`` given as a file and ``path_from`` (a clip) -> ``path`` as a RootPath (``path_from`` is cut to
-    the output's length); the other keyword arguments unchanged."""
+    """``path`` given as a file or as rows (``path_from_rows``) and ``path_from`` (a clip) -> ``path`` as a RootPath
+    (``path_from`` is cut to the output's length); the other keyword arguments unchanged."""
     from kinetween.sampling.constraints import RootPath
 
     kwargs = dict(kwargs)
     path, source = kwargs.pop("path", None), kwargs.pop("path_from", None)
     if path is not None and source is not None:
         raise KeyframeError("path: give a path or path_from (a clip), not both")
-    if path is not None and not isinstance(path, RootPath):
+    if isinstance(path, (list, tuple)):
+        path = path_from_rows(path)
+    elif path is not None and not isinstance(path, RootPath):
         path = read_path(path)
     if source is not None:
         length = kwargs.get("length") or max(keys) + 1
@@ -226,8 +266,9 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
 
     Constraints (all optional, see ``sampling.inbetween.inbetween``): ``joints`` — {output frame: "legs,root"}
     or a (len(keyframes), J) bool mask: the joints each key pose constrains (others generated); ``path`` — a
-    RootPath or a ``frame, x, z[, yaw]`` CSV file; ``path_from`` — a clip whose root path (and facing, unless
-    ``path_facing=False``) is followed from output frame 0; ``fix_feet`` — lock planted feet."""
+    RootPath, a ``frame, x, z[, yaw]`` CSV file or those rows as a list (``path_from_rows``); ``path_from`` — a
+    clip whose root path (and facing, unless ``path_facing=False``) is followed from output frame 0; ``fix_feet``
+    — lock planted feet."""
     where = str(clip) if not isinstance(clip, Motion) else "clip"
     clip = _as_motion(clip)
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs

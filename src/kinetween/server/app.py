@@ -17,6 +17,7 @@ from __future__ import annotations
 import re
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -103,17 +104,23 @@ class Server:
         self.started = time.time()
         self.requests = 0
 
-    def generate(self, fn):
+    def generate(self, fn, warned: list | None = None):
         """Run ``fn()`` (a library call using the model) under the model lock, without autograd; returns
-        (result, seconds spent in ``fn``)."""
+        (result, seconds spent in ``fn``). ``warned``: a list that gets the one-line messages of the warnings
+        ``fn`` raises (what the CLI prints to stderr; caught under the lock, since ``catch_warnings`` changes
+        process-wide state)."""
         import torch
 
         with self.lock:
             t0 = time.perf_counter()
-            with torch.inference_mode():
+            with torch.inference_mode(), warnings.catch_warnings(record=warned is not None) as caught:
+                if warned is not None:
+                    warnings.simplefilter("always")
                 out = fn()
             seconds = time.perf_counter() - t0
             self.requests += 1
+        if warned is not None:
+            warned.extend(dict.fromkeys(one_line(w.message) for w in caught))
         return out, seconds
 
 
@@ -158,6 +165,35 @@ def _sample_config(req):
     return SampleConfig(sampler=req.sampler if req.sampler is not None else default.sampler,
                         num_inference_steps=default.num_inference_steps if steps is None else (steps or None),
                         eta=eta, blend_frames=default.blend_frames if blend is None else blend)
+
+
+def _constraints(server: Server, req) -> dict:
+    """The request's constraints as keyword arguments of ``inbetween_clip`` / ``inbetween_poses``: ``joints``
+    (api.job_joints: the job files' forms), ``path`` rows (checked by the library), ``path_clip`` -> ``path_from``
+    (the clip's motion) and ``path_facing``, ``fix_feet``. Group names and frames are checked by the library."""
+    from kinetween.api import job_joints, path_from_rows
+
+    kw = {}
+    if req.joints is not None:
+        kw["joints"] = job_joints({"joints": req.joints})
+    if req.path is not None and req.path_clip is not None:
+        raise KeyframeError("path: give path (rows of frame, x, z[, yaw]) or path_clip (a clip id), not both")
+    if req.path_facing is not None and req.path_clip is None:
+        raise KeyframeError("path_facing: goes with path_clip (path rows have a yaw column or not)")
+    if req.path is not None:  # rows only: a string must never be opened as a file
+        kw["path"] = path_from_rows(req.path, "path")
+    if req.path_clip is not None:
+        try:
+            clip = server.clips.get(req.path_clip)
+        except ClipNotFound as err:
+            raise ClipNotFound(f"path_clip: {str(err).partition(': ')[2]}") from None
+        if not clip.info(server.model)["matches_model"]:  # its root is found by the model's joint index
+            raise KeyframeError(f"path_clip: {clip.name} is not on the model's skeleton, so its root path cannot "
+                                "be read")
+        kw["path_from"], kw["path_facing"] = clip.motion, req.path_facing is not False
+    if req.fix_feet:
+        kw["fix_feet"] = True
+    return kw
 
 
 def file_stem(label: str) -> str:
@@ -253,6 +289,13 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
                           "trajectory_joint": m.skeleton.names[m.layout.trajectory_joint],
                           "skeleton": skeleton_json(m.skeleton, m.layout.trajectory_joint)}}
 
+    @app.get("/api/joint-groups", response_model=S.JointGroups)
+    def joint_groups():
+        """The named groups a key pose can constrain (``joints`` of /api/inbetween) on the model's skeleton."""
+        from kinetween.api import joint_groups as groups
+
+        return {"groups": [{"name": g, "joints": js} for g, js in groups(server.model).items()]}
+
     @app.get("/api/clips", response_model=S.ClipList)
     def list_clips():
         return {"clips": [c.info(server.model) for c in server.clips.list()]}
@@ -289,8 +332,9 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
     def inbetween(req: S.InbetweenRequest):
         """Key poses from a motion (clip id or BVH text) in, ``num_samples`` generated motions out. Forms:
         ``keyframes`` (poses at those output frames of the motion from ``start_frame``), ``at`` alone (every
-        frame of the motion is a key pose, placed at ``at``), ``pose_frames`` + ``at`` (retimed key poses)."""
-        from kinetween.api import check_request, inbetween_clip, inbetween_poses
+        frame of the motion is a key pose, placed at ``at``), ``pose_frames`` + ``at`` (retimed key poses).
+        Constraints, as the CLI's: ``joints`` (partial-body keys), ``path`` or ``path_clip``, ``fix_feet``."""
+        from kinetween.api import check_fps, check_request, inbetween_clip, inbetween_poses, resample
 
         if (req.keyframes is None) == (req.at is None):
             raise KeyframeError("keyframes: give exactly one of keyframes (poses taken at those frames) or at (the "
@@ -299,9 +343,11 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
             raise KeyframeError("pose_frames: needs at (the output frame of each of those poses)")
         if req.at is not None and req.pose_frames is None and req.start_frame:
             raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)")
+        fps = check_fps(req.fps, "fps") if req.fps is not None else None
         motion, label = _source(server, req.clip, req.motion, "motion")
         cfg = _sample_config(req)
-        kw = dict(length=req.length, num_samples=req.num_samples, seed=req.seed, config=cfg, method=req.method)
+        kw = dict(length=req.length, num_samples=req.num_samples, seed=req.seed, config=cfg, method=req.method,
+                  **_constraints(server, req))
         if req.keyframes is not None:
             keys = _frames(req.keyframes, "keyframes")
             run = lambda: inbetween_clip(server.model, motion, keys, start_frame=req.start_frame, **kw)  # noqa: E731
@@ -315,11 +361,14 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
                     raise KeyframeError(f"pose_frames: {len(frames)} frames given for the {len(keys)} in at")
                 poses = _retimed_poses(server.model, motion, frames, req.start_frame, label)
             run = lambda: inbetween_poses(server.model, poses, keys, **kw)  # noqa: E731
-        motions, seconds = server.generate(run)
+        warned: list[str] = []
+        motions, seconds = server.generate(run, warned)
+        if fps is not None:  # as the CLI's --fps: quintic splines through the model's frames (keys kept exactly)
+            motions = [resample(m, fps, "fps") for m in motions]
         return JSONResponse({
-            "fps": server.model.fps, "frames": motions[0].num_frames, "keyframes": sorted(keys), "seed": req.seed,
+            "fps": motions[0].fps, "frames": motions[0].num_frames, "keyframes": sorted(keys), "seed": req.seed,
             "method": req.method, "sampler": cfg.sampler, "num_inference_steps": cfg.num_inference_steps,
-            "seconds": round(seconds, 4),
+            "seconds": round(seconds, 4), "warnings": warned,
             "skeleton": skeleton_json(motions[0].skeleton, server.model.layout.trajectory_joint),
             "motions": [motion_json(m, bvh=req.include_bvh, positions=req.include_positions) for m in motions]})
 

@@ -9,9 +9,13 @@ from __future__ import annotations
 
 from typing import Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictFloat, StrictInt, StrictStr
+from pydantic import BaseModel, ConfigDict, Field, SkipValidation, StrictBool, StrictFloat, StrictInt, StrictStr
 
 Frames = Union[list[StrictInt], StrictStr]  # [0, 1, 40] or "0-9,40"
+# Constraints are typed here for the schema and checked by the library (api.job_joints, api.path_from_rows), whose
+# one-line messages name the key, the frame and the row ("joints: frame 40: unknown joint group 'lgs'; ...").
+Joints = SkipValidation[Union[dict[str, Union[list[str], str]], str]]  # {"40": ["legs", "root"]} or "40:legs,root"
+PathRows = SkipValidation[list[list[float]]]  # [[frame, x, z], ...] or [[frame, x, z, yaw_deg], ...]
 
 
 class _Body(BaseModel):
@@ -83,17 +87,34 @@ class InbetweenRequest(_Sampling):
     num_samples: StrictInt = 1
     method: Literal["model", "interpolation", "zero-velocity"] = "model"
     blend_frames: StrictInt | None = None
+    joints: Joints | None = Field(None, description="the joint groups some key poses constrain (others are "
+                                  "generated): {\"40\": [\"legs\", \"root\"]} or \"40:legs,root;45-47:arms\", frames "
+                                  "as in keyframes / at; unlisted keys stay whole poses, and one must (GET "
+                                  "/api/joint-groups lists the groups)")
+    path: PathRows | None = Field(None, description="a root path to follow: rows [frame, x, z] or [frame, x, z, "
+                                  "yaw_deg] (the CLI's --path file): output frames, x and z in the clip's units and "
+                                  "world frame, yaw in degrees about +Y (0 = facing +Z)")
+    path_clip: StrictStr | None = Field(None, description="id of a clip whose root path is followed from output "
+                                        "frame 0, at the model's fps (the CLI's --path-from)")
+    path_facing: StrictBool | None = Field(None, description="with path_clip: follow its facing too (default true; "
+                                           "false: the CLI's --path-no-facing)")
+    fix_feet: StrictBool = Field(False, description="lock planted feet (the CLI's --fix-feet)")
+    fps: StrictFloat | StrictInt | None = Field(None, description="return the motions resampled to this frame rate "
+                                                "(the CLI's --fps); keyframes, at and length still count frames at "
+                                                "the model's fps")
 
 
 class InbetweenResponse(BaseModel):
-    fps: float
+    fps: float = Field(description="the motions' frame rate: the model's, or the request's fps")
     frames: int
-    keyframes: list[int] = Field(description="output frames of the key poses, ascending")
+    keyframes: list[int] = Field(description="output frames of the key poses at the model's fps, ascending")
     seed: int
     method: str
     sampler: str
     num_inference_steps: int | None
     seconds: float = Field(description="time spent generating (model lock held), without parsing and encoding")
+    warnings: list[str] = Field([], description="what the CLI would warn about, one line each (e.g. a key pose far "
+                                "from the path: the key pose is kept)")
     skeleton: Skeleton
     motions: list[MotionOut]
 
@@ -156,6 +177,15 @@ class Version(BaseModel):
     samplers: list[str]
     defaults: dict
     limits: Limits
+
+
+class JointGroup(BaseModel):
+    name: str = Field(description="the name used in joints (case-insensitive; a joint's own name works too)")
+    joints: list[str] = Field(description="the joints of the model's skeleton it keys")
+
+
+class JointGroups(BaseModel):
+    groups: list[JointGroup] = Field(description="\"all\" (a whole pose) first")
 
 
 class Health(BaseModel):

@@ -20,6 +20,7 @@ async function call(method, path, body) {
 
 export const api = {
   version: () => call("GET", "/api/version"),
+  jointGroups: () => call("GET", "/api/joint-groups"),
   clips: () => call("GET", "/api/clips"),
   clip: (id, fps) => call("GET", `/api/clips/${encodeURIComponent(id)}?include_bvh=false` +
                                  (fps ? `&fps=${fps}` : "")),

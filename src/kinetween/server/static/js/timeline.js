@@ -1,5 +1,6 @@
 // The timeline: a ruler of frames with the playhead (lower lane: click or drag to scrub) and the key poses
-// (upper lane: click to mark or unmark, drag a key to move it to another frame).
+// (upper lane: click to mark or unmark, drag a key to move it to another frame; a key with `groups` keys only
+// those joint groups and is drawn hollow).
 
 const KEY_LANE = 0.5;  // the upper half of the canvas holds the keys
 const GRAB_PX = 6;
@@ -11,6 +12,7 @@ export class Timeline {
     this.current = 0;
     this.keys = [];        // [{src, at}] key poses: taken at source frame src, placed at output frame at
     this.spans = [];       // [[first, last]] shaded ranges (stitched transitions)
+    this.path = null;      // [first, last] frames a root path covers, or null
     this.editable = true;
     this.drag = null;
     canvas.addEventListener("pointerdown", (e) => this.down(e));
@@ -95,13 +97,27 @@ export class Timeline {
       g.stroke();
       g.fillText(String(f), x + 2, h - 4);
     }
+    if (this.path) {  // the frames a root path covers: a green stripe under the keys
+      const [a, b] = this.path;
+      g.fillStyle = "#059669";
+      g.fillRect(this.x(a), lane - 4, Math.max(this.x(b) - this.x(a), 2), 3);
+    }
     for (const k of this.keys) {
       const x = this.x(k.at), y = lane / 2;
-      g.fillStyle = "#ff7a00";
       g.beginPath();
       g.moveTo(x, y - 7); g.lineTo(x + 6, y); g.lineTo(x, y + 7); g.lineTo(x - 6, y);
       g.closePath();
-      g.fill();
+      if (k.groups) {  // a partial key (some joint groups only): hollow
+        g.fillStyle = "#fff";
+        g.fill();
+        g.strokeStyle = "#ff7a00";
+        g.lineWidth = 2;
+        g.stroke();
+        g.lineWidth = 1;
+      } else {
+        g.fillStyle = "#ff7a00";
+        g.fill();
+      }
       if (k.src !== k.at) {
         g.fillStyle = "#8a4a00";
         g.fillText(`←${k.src}`, x + 7, y + 3);

@@ -83,6 +83,8 @@ export class Viewer {
     this.grid = null;
     this.figures = [];  // [{figure, positions}] drawn at the current frame
     this.ghosts = [];   // static figures (key poses)
+    this.path = null;   // the root path on the ground (setPath)
+    this.ground = 0;
     this.follow = true;
     this.lastRoot = null;
     this.resize();
@@ -104,6 +106,7 @@ export class Viewer {
     const ys = pose.map((p) => p[1]);
     const height = Math.max(Math.max(...ys) - Math.min(...ys), 1e-3);
     const ground = Math.min(...positions.flatMap((f) => f.slice(this.lead).map((p) => p[1])));
+    this.ground = ground + height / 500;  // a root path is drawn just above the grid
     if (this.grid) { this.scene.remove(this.grid); this.grid.geometry.dispose(); }
     this.grid = groundGrid(height / 2, 40, ground);
     this.scene.add(this.grid);
@@ -115,6 +118,24 @@ export class Viewer {
     this.camera.position.copy(root).add(new THREE.Vector3(height * 1.3, height * 0.45, height * 2.2));
     this.lastRoot = root.clone();
     this.controls.update();
+  }
+
+  setPath(xz, color = 0x059669) {
+    // A root path ([[x, z], ...], one point per frame) as a line with a dot per frame on the ground; null: none.
+    if (this.path) {
+      this.scene.remove(this.path);
+      this.path.children.forEach((c) => { c.geometry.dispose(); c.material.dispose(); });
+      this.path = null;
+    }
+    if (xz && xz.length) {
+      const points = new Float32Array(xz.flatMap(([x, z]) => [x, this.ground, z]));
+      const geometry = () => new THREE.BufferGeometry().setAttribute("position", new THREE.BufferAttribute(points, 3));
+      this.path = new THREE.Group();
+      this.path.add(new THREE.Line(geometry(), new THREE.LineBasicMaterial({ color })),
+                    new THREE.Points(geometry(), new THREE.PointsMaterial({ color, size: 4, sizeAttenuation: false })));
+      this.scene.add(this.path);
+    }
+    this.render();
   }
 
   clear() {
