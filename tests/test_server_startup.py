@@ -19,9 +19,10 @@ CLIP = bench_server.CLIP
 @pytest.mark.parametrize("argv", [["--help"], ["info", CLIP], ["info", CLIP, "--json"], ["inbetween", "--help"],
                                   ["convert", CLIP, "out.bvh", "--fps", "15"], ["convert", CLIP, "out.glb"],
                                   ["render", CLIP, "--out", "out.png", "--panels", "2"],
-                                  ["render", CLIP, "--out", "out.png", "--panels", "2", "--highlight", "0,10"]],
+                                  ["render", CLIP, "--out", "out.png", "--panels", "2", "--highlight", "0,10"],
+                                  ["blender-addon", "--out", "addon.zip"]],
                          ids=["help", "info", "info-json", "inbetween-help", "convert-bvh", "convert-glb", "render",
-                              "render-highlight"])
+                              "render-highlight", "blender-addon"])
 def test_commands_without_a_model_do_not_import_torch(argv, tmp_path):
     proc = subprocess.run(bench_server._command(argv), capture_output=True, text=True, cwd=tmp_path,
                           env=bench_server._env(), timeout=120)

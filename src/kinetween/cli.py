@@ -351,6 +351,23 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_blender_addon(args) -> int:
+    import zipfile
+
+    from kinetween.fileio import atomic_path
+
+    if not str(args.out).lower().endswith(".zip"):
+        raise KinetweenError(f"--out: {args.out}: the add-on is a .zip (Blender installs it from one)")
+    source = Path(__file__).resolve().parent / "assets" / "blender" / "kinetween_addon"
+    files = sorted(source.glob("*.py"))
+    with atomic_path(args.out, ".zip") as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        for f in files:
+            z.write(f, f"kinetween_addon/{f.name}")
+    print(f"wrote {args.out}: the kinetween add-on ({len(files)} files); install it in Blender with Edit > "
+          "Preferences > Add-ons > Install (4.2+: Install from Disk)")
+    return 0
+
+
 def cmd_serve(args) -> int:
     from kinetween.server import serve
 
@@ -530,6 +547,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="largest request body (an uploaded BVH) in MiB")
     p.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:N or mps (where available)")
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("blender-addon", help="write the Blender add-on (a .zip to install in Blender's preferences)",
+                       formatter_class=fmt)
+    p.add_argument("--out", default="kinetween_blender.zip", help="the .zip to write")
+    p.set_defaults(func=cmd_blender_addon)
 
     p = sub.add_parser("info", help="joints, frames, fps, duration and channel layout of a BVH file", formatter_class=fmt)
     p.add_argument("clip")
