@@ -172,6 +172,14 @@ def test_cli_bad_groups_are_one_line_and_write_nothing(model, tmp_path, capsys, 
 
 # --------------------------------------------------------------------------------------- root paths
 
+def test_a_path_clip_on_another_skeleton_is_refused(model):
+    from kinetween.errors import CheckpointError
+
+    other = REAL.parent / "synthetic_root_positions.bvh"
+    with pytest.raises(CheckpointError, match=r"synthetic_root_positions\.bvh: path_from: skeleton does not match"):
+        path_from_clip(model, other, length=30)
+
+
 def test_path_from_a_clip_is_followed_exactly(model, walk15):
     keys = [0, 1, 2, 3]
     path = path_from_clip(model, WALK, length=60)
