@@ -79,5 +79,7 @@ def test_bad_plans_raise_kinetween_errors_naming_the_problem(change, word):
 def test_two_process_training_cell_runs_under_torchrun():
     plan = bench.BenchPlan(sections=("training",), train_configs=("tiny",), train_dtypes=("fp32",), train_procs=(2,),
                            train_batch={"tiny": 4}, train_steps=1)
-    [row] = bench.run_bench(plan)["training"]
+    report = bench.run_bench(plan)
+    assert len(report["training"]) == 1, report.get("notes")  # a failed launch is a note, shown here
+    [row] = report["training"]
     assert (row["procs"], row["threads"], row["batch"]) == (2, 1, 4) and row["steps_per_s"] > 0

@@ -85,10 +85,13 @@ def _train_ddp(data_dir: Path, cells: list, steps: int, budget_s: float, tmp: Pa
                PYTHONPATH=os.pathsep.join([str(PACKAGE.parent), os.environ.get("PYTHONPATH", "")]))
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m",
            "kinetween.bench_training", str(spec), str(out)]
-    try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=3600)
-    except subprocess.TimeoutExpired:
-        raise KinetweenError("bench: the 2-process training run did not finish within an hour") from None
+    for attempt in range(2):  # a launch can fail for reasons of the moment (rendezvous, a port taken): once more
+        try:
+            proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=3600)
+        except subprocess.TimeoutExpired:
+            raise KinetweenError("bench: the 2-process training run did not finish within an hour") from None
+        if proc.returncode == 0 and out.exists():
+            break
     if proc.returncode or not out.exists():
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
         raise KinetweenError(f"bench: the 2-process training run failed ({proc.returncode}): {' | '.join(tail)}")
