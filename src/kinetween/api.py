@@ -230,14 +230,11 @@ def path_from_clip(model, clip, *, length: int | None = None, facing: bool = Tru
     """The trajectory joint's ground path (and facing) of ``clip`` (a Motion or a motion file), at the model's
     fps from the clip's first frame, at most ``length`` frames -> RootPath."""
     from kinetween.sampling.constraints import path_from_motion
+    from kinetween.sampling.inbetween import check_skeleton_layout
 
     where = str(clip) if not isinstance(clip, Motion) else "path clip"
     clip = _as_motion(clip)
-    sk = clip.skeleton  # the path is read by the model's joint index: another rig would give another joint's path
-    if sk.names != model.skeleton.names or sk.parents != model.skeleton.parents:
-        diffs = model.skeleton.same_layout(sk)
-        raise CheckpointError(f"{where}: path_from: skeleton does not match the checkpoint's "
-                              f"({'; '.join(d for d in diffs if d) or 'hierarchy differs'})")
+    check_skeleton_layout(model, clip, f"{where}: path_from")  # another rig would give another joint's path
     check_values(clip, where)
     check_resample(clip, model.fps, "path_from", source=where)
     return path_from_motion(clip, model.layout, model.fps, facing=facing, length=length)

@@ -65,10 +65,9 @@ def key_tangents(features: torch.Tensor, keyframe_mask: torch.Tensor) -> torch.T
     B, T, F = features.shape
     km = keyframe_mask
     idx = torch.arange(T, device=features.device).expand(B, T)
-    before = torch.where(km, idx, torch.full_like(idx, -1)).cummax(dim=1).values
-    before = torch.cat([torch.full_like(before[:, :1], -1), before[:, :-1]], dim=1)
-    after = torch.where(km, idx, torch.full_like(idx, T)).flip(1).cummin(dim=1).values.flip(1)
-    after = torch.cat([after[:, 1:], torch.full_like(after[:, :1], T)], dim=1)
+    prev, nxt = surrounding_keys(km)  # at or before / after each frame: shifted by one, they exclude the frame
+    before = torch.cat([torch.full_like(prev[:, :1], -1), prev[:, :-1]], dim=1)
+    after = torch.cat([nxt[:, 1:], torch.full_like(nxt[:, :1], T)], dim=1)
     before = torch.where(before >= 0, before, idx)
     after = torch.where(after < T, after, idx)
     g = lambda i: torch.gather(features, 1, i[..., None].expand(B, T, F))  # noqa: E731

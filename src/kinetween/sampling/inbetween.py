@@ -61,14 +61,20 @@ class SampleConfig:
             raise ConfigError(f"blend_frames and overlap must be >= 0, got {self.blend_frames}, {self.overlap}")
 
 
-def check_skeleton(model, motion: Motion, what: str):
-    """Joint names and hierarchy must match the checkpoint's; bone lengths that differ only warn (the model works
-    on local rotations, so another character's proportions are usable, if less well)."""
+def check_skeleton_layout(model, motion: Motion, what: str):
+    """Joint names and hierarchy must match the checkpoint's (features are read by the model's joint index)."""
     sk = motion.skeleton
     if sk.names != model.skeleton.names or sk.parents != model.skeleton.parents:
         diffs = model.skeleton.same_layout(sk)
         raise CheckpointError(f"{what}: skeleton does not match the checkpoint's "
                               f"({'; '.join(d for d in diffs if d) or 'hierarchy differs'})")
+
+
+def check_skeleton(model, motion: Motion, what: str):
+    """Joint names and hierarchy must match the checkpoint's; bone lengths that differ only warn (the model works
+    on local rotations, so another character's proportions are usable, if less well)."""
+    check_skeleton_layout(model, motion, what)
+    sk = motion.skeleton
     traj = model.layout.trajectory_joint
     mine, theirs = motion.local_positions.mean(axis=0), model.layout.local_positions
     far = np.abs(mine - theirs).max(axis=1) > 0.05 * (np.linalg.norm(theirs, axis=1) + 1.0)
