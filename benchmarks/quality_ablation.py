@@ -8,7 +8,8 @@ default sampler, L2P over interpolation's at 5 / 15 / 30 frames, velocity pop ov
 Every run trains from scratch with the same seed, model size and budget into ``runs/ablation/NAME`` (skipped when
 its result exists; an interrupted run resumes), then writes ``docs/results/ablation/NAME.json`` atomically.
 Short runs rank the changes; they are not the shipped model's figures. The ``ft_*`` rows instead fine-tune a
-trained checkpoint (``--init``, default the shipped run's ``runs/task1/best``) for 300 steps on 2 processes.
+trained checkpoint for 300 steps on 2 processes: ``ft_*`` ``--init`` (default ``runs/task1/best``, where the
+shipped run started), ``ft2_*`` the shipped run's ``runs/task2/best`` with its recipe.
 """
 
 from __future__ import annotations
@@ -48,7 +49,12 @@ FINE_TUNE = {
     "ft_acc10": ["train.losses.l_p_acc=10"],
     "ft_hermite": ["train.losses.l_p_acc=0", "model.baseline=hermite"],
     "ft_hermite_acc10": ["train.losses.l_p_acc=10", "model.baseline=hermite"],
+    # From the shipped model (FINE_TUNE_FROM), with its recipe: replaying windows at other speeds, against none.
+    "ft2_control": [],
+    "ft2_time_warp_1.5": ["train.time_warp=1.5"],
+    "ft2_time_warp_2": ["train.time_warp=2"],
 }
+FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
 FINE_TUNE_STEPS = 300
 FINE_TUNE_SETTINGS = ["train.warmup_steps=30", "train.lr=2e-4", "train.eval_every=150", "train.eval_batches=4",
                       "train.num_threads=1"]
@@ -59,6 +65,7 @@ def fine_tune(name: str, init: str, data: str, out_root: Path, results: Path) ->
     if result_path.exists():
         return json.loads(result_path.read_text())
     run_dir = out_root / name
+    init = FINE_TUNE_FROM.get(name, init)
     sets = FINE_TUNE_SETTINGS + FINE_TUNE[name]
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "kinetween.cli",
            "train", "--data", data, "--out", str(run_dir), "--config", "small", "--steps", str(FINE_TUNE_STEPS)]
@@ -102,10 +109,10 @@ def table(results: Path) -> str:
             v = json.loads(p.read_text())["validation"]
             rows.append(f"| {name} | {v['ratio_5']:.3f} | {v['ratio_15']:.3f} | {v['ratio_30']:.3f} | {v['pop']:.2f} |")
     ft = [json.loads((results / f"{n}.json").read_text()) for n in FINE_TUNE if (results / f"{n}.json").exists()]
-    if ft:
-        rows += ["", f"| fine-tuning {ft[0]['init']} for {FINE_TUNE_STEPS} steps | L2P / interp. 5 | 15 | 30 | "
+    for init in dict.fromkeys(r["init"] for r in ft):
+        rows += ["", f"| fine-tuning {init} for {FINE_TUNE_STEPS} steps | L2P / interp. 5 | 15 | 30 | "
                  "pop / real (context) | pop / real (10 random keys) |", "|---|---|---|---|---|---|"]
-        for r in ft:
+        for r in (r for r in ft if r["init"] == init):
             v = r["validation"]
             rows.append(f"| {r['name']} (`{' '.join(FINE_TUNE[r['name']])}`) | {v['ratio_5']:.3f} | {v['ratio_15']:.3f}"
                         f" | {v['ratio_30']:.3f} | {v['pop']:.2f} | {v['pop_keys']:.2f} |")

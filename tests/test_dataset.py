@@ -11,12 +11,13 @@ import torch
 
 from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, save_bvh
-from kinetween.data.dataset import SPLITS, draw_batch, iterate_windows, load_dataset
+from kinetween.data.dataset import SPLITS, _warped_frames, draw_batch, iterate_windows, load_dataset
 from kinetween.data.features import (WORLD, CanonicalFrame, canonical_frame, canonicalize_window, features_to_motion,
                                      from_frame, motion_to_features, reference_frame, rotate_about_up, std_floor,
                                      to_frame)
 from kinetween.data.kinematics import global_positions
 from kinetween.data.prepare import prepare
+from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d
 from kinetween.errors import DatasetError
 
 REAL = Path(__file__).parent / "fixtures" / "real"
@@ -232,6 +233,48 @@ def test_random_yaw_changes_world_features_but_not_canonical_ones(prepared):
     torch.testing.assert_close(ca, cb, atol=2e-3, rtol=0)
     crop = draw_batch(ds, "train", 4, np.random.default_rng(0), window=40)
     assert crop.features.shape == (4, 40, 129) and (crop.lengths <= 40).all()
+
+
+def test_time_warp_replays_the_sequence_faster_and_slower(prepared):
+    _, ds, _ = prepared
+    rows = ds.windows("train")[:3]
+    zero = np.zeros(3, dtype=np.int64)
+    seq_first = ds.arrays["sequence_offsets"][rows[:, 0]] + rows[:, 1]
+    seq_end = ds.arrays["sequence_offsets"][rows[:, 0] + 1]
+    fast, yaw_fast, n_fast = _warped_frames(ds.arrays, rows, 30, zero, np.full(3, 2.0))
+    for b in range(3):
+        n = min(30, (seq_end[b] - seq_first[b] - 1) // 2 + 1)
+        assert n_fast[b] == n  # a faster replay ends where its sequence does
+        src = ds.arrays["features"][seq_first[b] + 2 * np.arange(n)]
+        np.testing.assert_allclose(fast[b, :n], src, atol=1e-5)
+        np.testing.assert_allclose(yaw_fast[b, :n], ds.arrays["yaw"][seq_first[b] + 2 * np.arange(n)], atol=1e-6)
+        assert np.all(fast[b, n:] == fast[b, n - 1])  # edge padding past the end
+    slow, _, n_slow = _warped_frames(ds.arrays, rows, 30, zero, np.full(3, 0.5))
+    assert (n_slow == 30).all()
+    np.testing.assert_allclose(slow[:, ::2], ds.arrays["features"][seq_first[:, None] + np.arange(15)], atol=1e-5)
+    # A half-way frame: the root halfway, rotations orthonormal 6D between their neighbours'.
+    a, b = (ds.arrays["features"][seq_first + i] for i in (0, 1))
+    np.testing.assert_allclose(slow[:, 1, :3], (a[:, :3] + b[:, :3]) / 2, atol=1e-4)
+    R = rot6d_to_rotmat(torch.from_numpy(slow[:, 1, 3:]).reshape(3, -1, 6))
+    np.testing.assert_allclose(rotmat_to_rot6d(R).reshape(3, -1).numpy(), slow[:, 1, 3:], atol=1e-5)
+    between = np.linalg.norm(slow[:, 1, 3:] - a[:, 3:], axis=-1) + np.linalg.norm(slow[:, 1, 3:] - b[:, 3:], axis=-1)
+    assert np.all(between <= np.linalg.norm(a[:, 3:] - b[:, 3:], axis=-1) * 1.01 + 1e-4)
+
+
+def test_draw_batch_time_warp_off_draws_the_same_windows(prepared):
+    _, ds, _ = prepared
+    plain = draw_batch(ds, "train", 16, np.random.default_rng(5))
+    off = draw_batch(ds, "train", 16, np.random.default_rng(5), time_warp=1.0)
+    assert torch.equal(plain.features, off.features)
+    warped = draw_batch(ds, "train", 16, np.random.default_rng(5), time_warp=1.5, time_warp_prob=1.0)
+    assert torch.equal(plain.index, warped.index)  # same windows, drawn before the speeds
+    speeds = []
+    for i in range(16):  # every window's root moved at another pace; none beyond 1.5x or below 1/1.5
+        step = lambda f: np.linalg.norm(np.diff(f[:20, [0, 2]].numpy(), axis=0), axis=1).sum()  # noqa: E731
+        if step(plain.features[i]) > 5.0 and warped.lengths[i] >= 20 and plain.lengths[i] >= 20:
+            speeds.append(step(warped.features[i]) / step(plain.features[i]))
+    assert speeds and not np.allclose(speeds, 1.0, atol=0.02)
+    assert all(1 / 1.5 - 0.15 < s < 1.5 + 0.15 for s in speeds)
 
 
 def test_rotate_about_up_turns_facing():

@@ -63,6 +63,10 @@ def test_config_overrides_and_json_round_trip():
         apply_overrides(cfg, ["model.dmodel=3"])
     with pytest.raises(ConfigError, match="expected a int"):
         apply_overrides(cfg, ["model.d_model=big"])
+    assert apply_overrides(cfg, ["train.time_warp=1.5"]).train.time_warp == 1.5
+    for bad in ("train.time_warp=0.5", "train.time_warp=9", "train.time_warp_prob=1.5"):
+        with pytest.raises(ConfigError, match=bad.split("=")[0]):
+            apply_overrides(cfg, [bad])
 
 
 def test_paper_preset_keeps_the_papers_choices():

@@ -47,6 +47,10 @@ class TrainConfig:
     keyframe_mixture: dict = field(default_factory=lambda: {"random": 1.0})
     max_keyframes: int = 0  # 0 = window // 2 (the paper's L <= B/2)
     random_yaw: bool = True  # rotate each window about the vertical axis when drawn
+    # Replay a share of the windows faster or slower (data/dataset.draw_batch): speeds log-uniform in
+    # [1 / time_warp, time_warp] for a time_warp_prob share of windows; 1 = off (the paper).
+    time_warp: float = 1.0
+    time_warp_prob: float = 0.5
     losses: LossWeights = field(default_factory=LossWeights)
     # Which frames the loss scores: "all" non-padding frames (the paper) or "task" (training/losses.py).
     loss_frames: str = "all"
@@ -87,10 +91,13 @@ class TrainConfig:
         for name, lo, hi, lo_open in (("lr", 0.0, 10.0, True), ("weight_decay", 0.0, 1e3, False),
                                       ("min_lr_ratio", 0.0, 1.0, False), ("grad_clip", 0.0, 1e9, True),
                                       ("ema_decay", 0.0, 1.0, False), ("checkpoint_minutes", 0.0, 1e6, False),
-                                      ("extrapolation_weight", 0.0, 1e6, False), ("lafan_fraction", 0.0, 1.0, False)):
+                                      ("extrapolation_weight", 0.0, 1e6, False), ("lafan_fraction", 0.0, 1.0, False),
+                                      ("time_warp_prob", 0.0, 1.0, False)):
             v = getattr(self, name)
             if not is_num(v) or v < lo or v > hi or (lo_open and v <= lo):
                 bad(name, f"a number {'above' if lo_open else 'from'} {lo:g} {'and up ' if lo_open else ''}to {hi:g}")
+        if not is_num(self.time_warp) or not 1.0 <= self.time_warp <= 4.0:
+            bad("time_warp", "a number from 1 (off) to 4")
         if not isinstance(self.bf16, bool) or not isinstance(self.random_yaw, bool) or \
                 not isinstance(self.residual_scaling, bool):
             raise ConfigError("train.bf16, train.random_yaw and train.residual_scaling must be true or false")

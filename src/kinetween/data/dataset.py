@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from kinetween.data.features import FeatureLayout, Normalizer, rotate_about_up
+from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.errors import DatasetError
 
@@ -149,13 +150,17 @@ class Batch:
     index: torch.Tensor
 
 
-def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None, extra_yaw=None) -> Batch:
+def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None, extra_yaw=None,
+           speed=None) -> Batch:
     windows = dataset.windows(split)
-    idx, length = window_frame_indices(dataset.arrays, windows[rows], T, offsets)
+    if speed is None:
+        idx, length = window_frame_indices(dataset.arrays, windows[rows], T, offsets)
+        feats, yaw = dataset.arrays["features"][idx], dataset.arrays["yaw"][idx]
+    else:
+        feats, yaw, length = _warped_frames(dataset.arrays, windows[rows], T, offsets, speed)
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:
         angle = angle + extra_yaw
-    feats, yaw = dataset.arrays["features"][idx], dataset.arrays["yaw"][idx]
     if np.any(angle):
         feats, yaw = rotate_about_up(feats, yaw, angle[:, None])
     return Batch(torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32)),
@@ -164,8 +169,35 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
                  torch.from_numpy(np.asarray(rows, dtype=np.int64)))
 
 
+def _warped_frames(arrays, rows, T, offsets, speed):
+    """Features (B, T, F), yaw (B, T) and lengths (B,) of windows replayed at ``speed`` (B,) times their pace:
+    output frame k is sequence frame start + speed * k, interpolated between its two stored neighbours (positions
+    linearly, 6D rotations linearly then Gram-Schmidt, yaw along the shorter arc). A faster window reads on past
+    its row into the rest of its sequence (same clip, same split) and ends where the sequence does; frames past
+    that are edge-padded and counted as padding, as in ``window_frame_indices``."""
+    seq = rows[:, 0]
+    first = arrays["sequence_offsets"][seq] + rows[:, 1] + offsets
+    available = arrays["sequence_offsets"][seq + 1] - first  # frames from the start to the sequence's end
+    length = np.minimum(T, np.floor((available - 1) / speed).astype(np.int64) + 1)
+    k = np.minimum(np.arange(T)[None, :], length[:, None] - 1)
+    u = np.minimum(k * speed[:, None], (available - 1)[:, None])
+    lo = np.floor(u).astype(np.int64)
+    hi = np.minimum(lo + 1, (available - 1)[:, None])
+    frac = (u - lo)[..., None]
+    a, b = arrays["features"][first[:, None] + lo], arrays["features"][first[:, None] + hi]
+    feats = (a + (b - a) * frac).astype(np.float32)
+    B, _, F = feats.shape
+    rot = torch.from_numpy(np.ascontiguousarray(feats[..., 3:])).reshape(B, T, -1, 6)
+    feats[..., 3:] = rotmat_to_rot6d(rot6d_to_rotmat(rot)).reshape(B, T, F - 3).numpy()
+    ya, yb = arrays["yaw"][first[:, None] + lo], arrays["yaw"][first[:, None] + hi]
+    turn = (yb - ya + np.pi) % (2 * np.pi) - np.pi
+    yaw = ((ya + turn * frac[..., 0] + np.pi) % (2 * np.pi) - np.pi).astype(np.float32)
+    return feats, yaw, length
+
+
 def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Generator, window: int | None = None,
-               random_yaw: bool = True, subset: np.ndarray | None = None) -> Batch:
+               random_yaw: bool = True, subset: np.ndarray | None = None, time_warp: float = 1.0,
+               time_warp_prob: float = 0.5) -> Batch:
     """``batch_size`` windows drawn uniformly with replacement, ``window`` frames long (default the dataset's;
     longer stored windows are cropped at a random offset, shorter ones padded).
 
@@ -173,6 +205,9 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
     ``paper_rotations`` yaw). Canonicalising at a frame of the window removes any such rotation exactly, so the
     augmentation only matters to a loop that uses world features or perturbs the reference facing.
     ``subset`` restricts the draw to those rows of ``dataset.windows(split)`` (a DDP rank's shard).
+    ``time_warp`` > 1 replays a ``time_warp_prob`` share of the windows at a speed drawn log-uniformly from
+    [1 / time_warp, time_warp] (``_warped_frames``): the same motions faster and slower, so that training sees
+    more tempi than the captured ones. 1 (the default) draws nothing extra, so the random stream is unchanged.
     """
     windows = dataset.windows(split)
     if len(windows) == 0:
@@ -182,7 +217,12 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
     spare = np.maximum(windows[rows, 2] - T, 0)
     offsets = (rng.random(batch_size) * (spare + 1)).astype(np.int64)
     extra = rng.uniform(-np.pi, np.pi, size=batch_size).astype(np.float32) if random_yaw else None
-    return _batch(dataset, split, rows, T, offsets, extra)
+    speed = None
+    if time_warp > 1.0:
+        warped = rng.random(batch_size) < time_warp_prob
+        log_speed = rng.uniform(-np.log(time_warp), np.log(time_warp), size=batch_size)
+        speed = np.where(warped, np.exp(log_speed), 1.0)
+    return _batch(dataset, split, rows, T, offsets, extra, speed)
 
 
 def iterate_windows(dataset: Dataset, split: str, batch_size: int = 64, window: int | None = None):

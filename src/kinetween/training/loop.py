@@ -288,7 +288,8 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
             ddp.train()
             lafan = bool(rng.random() < tcfg.lafan_fraction)
             batch = _to(draw_batch(dataset, "train", rank_batch, rng, window=_window_of(config, lafan),
-                                   random_yaw=tcfg.random_yaw, subset=shard), dev)
+                                   random_yaw=tcfg.random_yaw, subset=shard, time_warp=tcfg.time_warp,
+                                   time_warp_prob=tcfg.time_warp_prob), dev)
             terms = batch_losses(ddp, batch, config, dataset, schedule, rng, residual_scale=residual_scale,
                                  lafan=lafan)
             optimizer.zero_grad(set_to_none=True)

@@ -1,0 +1,84 @@
+"""The LaFAN1 in-betweening benchmark split by the content of the clips the windows come from (the action in a
+Bandai-Namco file name: ``dataset-1_dance-short_normal_001`` -> ``dance-short``), for the shipped model or a
+checkpoint: one sample per window at the default sampler, L2P over interpolation's at 5 / 15 / 30 frames, and each
+group's share of the windows. It shows where the model lags; it is a diagnostic, not a way to choose settings (choose
+them on ``--split val``).
+
+    python benchmarks/l2p_by_content.py [--data datasets/bandai15] [--split test] [--checkpoint CK]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kinetween.api import load_model
+from kinetween.data.dataset import iterate_windows, load_dataset
+from kinetween.data.features import canonicalize_window
+from kinetween.evaluation.canonical import position_stats
+from kinetween.evaluation.evaluate import BENCH_STRIDE, CONTEXT, QUICK, TRANSITIONS, _benchmark
+from kinetween.sampling.inbetween import SampleConfig
+
+
+def content_of(path: str) -> str:
+    parts = Path(path).stem.split("_")
+    return parts[1] if len(parts) >= 3 else parts[0]
+
+
+def windows_by_content(ds, split: str, L: int) -> dict[str, torch.Tensor]:
+    """As ``evaluate._windows`` (pieces of L frames every BENCH_STRIDE, canonical at their first frame), grouped."""
+    groups = defaultdict(list)
+    rows = ds.windows(split)
+    for b in iterate_windows(ds, split, batch_size=64):
+        for i, n in enumerate(b.lengths.tolist()):
+            clip = ds.meta["clips"][int(ds.arrays["sequence_clip"][rows[int(b.index[i]), 0]])]["path"]
+            for s in range(0, n - L + 1, BENCH_STRIDE):
+                groups[content_of(clip)].append(canonicalize_window(b.features[i, s:s + L].double(),
+                                                                    b.yaw[i, s:s + L].double(), 0))
+    return {k: torch.stack(v).float() for k, v in groups.items()}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", default="datasets/bandai15")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--checkpoint", default=None, help="default: the shipped model")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    model, ds = load_model(args.checkpoint), load_dataset(args.data)
+    L = CONTEXT + max(TRANSITIONS) + 1
+    groups = windows_by_content(ds, args.split, L)
+    stats = position_stats(ds, "train", CONTEXT - 1, 256)
+    total = sum(len(v) for v in groups.values())
+    print(f"{args.split}: {total} windows\n| content | windows | L2P model / interpolation 5 / 15 / 30 | "
+          "interpolation L2P 5 / 15 / 30 |\n|---|---|---|---|")
+    summed = {T: [0.0, 0.0] for T in TRANSITIONS}
+    for name in sorted(groups, key=lambda k: -len(groups[k])):
+        result = {"physical": {}}
+        _benchmark(model, ds, groups[name], stats, dict(QUICK, samples=1, examples=0), SampleConfig(),
+                   torch.Generator().manual_seed(args.seed), _NoBar(), result, [])
+        b = result["inbetweening"]
+        m = [b["model"][str(T)]["l2p"] for T in TRANSITIONS]
+        i = [b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS]
+        for T, a, c in zip(TRANSITIONS, m, i):
+            summed[T][0] += a * len(groups[name])
+            summed[T][1] += c * len(groups[name])
+        print(f"| {name} | {len(groups[name])} ({100 * len(groups[name]) / total:.0f}%) | "
+              + " / ".join(f"{a / c:.2f}" for a, c in zip(m, i)) + " | " + " / ".join(f"{c:.2f}" for c in i) + " |",
+              flush=True)
+    print("| all (window-weighted) | " + f"{total} | " + " / ".join(f"{summed[T][0] / summed[T][1]:.2f}"
+                                                              for T in TRANSITIONS) + " | |")
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()
