@@ -114,7 +114,8 @@ def table(results: Path) -> str:
                  "pop / real (context) | pop / real (10 random keys) |", "|---|---|---|---|---|---|"]
         for r in (r for r in ft if r["init"] == init):
             v = r["validation"]
-            rows.append(f"| {r['name']} (`{' '.join(FINE_TUNE[r['name']])}`) | {v['ratio_5']:.3f} | {v['ratio_15']:.3f}"
+            sets = " ".join(FINE_TUNE[r["name"]])
+            rows.append(f"| {r['name']} ({f'`{sets}`' if sets else 'the recipe as it is'}) | {v['ratio_5']:.3f} | {v['ratio_15']:.3f}"
                         f" | {v['ratio_30']:.3f} | {v['pop']:.2f} | {v['pop_keys']:.2f} |")
     return "\n".join(rows)
 
