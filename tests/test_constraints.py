@@ -271,7 +271,7 @@ def test_two_bone_ik_keeps_bone_lengths_and_meets_targets():
 
 def test_fix_feet_reduces_skating_on_real_clips_and_keeps_keys(model):
     feet = foot_joints(model.skeleton.names)
-    before = after = 0.0
+    before = after = 0.0  # skating beyond the real clip's own on the same frames (the kick's capture slides too)
     for clip_path in (WALK, KICK, RUN):
         clip = load_bvh(clip_path).resample(model.fps)
         n = min(clip.num_frames, 41)
@@ -279,8 +279,11 @@ def test_fix_feet_reduces_skating_on_real_clips_and_keeps_keys(model):
         [raw] = inbetween_clip(model, clip, keys, seed=0)
         [fixed] = inbetween_clip(model, clip, keys, seed=0, fix_feet=True)
         g0, g1 = global_positions(raw), global_positions(fixed)
-        before += foot_skating_ratio(g0[:, feet], model.fps)
-        after += foot_skating_ratio(g1[:, feet], model.fps)
+        own = foot_skating_ratio(global_positions(clip)[:n][:, feet], model.fps)
+        before += max(0.0, foot_skating_ratio(g0[:, feet], model.fps) - own)
+        after += max(0.0, foot_skating_ratio(g1[:, feet], model.fps) - own)
+        if clip_path == WALK:  # a walk's planted feet are all found and held
+            assert foot_skating_ratio(g1[:, feet], model.fps) <= own
         assert np.array_equal(fixed.local_rotations[keys], raw.local_rotations[keys])  # keys untouched
         bones = lambda g: np.linalg.norm(g[:, 1:] - g[:, list(model.skeleton.parents[1:])], axis=-1)  # noqa: E731
         assert np.abs(bones(g1) - bones(g0)).max() < 1e-9
