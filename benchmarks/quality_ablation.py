@@ -9,7 +9,8 @@ Every run trains from scratch with the same seed, model size and budget into ``r
 its result exists; an interrupted run resumes), then writes ``docs/results/ablation/NAME.json`` atomically.
 Short runs rank the changes; they are not the shipped model's figures. The ``ft_*`` rows instead fine-tune a
 trained checkpoint for 300 steps on 2 processes: ``ft_*`` ``--init`` (default ``runs/task1/best``, where the
-shipped run started), ``ft2_*`` the shipped run's ``runs/task2/best`` with its recipe.
+shipped run started), ``ft2_*`` the stage-2 run's ``runs/task2/best`` and ``ft4_*`` the stage-3 (shipped) run's ``runs/task4/best``,
+each with its recipe.
 """
 
 from __future__ import annotations
@@ -53,8 +54,12 @@ FINE_TUNE = {
     "ft2_control": [],
     "ft2_time_warp_1.5": ["train.time_warp=1.5"],
     "ft2_time_warp_2": ["train.time_warp=2"],
+    # From the stage-3 model (the shipped one): mirroring half the windows left to right, against none.
+    "ft4_control": [],
+    "ft4_mirror": ["train.mirror_prob=0.5"],
 }
 FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
+FINE_TUNE_FROM.update({name: "runs/task4/best" for name in FINE_TUNE if name.startswith("ft4_")})
 FINE_TUNE_STEPS = 300
 FINE_TUNE_SETTINGS = ["train.warmup_steps=30", "train.lr=2e-4", "train.eval_every=150", "train.eval_batches=4",
                       "train.num_threads=1"]

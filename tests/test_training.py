@@ -282,3 +282,18 @@ def test_an_older_runs_log_gets_the_new_columns(tmp_path):
     rows = list(csv.DictReader(log.open()))
     assert list(rows[0]) == ["step", "loss", "l_p_acc", "val_pop", "val_pop_keys"]
     assert rows[1] == {"step": "20", "loss": "0.4", "l_p_acc": "", "val_pop": "1.3", "val_pop_keys": ""}
+
+
+def test_augmentations_train_and_resume_exactly(sample_dataset, tmp_path):
+    """Mirroring and time warp change what the loop sees, and a run with them still resumes bit for bit."""
+    cfg = tiny_config(steps=12, mirror_prob=0.5, time_warp=1.5, eval_every=6)
+    straight = train(cfg, sample_dataset, tmp_path / "straight", progress=False)
+    train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=5)
+    resumed = train(cfg, sample_dataset, tmp_path / "split", resume=True, progress=False)
+    a = load_file(str(tmp_path / "straight" / "last" / "model.safetensors"))
+    b = load_file(str(tmp_path / "split" / "last" / "model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    plain = train(tiny_config(steps=12, eval_every=6), sample_dataset, tmp_path / "plain", progress=False)
+    c = load_file(str(tmp_path / "plain" / "last" / "model.safetensors"))
+    assert any(not torch.equal(a[k], c[k]) for k in a)
+    assert straight.step == resumed.step == plain.step == 12

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinetween.data.features import FeatureLayout, Normalizer, rotate_about_up
+from kinetween.data.features import FeatureLayout, Normalizer, canonicalize_window, rotate_about_up
+from kinetween.data.mirror import fit_mirror, mirror_features
 from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.errors import DatasetError
@@ -151,13 +152,16 @@ class Batch:
 
 
 def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None, extra_yaw=None,
-           speed=None) -> Batch:
+           speed=None, mirror=None, mirrored=None) -> Batch:
     windows = dataset.windows(split)
     if speed is None:
         idx, length = window_frame_indices(dataset.arrays, windows[rows], T, offsets)
         feats, yaw = dataset.arrays["features"][idx], dataset.arrays["yaw"][idx]
     else:
         feats, yaw, length = _warped_frames(dataset.arrays, windows[rows], T, offsets, speed)
+    if mirrored is not None and mirrored.any():
+        feats, yaw = np.array(feats), np.array(yaw)
+        feats[mirrored], yaw[mirrored] = mirror_features(feats[mirrored], yaw[mirrored], mirror)
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:
         angle = angle + extra_yaw
@@ -197,7 +201,7 @@ def _warped_frames(arrays, rows, T, offsets, speed):
 
 def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Generator, window: int | None = None,
                random_yaw: bool = True, subset: np.ndarray | None = None, time_warp: float = 1.0,
-               time_warp_prob: float = 0.5) -> Batch:
+               time_warp_prob: float = 0.5, mirror=None, mirror_prob: float = 0.0) -> Batch:
     """``batch_size`` windows drawn uniformly with replacement, ``window`` frames long (default the dataset's;
     longer stored windows are cropped at a random offset, shorter ones padded).
 
@@ -208,6 +212,8 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
     ``time_warp`` > 1 replays a ``time_warp_prob`` share of the windows at a speed drawn log-uniformly from
     [1 / time_warp, time_warp] (``_warped_frames``): the same motions faster and slower, so that training sees
     more tempi than the captured ones. 1 (the default) draws nothing extra, so the random stream is unchanged.
+    ``mirror`` (a ``data.mirror.MirrorMap``) with ``mirror_prob`` > 0 mirrors that share of the windows left to
+    right (``data.mirror.mirror_features``); 0 (the default) draws nothing extra either.
     """
     windows = dataset.windows(split)
     if len(windows) == 0:
@@ -222,7 +228,8 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
         warped = rng.random(batch_size) < time_warp_prob
         log_speed = rng.uniform(-np.log(time_warp), np.log(time_warp), size=batch_size)
         speed = np.where(warped, np.exp(log_speed), 1.0)
-    return _batch(dataset, split, rows, T, offsets, extra, speed)
+    mirrored = rng.random(batch_size) < mirror_prob if mirror is not None and mirror_prob > 0 else None
+    return _batch(dataset, split, rows, T, offsets, extra, speed, mirror, mirrored)
 
 
 def iterate_windows(dataset: Dataset, split: str, batch_size: int = 64, window: int | None = None):
@@ -230,3 +237,14 @@ def iterate_windows(dataset: Dataset, split: str, batch_size: int = 64, window: 
     n, T = len(dataset.windows(split)), window or dataset.window
     for a in range(0, n, batch_size):
         yield _batch(dataset, split, np.arange(a, min(a + batch_size, n)), T)
+
+
+def dataset_mirror(dataset: Dataset, windows: int = 256):
+    """The left-right ``MirrorMap`` of a dataset's skeleton, fitted on ``windows`` training windows spread evenly
+    over the split (canonical at their first frame; deterministic, so a resumed run gets the same one)."""
+    n = len(dataset.windows("train"))
+    batch = _batch(dataset, "train", np.unique(np.linspace(0, n - 1, min(n, windows)).round().astype(np.int64)),
+                   dataset.window)
+    canonical = canonicalize_window(batch.features.double(), batch.yaw.double(), 0)
+    return fit_mirror(canonical, dataset.layout, dataset.skeleton.names, dataset.skeleton.parents,
+                      dataset.skeleton.end_sites)
