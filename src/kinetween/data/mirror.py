@@ -1,9 +1,9 @@
 """Left-right mirroring of feature windows: the training augmentation ``train.mirror_prob``.
 
 The world is reflected in the vertical plane x = 0 (M = diag(-1, 1, 1)) and every joint swaps with its partner on
-the other side (``mirror_partners``: ``_L`` <-> ``_R``, ``Left`` <-> ``Right``, ...). A reflected global rotation
-M G M-style needs one more fixed matrix per joint, because a joint's local axes are not laid out symmetrically in
-a BVH (the shipped skeleton's left arm points along +x of its parent and the right one along -x): the mirrored
+the other side (``mirror_partners``: ``_L`` <-> ``_R``, ``Left`` <-> ``Right``, ...). Reflecting a global rotation
+needs one fixed matrix per joint, because a BVH does not lay out the left and right joints' local axes as mirror
+images (the shipped skeleton's left forearm lies along +x of its parent, the right one along -x): the mirrored
 global rotation of joint j is G'_j = M G_partner(j) Q_j, with Q_j orthogonal and det -1, so that
 
     local rotations  L'_j = Q_parent(j)^T L_partner(j) Q_j,   trajectory joint  G'_r = M G_r Q_r,
@@ -12,8 +12,8 @@ global rotation of joint j is G'_j = M G_partner(j) Q_j, with Q_j orthogonal and
 ``fit_mirror`` takes each Q_j from data: the orthogonal (det -1) matrix nearest the mean of
 G_partner(j)^T M G_j over canonical training frames (facing +Z, so x = 0 is the body's own plane of symmetry and
 the mean pose is near-symmetric), or the signed permutation that fits that mean best when it fits nearly as well
-(BVH joint axes usually lie along the skeleton's). Mirroring twice is then the identity (Q_partner(j) = Q_j^T), bone lengths are the skeleton's, and
-positions are the mirror of the original up to how symmetric the rest offsets are.
+(BVH joint axes usually lie along the skeleton's). Mirroring twice is then the identity (Q_partner(j) = Q_j^T), bone
+lengths are the skeleton's, and positions are the mirror of the original up to how symmetric the rest offsets are.
 """
 
 from __future__ import annotations
@@ -124,12 +124,14 @@ def mirror_features(features: np.ndarray, yaw: np.ndarray, mirror: MirrorMap):
     """(..., T, F) world (or canonical) features and (..., T) facing yaw -> the left-right mirrored motion."""
     lead = features.shape[:-1]
     K = len(mirror.slots)
-    R = rot6d_to_rotmat(torch.from_numpy(np.ascontiguousarray(features[..., 3:], dtype=np.float64)).reshape(*lead, K, 6))
+    rot6d = torch.from_numpy(np.ascontiguousarray(features[..., 3:], dtype=np.float64)).reshape(*lead, K, 6)
+    R = rot6d_to_rotmat(rot6d)
     q = torch.from_numpy(mirror.q)
     M = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64))
     swapped = R[..., mirror.slots, :, :]
     root = mirror.parent_slot < 0
-    parent_q = torch.from_numpy(np.where(root[:, None, None], np.eye(3)[None], mirror.q[np.maximum(mirror.parent_slot, 0)]))
+    parent_q = np.where(root[:, None, None], np.eye(3)[None], mirror.q[np.maximum(mirror.parent_slot, 0)])
+    parent_q = torch.from_numpy(parent_q)
     out = parent_q.transpose(-1, -2) @ swapped @ q
     out[..., root, :, :] = M @ swapped[..., root, :, :] @ q[root]
     mirrored = np.array(features, dtype=np.float64, copy=True)
