@@ -57,10 +57,13 @@ FINE_TUNE = {
     # From the stage-3 model (the shipped one): mirroring half the windows left to right, against none.
     "ft4_control": [],
     "ft4_mirror": ["train.mirror_prob=0.5"],
+    "ft4_control_1000": [],
+    "ft4_mirror_1000": ["train.mirror_prob=0.5"],
 }
 FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
 FINE_TUNE_FROM.update({name: "runs/task4/best" for name in FINE_TUNE if name.startswith("ft4_")})
 FINE_TUNE_STEPS = 300
+STEPS_OF = {"ft4_control_1000": 1000, "ft4_mirror_1000": 1000}  # rows longer than FINE_TUNE_STEPS
 FINE_TUNE_SETTINGS = ["train.warmup_steps=30", "train.lr=2e-4", "train.eval_every=150", "train.eval_batches=4",
                       "train.num_threads=1"]
 
@@ -73,13 +76,13 @@ def fine_tune(name: str, init: str, data: str, out_root: Path, results: Path) ->
     init = FINE_TUNE_FROM.get(name, init)
     sets = FINE_TUNE_SETTINGS + FINE_TUNE[name]
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "kinetween.cli",
-           "train", "--data", data, "--out", str(run_dir), "--config", "small", "--steps", str(FINE_TUNE_STEPS)]
+           "train", "--data", data, "--out", str(run_dir), "--config", "small", "--steps", str(STEPS_OF.get(name, FINE_TUNE_STEPS))]
     cmd += ["--resume"] if (run_dir / "last").exists() else ["--init", init]
     for s in sets:
         cmd += ["--set", s]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1"})
     bench = validation_benchmark(load_model(run_dir / "last"), load_dataset(data), windows=128)
-    out = {"name": name, "steps": FINE_TUNE_STEPS, "init": init, "overrides": sets, "validation": bench}
+    out = {"name": name, "steps": STEPS_OF.get(name, FINE_TUNE_STEPS), "init": init, "overrides": sets, "validation": bench}
     write_text_atomic(result_path, json.dumps(out, indent=1))
     return out
 
@@ -114,10 +117,10 @@ def table(results: Path) -> str:
             v = json.loads(p.read_text())["validation"]
             rows.append(f"| {name} | {v['ratio_5']:.3f} | {v['ratio_15']:.3f} | {v['ratio_30']:.3f} | {v['pop']:.2f} |")
     ft = [json.loads((results / f"{n}.json").read_text()) for n in FINE_TUNE if (results / f"{n}.json").exists()]
-    for init in dict.fromkeys(r["init"] for r in ft):
-        rows += ["", f"| fine-tuning {init} for {FINE_TUNE_STEPS} steps | L2P / interp. 5 | 15 | 30 | "
+    for init, steps in dict.fromkeys((r["init"], r["steps"]) for r in ft):
+        rows += ["", f"| fine-tuning {init} for {steps} steps | L2P / interp. 5 | 15 | 30 | "
                  "pop / real (context) | pop / real (10 random keys) |", "|---|---|---|---|---|---|"]
-        for r in (r for r in ft if r["init"] == init):
+        for r in (r for r in ft if (r["init"], r["steps"]) == (init, steps)):
             v = r["validation"]
             sets = " ".join(FINE_TUNE[r["name"]])
             rows.append(f"| {r['name']} ({f'`{sets}`' if sets else 'the recipe as it is'}) | {v['ratio_5']:.3f} | {v['ratio_15']:.3f}"
