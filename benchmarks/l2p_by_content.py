@@ -13,14 +13,13 @@ import argparse
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
 import torch
+from tqdm import tqdm
 
 from kinetween.api import load_model
-from kinetween.data.dataset import iterate_windows, load_dataset
-from kinetween.data.features import canonicalize_window
+from kinetween.data.dataset import load_dataset
 from kinetween.evaluation.canonical import position_stats
-from kinetween.evaluation.evaluate import BENCH_STRIDE, CONTEXT, QUICK, TRANSITIONS, _benchmark
+from kinetween.evaluation.evaluate import BENCH_STRIDE, CONTEXT, QUICK, TRANSITIONS, _benchmark, _windows
 from kinetween.sampling.inbetween import SampleConfig
 
 
@@ -30,16 +29,14 @@ def content_of(path: str) -> str:
 
 
 def windows_by_content(ds, split: str, L: int) -> dict[str, torch.Tensor]:
-    """As ``evaluate._windows`` (pieces of L frames every BENCH_STRIDE, canonical at their first frame), grouped."""
+    """The benchmark's windows (``evaluate._windows``: pieces of L frames every BENCH_STRIDE), grouped by content."""
+    rows: list = []
+    windows = _windows(ds, L, L, BENCH_STRIDE, None, split, sources=rows)
     groups = defaultdict(list)
-    rows = ds.windows(split)
-    for b in iterate_windows(ds, split, batch_size=64):
-        for i, n in enumerate(b.lengths.tolist()):
-            clip = ds.meta["clips"][int(ds.arrays["sequence_clip"][rows[int(b.index[i]), 0]])]["path"]
-            for s in range(0, n - L + 1, BENCH_STRIDE):
-                groups[content_of(clip)].append(canonicalize_window(b.features[i, s:s + L].double(),
-                                                                    b.yaw[i, s:s + L].double(), 0))
-    return {k: torch.stack(v).float() for k, v in groups.items()}
+    for piece, row in zip(windows, rows):
+        clip = ds.meta["clips"][int(ds.arrays["sequence_clip"][ds.windows(split)[row, 0]])]["path"]
+        groups[content_of(clip)].append(piece)
+    return {k: torch.stack(v) for k, v in groups.items()}
 
 
 def main():
@@ -59,8 +56,9 @@ def main():
     summed = {T: [0.0, 0.0] for T in TRANSITIONS}
     for name in sorted(groups, key=lambda k: -len(groups[k])):
         result = {"physical": {}}
-        _benchmark(model, ds, groups[name], stats, dict(QUICK, samples=1, examples=0), SampleConfig(),
-                   torch.Generator().manual_seed(args.seed), _NoBar(), result, [])
+        with tqdm(disable=True) as bar:
+            _benchmark(model, ds, groups[name], stats, dict(QUICK, samples=1, examples=0), SampleConfig(),
+                       torch.Generator().manual_seed(args.seed), bar, result, [])
         b = result["inbetweening"]
         m = [b["model"][str(T)]["l2p"] for T in TRANSITIONS]
         i = [b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS]
@@ -74,11 +72,5 @@ def main():
                                                               for T in TRANSITIONS) + " | |")
 
 
-class _NoBar:
-    def update(self, n):
-        pass
-
-
 if __name__ == "__main__":
-    np.set_printoptions(precision=3)
     main()

@@ -159,8 +159,7 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
         feats, yaw = dataset.arrays["features"][idx], dataset.arrays["yaw"][idx]
     else:
         feats, yaw, length = _warped_frames(dataset.arrays, windows[rows], T, offsets, speed)
-    if mirrored is not None and mirrored.any():
-        feats, yaw = np.array(feats), np.array(yaw)
+    if mirrored is not None and mirrored.any():  # feats and yaw are fresh arrays either way: written in place
         feats[mirrored], yaw[mirrored] = mirror_features(feats[mirrored], yaw[mirrored], mirror)
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:

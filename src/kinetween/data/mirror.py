@@ -47,6 +47,7 @@ def _signed_permutations() -> np.ndarray:
 
 
 _SIGNED_PERMUTATIONS = _signed_permutations()
+_REFLECT = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64))  # M: the plane x = 0
 
 
 def mirror_partners(names) -> list[int]:
@@ -91,17 +92,15 @@ def fit_mirror(canonical_windows: torch.Tensor, layout: FeatureLayout, names, pa
     G = features_to_globals(canonical_windows.double(), layout, parents)[0].reshape(-1, len(sub), 3, 3)
     G = G[:, np.argsort(order)]  # -> slot order
     slots = np.array([slot[partner[j]] for j in layout.feature_joints])
-    M = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64))
-    A = (G[:, slots].transpose(-1, -2) @ M @ G).mean(0)  # (K, 3, 3)
+    A = (G[:, slots].transpose(-1, -2) @ _REFLECT @ G).mean(0)  # (K, 3, 3)
     U, _, Vt = torch.linalg.svd(A)
     D = torch.ones(len(slots), 3, dtype=torch.float64)
     D[:, 2] = torch.sign(torch.linalg.det(U @ Vt)) * -1.0  # the nearest orthogonal matrix with det -1
     q = ((U * D[:, None, :]) @ Vt).numpy()
-    # BVH joint axes are usually laid out along the skeleton's axes, so Q is a signed permutation: take the one that
-    # best fits the mean (max trace(P^T A)) when it fits nearly as well as the continuous optimum; it makes the
-    # mirror exact for a skeleton with symmetric offsets, which the mean pose of a few clips never is
-    # Among them, only those that carry each child's offset onto its partner's (Q_j o_child = o_partner(child)) can
-    # be right; with such offsets a fit half as good as the continuous optimum is enough, without them 0.9.
+    # BVH joint axes usually lie along the skeleton's, so Q is a signed permutation, which makes the mirror exact for
+    # symmetric offsets (the mean pose of a few clips never is symmetric). Only permutations that carry each child's
+    # offset onto its partner's (Q_j o_child = o_partner(child)) can be right; of those, take the best fit to the mean
+    # (max trace(P^T A)) when it reaches half the continuous optimum's fit (0.9 for a joint without such offsets).
     A = A.numpy()
     fit = np.einsum("pij,kij->kp", _SIGNED_PERMUTATIONS, A)  # (K, 24)
     continuous = np.einsum("kij,kij->k", q, A)
@@ -127,13 +126,12 @@ def mirror_features(features: np.ndarray, yaw: np.ndarray, mirror: MirrorMap):
     rot6d = torch.from_numpy(np.ascontiguousarray(features[..., 3:], dtype=np.float64)).reshape(*lead, K, 6)
     R = rot6d_to_rotmat(rot6d)
     q = torch.from_numpy(mirror.q)
-    M = torch.diag(torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64))
     swapped = R[..., mirror.slots, :, :]
     root = mirror.parent_slot < 0
     parent_q = np.where(root[:, None, None], np.eye(3)[None], mirror.q[np.maximum(mirror.parent_slot, 0)])
     parent_q = torch.from_numpy(parent_q)
     out = parent_q.transpose(-1, -2) @ swapped @ q
-    out[..., root, :, :] = M @ swapped[..., root, :, :] @ q[root]
+    out[..., root, :, :] = _REFLECT @ swapped[..., root, :, :] @ q[root]
     mirrored = np.array(features, dtype=np.float64, copy=True)
     mirrored[..., 0] *= -1.0
     mirrored[..., 3:] = rotmat_to_rot6d(out).reshape(*lead, K * 6).numpy()

@@ -112,10 +112,12 @@ def _check_compatible(ds: Dataset, other, what: str) -> None:
                           f"{len(ds.layout.feature_joints)} at {ds.fps:g} fps, {ds.window}-frame windows")
 
 
-def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit: int | None, split: str = "test"):
+def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit: int | None, split: str = "test",
+             sources: list | None = None):
     """Test windows of at least ``min_length`` frames, cut into ``crop``-frame pieces every ``stride`` frames
-    (None: one piece from the start), canonical at their first frame; evenly thinned to ``limit``. -> (N, crop, F)."""
-    pieces = []
+    (None: one piece from the start), canonical at their first frame; evenly thinned to ``limit``. -> (N, crop, F).
+    ``sources``, when given, receives each piece's row of ``ds.windows(split)``, in the same order."""
+    pieces, rows = [], []
     for b in iterate_windows(ds, split, batch_size=64):
         x = canonicalize_window(b.features.double(), b.yaw.double(), 0)
         for i, n in enumerate(b.lengths.tolist()):
@@ -123,8 +125,12 @@ def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit:
                 for s in (range(0, n - crop + 1, stride) if stride else [0]):
                     pieces.append(canonicalize_window(b.features[i, s:s + crop].double(),
                                                       b.yaw[i, s:s + crop].double(), 0) if s else x[i, :crop])
+                    rows.append(int(b.index[i]))
     if limit is not None and len(pieces) > limit:
-        pieces = [pieces[int(k)] for k in np.linspace(0, len(pieces) - 1, limit).round()]
+        keep = [int(k) for k in np.linspace(0, len(pieces) - 1, limit).round()]
+        pieces, rows = [pieces[k] for k in keep], [rows[k] for k in keep]
+    if sources is not None:
+        sources.extend(rows)
     return torch.stack(pieces).float() if pieces else torch.zeros(0, crop, ds.layout.feature_dim)
 
 
