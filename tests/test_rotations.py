@@ -198,3 +198,15 @@ def test_fix_sign_flips_batched_along_any_time_axis_equals_the_sequential_loop(r
 def test_unknown_or_lower_case_order_is_refused(bad):
     with pytest.raises(ValueError, match="Euler order"):
         R.euler_to_quat(np.zeros(3), bad)
+
+
+def test_wrap_angle_into_minus_pi_pi_same_direction_numpy_and_torch():
+    a = np.array([0.0, np.pi, -np.pi, 3 * np.pi / 2, -3 * np.pi / 2, 7.0, -7.0, 100.0])
+    w = R.wrap_angle(a)
+    assert np.all((w >= -np.pi) & (w < np.pi))
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)  # the same direction
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+    np.testing.assert_allclose(w[:5], [0.0, -np.pi, -np.pi, -np.pi / 2, np.pi / 2], atol=1e-12)
+    t = R.wrap_angle(torch.from_numpy(a))
+    assert isinstance(t, torch.Tensor)
+    np.testing.assert_allclose(t.numpy(), w, atol=1e-12)

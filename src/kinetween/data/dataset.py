@@ -29,7 +29,7 @@ import torch
 
 from kinetween.data.features import FeatureLayout, Normalizer, canonicalize_window, rotate_about_up
 from kinetween.data.mirror import fit_mirror, mirror_features
-from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d
+from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d, wrap_angle
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.errors import DatasetError
 
@@ -193,8 +193,8 @@ def _warped_frames(arrays, rows, T, offsets, speed):
     rot = torch.from_numpy(np.ascontiguousarray(feats[..., 3:])).reshape(B, T, -1, 6)
     feats[..., 3:] = rotmat_to_rot6d(rot6d_to_rotmat(rot)).reshape(B, T, F - 3).numpy()
     ya, yb = arrays["yaw"][first[:, None] + lo], arrays["yaw"][first[:, None] + hi]
-    turn = (yb - ya + np.pi) % (2 * np.pi) - np.pi
-    yaw = ((ya + turn * frac[..., 0] + np.pi) % (2 * np.pi) - np.pi).astype(np.float32)
+    turn = wrap_angle(yb - ya)
+    yaw = wrap_angle(ya + turn * frac[..., 0]).astype(np.float32)
     return feats, yaw, length
 
 

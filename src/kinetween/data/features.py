@@ -25,7 +25,7 @@ import torch
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.rotations import (quat_fix_sign_flips, quat_to_rotmat, rot6d_to_rotmat, rotmat_to_quat,
-                                      rotmat_to_rot6d)
+                                      rotmat_to_rot6d, wrap_angle)
 from kinetween.errors import DatasetError
 
 UP_AXIS = 1  # BVH is Y-up
@@ -187,7 +187,7 @@ def rotate_about_up(features, yaw, angle):
     about the vertical axis through the origin. Only the trajectory joint's position and rotation change; the
     facing yaw shifts by ``angle`` (wrapped to [-pi, pi)). numpy or torch in, same type out."""
     angle = _as(angle, features)
-    new_yaw = (yaw + angle + np.pi) % (2 * np.pi) - np.pi
+    new_yaw = wrap_angle(yaw + angle)
     return _turn(features, angle), new_yaw
 
 

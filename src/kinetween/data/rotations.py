@@ -211,6 +211,11 @@ def quat_slerp(q0, q1, weight):
     return _back(out, was_numpy)
 
 
+def wrap_angle(angle):
+    """Angles (radians, numpy or torch, any shape) wrapped to [-pi, pi): the yaw convention of the features."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
 def quat_fix_sign_flips(quat, dim: int = 0):
     """(..., 4) quaternions, ``dim`` the time axis -> the same rotations with q[t] negated where needed so that
     dot(q[t], q[t-1]) >= 0 along time (LaFAN1's ``remove_quat_discontinuities``); the first frame keeps its sign.

@@ -33,7 +33,7 @@ import torch
 
 from kinetween.data.features import FeatureLayout, body_subtree, features_facing, find_hip_joints
 from kinetween.data.interpolation import surrounding_keys
-from kinetween.data.rotations import quat_slerp, quat_to_rot6d, rot6d_to_quat
+from kinetween.data.rotations import quat_slerp, quat_to_rot6d, rot6d_to_quat, wrap_angle
 from kinetween.errors import KeyframeError, KinetweenError, quote
 
 # --------------------------------------------------------------------------------------- joint groups
@@ -344,12 +344,8 @@ def path_in_frame(path: RootPath, frame) -> tuple[np.ndarray, np.ndarray | None]
     c, s = math.cos(-yaw0), math.sin(-yaw0)
     d = np.asarray(path.xz, dtype=np.float64) - origin[[0, 2]]
     xz = np.stack([c * d[:, 0] + s * d[:, 1], c * d[:, 1] - s * d[:, 0]], axis=1)
-    yaw = None if path.yaw is None else _wrap(np.asarray(path.yaw, dtype=np.float64) - yaw0)
+    yaw = None if path.yaw is None else wrap_angle(np.asarray(path.yaw, dtype=np.float64) - yaw0)
     return xz, yaw
-
-
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 # --------------------------------------------------------------------------------------- feature constraints
@@ -467,7 +463,7 @@ def facing_error(features: torch.Tensor, yaw: torch.Tensor, layout: FeatureLayou
     """|wrapped facing - yaw| (radians) where yaw is finite (a flat tensor)."""
     sel = torch.isfinite(yaw)
     got = features_facing(features[sel].double(), layout, parents)
-    return (torch.remainder(got - yaw[sel].double() + math.pi, 2 * math.pi) - math.pi).abs()
+    return wrap_angle(got - yaw[sel].double()).abs()
 
 
 # --------------------------------------------------------------------------------------- measuring
