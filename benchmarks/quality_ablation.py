@@ -59,6 +59,9 @@ FINE_TUNE = {
     "ft4_mirror": ["train.mirror_prob=0.5"],
     "ft4_control_1000": [],
     "ft4_mirror_1000": ["train.mirror_prob=0.5"],
+    "ft4_scored_0.3": ["train.losses.l_p_scored=0.3"],
+    "ft4_scored_1": ["train.losses.l_p_scored=1"],
+    "ft4_scored_3": ["train.losses.l_p_scored=3"],
 }
 FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
 FINE_TUNE_FROM.update({name: "runs/task4/best" for name in FINE_TUNE if name.startswith("ft4_")})

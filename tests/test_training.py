@@ -30,7 +30,8 @@ def _terms(err: float):
     valid = torch.ones(B, T, dtype=torch.bool)
     valid[1, 9:] = False
     noise = lambda x: x + err * torch.randn(x.shape, generator=g)
-    return motion_losses(noise(x0), x0, noise(pos), pos, noise(rot), rot, keys, valid)
+    scale = torch.full((J, 3), 1.0)
+    return motion_losses(noise(x0), x0, noise(pos), pos, noise(rot), rot, keys, valid, position_scale=scale)
 
 
 def test_each_loss_is_zero_for_the_truth_and_grows_with_error():
@@ -297,3 +298,48 @@ def test_augmentations_train_and_resume_exactly(sample_dataset, tmp_path):
     c = load_file(str(tmp_path / "plain" / "last" / "model.safetensors"))
     assert any(not torch.equal(a[k], c[k]) for k in a)
     assert straight.step == resumed.step == plain.step == 12
+
+
+def test_scored_position_term_weighs_errors_as_l2p_does():
+    """l_p_scored z-scores each joint coordinate as the benchmark's L2P: with a 2 cm vertical and a 40 cm
+    horizontal std, a 1 cm error up counts 20 times a 1 cm error sideways; unscored joints count nothing."""
+    B, T, J = 1, 6, 3
+    keys = torch.zeros(B, T, dtype=torch.bool)
+    keys[0, [0, 5]] = True
+    valid = torch.ones(B, T, dtype=torch.bool)
+    x0, rot, pos = torch.zeros(B, T, 3), torch.zeros(B, T, 6), torch.zeros(B, T, J, 3)
+    scale = 1.0 / torch.tensor([[0.40, 0.02, 0.40], [0.40, 0.02, 0.40], [0.0, 0.0, 0.0]]).clamp(min=1e-9)
+    scale[2] = 0.0  # a joint the benchmark does not score
+    up, side, unscored = pos.clone(), pos.clone(), pos.clone()
+    up[..., 0, 1] += 0.01
+    side[..., 0, 0] += 0.01
+    unscored[..., 2, :] += 1.0
+    term = lambda p: motion_losses(x0, x0, p, pos, rot, rot, keys, valid, position_scale=scale)["l_p_scored"]  # noqa: E731
+    assert term(up).item() == pytest.approx(20 * term(side).item(), rel=1e-4)
+    assert term(up).item() == pytest.approx(0.5 / np.sqrt(J * 3), rel=1e-4)  # z-error 0.5 on one of J*3 values
+    assert term(unscored).item() < 1e-5
+    assert motion_losses(x0, x0, up, pos, rot, rot, keys, valid)["l_p_scored"].item() == 0.0  # no scale: off
+    assert get_preset("paper").train.losses.l_p_scored == 0.0
+
+
+def test_position_scale_is_the_benchmarks_z_scoring(sample_dataset, tmp_path):
+    from kinetween.data.dataset import load_dataset
+    from kinetween.data.features import body_subtree
+    from kinetween.evaluation.evaluate import scored_position_std
+    from kinetween.training.loop import position_scale
+
+    ds = load_dataset(sample_dataset)
+    on = apply_overrides(tiny_config(steps=3), ["train.losses.l_p_scored=1"])
+    assert position_scale(tiny_config(steps=3), ds, scored_position_std) is None  # weight 0: nothing computed
+    scale = position_scale(on, ds, scored_position_std)
+    sub = body_subtree(ds.skeleton.parents, ds.layout.trajectory_joint)
+    std = scored_position_std(ds)[sub]
+    assert scale.shape == (len(sub), 3)
+    np.testing.assert_allclose(scale.numpy(), 1.0 / (std * 0.01), rtol=1e-5)  # per metre, data in cm
+    hips = ds.skeleton.names.index("Hips") if "Hips" in ds.skeleton.names else sub[0]
+    h = scale[sub.index(hips)]
+    assert h[1] > 3 * h[0] and h[1] > 3 * h[2]  # on real clips height weighs far more than travel
+    with pytest.raises(ConfigError, match="position_std"):
+        train(on, sample_dataset, tmp_path / "no_std", progress=False)
+    run = train(on, sample_dataset, tmp_path / "run", progress=False, position_std=scored_position_std)
+    assert run.step == 3 and not (tmp_path / "no_std" / "last").exists()

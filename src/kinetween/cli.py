@@ -80,7 +80,7 @@ def cmd_prepare(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from kinetween.evaluation.evaluate import validation_benchmark
+    from kinetween.evaluation.evaluate import scored_position_std, validation_benchmark
     from kinetween.training.checkpoint import recover_run
     from kinetween.training.loop import resolve_config, train
 
@@ -92,7 +92,7 @@ def cmd_train(args) -> int:
         from kinetween.errors import ConfigError
         raise ConfigError("--init: a resumed run continues from its own checkpoint; give --init or --resume, not both")
     result = train(cfg, args.data, args.out, resume=args.resume, device=args.device,
-                   val_benchmark=validation_benchmark, init_from=args.init)
+                   val_benchmark=validation_benchmark, init_from=args.init, position_std=scored_position_std)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 tracks best/ and reports
         return 130 if result.interrupted else 0
     state = "interrupted; resume with --resume" if result.interrupted else "done"

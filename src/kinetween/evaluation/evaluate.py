@@ -47,6 +47,7 @@ TRANSITIONS = (5, 15, 30)
 KEY_COUNTS = (10, 20)  # |c| of the paper's table 1
 BENCH_STRIDE = 20  # LaFAN1's 40 frames at 30 fps, at 15 fps
 UNIT_TO_M = 0.01  # the data is in centimetres
+VAL_STATS_WINDOWS = 256  # training windows behind the validation benchmark's L2P z-scoring (and l_p_scored's)
 FULL = dict(samples=10, repeats=20, bench_windows=None, dist_windows=None, mm_conditions=20, stitch_windows=64,
             stats_windows=1024, examples=3)
 QUICK = dict(samples=3, repeats=3, bench_windows=8, dist_windows=16, mm_conditions=4, stitch_windows=8,
@@ -323,6 +324,20 @@ def _stitches(model, ds, real, cfg, gen, bar, result):
 _STATS: dict = {}
 
 
+def _val_stats(dataset: Dataset):
+    """The validation benchmark's L2P z-scoring, (J, 3) mean and std, computed once per dataset."""
+    key = (id(dataset), dataset.meta.get("data_hash"))
+    if key not in _STATS:
+        _STATS[key] = position_stats(dataset, "train", CONTEXT - 1, VAL_STATS_WINDOWS)
+    return _STATS[key]
+
+
+def scored_position_std(dataset: Dataset) -> np.ndarray:
+    """(J, 3) std of the training windows' positions that the validation benchmark's L2P z-scores with (static
+    joints 1e-3): what ``train.losses.l_p_scored`` weighs position errors by."""
+    return _val_stats(dataset)[1]
+
+
 def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: int | None = None, seed: int = 0,
                          config: SampleConfig = SampleConfig()) -> dict:
     """The LaFAN1 benchmark on ``split`` with one sample per window at the default sampler, for choosing
@@ -337,12 +352,9 @@ def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: i
     w = _windows(dataset, L, L, BENCH_STRIDE, windows or model.config.train.val_windows, split)
     if len(w) == 0:
         raise DatasetError(f"{dataset.path}: no {split} window has the {L} frames the validation benchmark needs")
-    key = (id(dataset), dataset.meta.get("data_hash"))
-    if key not in _STATS:
-        _STATS[key] = position_stats(dataset, "train", CONTEXT - 1, 256)
     result = {"physical": {}}
     with tqdm(disable=True) as bar:
-        _benchmark(model, dataset, w, _STATS[key], dict(QUICK, samples=1, examples=0), config,
+        _benchmark(model, dataset, w, _val_stats(dataset), dict(QUICK, samples=1, examples=0), config,
                    torch.Generator().manual_seed(seed), bar, result, [])
     b, pops = result["inbetweening"], result["physical"]["lafan_velocity_pop_mps"]
     out = {f"ratio_{T}": b["model"][str(T)]["l2p"] / b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS}

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from kinetween.config import Config, apply_overrides, config_from_json, get_preset
 from kinetween.data.dataset import dataset_mirror, draw_batch, load_dataset
-from kinetween.data.features import canonicalize_window, features_to_positions
+from kinetween.data.features import body_subtree, canonicalize_window, features_to_positions
 from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale, make_condition, predict_target,
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
@@ -67,10 +67,11 @@ def resolve_config(preset: str, overrides=(), *, resume_from=None, **changes) ->
 
 def batch_losses(model, batch, config: Config, dataset, schedule, rng: np.random.Generator,
                  generator: torch.Generator | None = None, residual_scale=None,
-                 lafan: bool = False) -> dict[str, torch.Tensor]:
+                 lafan: bool = False, position_scale: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Draw key frames, canonicalise, noise, denoise and score one batch. Returns the loss terms and 'loss'.
 
-    ``lafan``: the batch is the benchmarked task (``keyframes.lafan_masks``) instead of the mixture's patterns."""
+    ``lafan``: the batch is the benchmarked task (``keyframes.lafan_masks``) instead of the mixture's patterns;
+    ``position_scale``: ``l_p_scored``'s (J, 3) weights (``position_scale()``; None: that term is 0)."""
     features, yaw, pad_mask = batch.features, batch.yaw, batch.pad_mask
     B, T, F = features.shape
     device = features.device
@@ -103,9 +104,24 @@ def batch_losses(model, batch, config: Config, dataset, schedule, rng: np.random
     pos_true = features_to_positions(canon, dataset.layout, parents) * unit
     weights = frame_weights(keyframe_mask, valid, tcfg.loss_frames, extrapolate)
     terms = motion_losses(x0_pred, x0, pos_pred, pos_true, pred_feats[..., 3:], canon[..., 3:], keyframe_mask, valid,
-                          weights)
+                          weights, None if position_scale is None else position_scale.to(device))
     terms["loss"] = total_loss(terms, tcfg.losses)
     return terms
+
+
+def position_scale(config: Config, dataset, position_std) -> torch.Tensor | None:
+    """(J, 3) weights of ``l_p_scored``: 1 / std per metre of each joint coordinate, with ``position_std(dataset)``
+    the z-scoring of the benchmark's L2P, 0 on the joints it does not score (static ones). None when that term's
+    weight is 0. Deterministic, so a resumed run recomputes the same weights."""
+    if config.train.losses.l_p_scored == 0:
+        return None
+    if position_std is None:
+        raise ConfigError("train.losses.l_p_scored > 0 needs a position_std function "
+                          "(evaluation.evaluate.scored_position_std; the CLI passes it)")
+    sub = body_subtree(dataset.skeleton.parents, dataset.layout.trajectory_joint)  # the joints FK gives the losses
+    std = np.asarray(position_std(dataset), dtype=np.float64)[sub]
+    std_m = std * dataset.meta.get("unit_to_m", 0.01)
+    return torch.from_numpy(np.where(std > 1e-3, 1.0 / std_m, 0.0)).float()
 
 
 def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int = 16) -> np.ndarray | None:
@@ -168,7 +184,8 @@ def _plot(csv_path: Path, png_path: Path):
 
 
 def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
-          progress: bool = True, stop_after: int | None = None, val_benchmark=None, init_from=None) -> TrainResult:
+          progress: bool = True, stop_after: int | None = None, val_benchmark=None, init_from=None,
+          position_std=None) -> TrainResult:
     """``_train`` (below) with the run folder locked (a second run on it is refused, naming the process that holds
     it) and what a killed save left behind repaired first: a checkpoint swap cut between its renames is completed
     from ``.last.old``, stale ``.last.tmp*`` folders are removed; the only good checkpoint is never deleted."""
@@ -181,7 +198,8 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     rank = int(os.environ.get("RANK", "0"))
     if rank != 0:  # rank 0 holds the lock for the whole group
         return _train(config, data_dir, out_dir, resume=resume, device=device, progress=progress,
-                      stop_after=stop_after, val_benchmark=val_benchmark, init_from=init_from)
+                      stop_after=stop_after, val_benchmark=val_benchmark, init_from=init_from,
+                      position_std=position_std)
     handler = signal.getsignal(signal.SIGINT)
     try:
         with RunLock(out_dir) as lock:
@@ -189,7 +207,8 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
                 recover_dir(Path(out_dir) / name, locked=True)
             try:
                 return _train(config, data_dir, out_dir, resume=resume, device=device, progress=progress,
-                              stop_after=stop_after, val_benchmark=val_benchmark, init_from=init_from)
+                              stop_after=stop_after, val_benchmark=val_benchmark, init_from=init_from,
+                              position_std=position_std)
             except BaseException:
                 lock.discard_if_new()  # a new run that failed before any checkpoint (a full disk) leaves nothing
                 raise
@@ -198,7 +217,8 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
 
 
 def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
-           progress: bool = True, stop_after: int | None = None, val_benchmark=None, init_from=None) -> TrainResult:
+           progress: bool = True, stop_after: int | None = None, val_benchmark=None, init_from=None,
+           position_std=None) -> TrainResult:
     """Train ``config`` on a prepared dataset into ``out_dir``. ``stop_after`` ends this run after that many
     steps as an interruption would (for tests of resuming).
 
@@ -208,7 +228,10 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
 
     ``val_benchmark(model: KinetweenModel, dataset) -> {"score": float, ...}`` scores the EMA model on the task
     (``evaluation.evaluate.validation_benchmark``); it is required when ``train.select_on`` is "benchmark" (it is
-    passed in, rather than imported, because evaluation sits above training in the pipeline)."""
+    passed in, rather than imported, because evaluation sits above training in the pipeline).
+    ``position_std(dataset) -> (J, 3)``: the std behind the benchmark's L2P z-scoring
+    (``evaluation.evaluate.scored_position_std``), passed in for the same reason; required when
+    ``train.losses.l_p_scored`` > 0."""
     out_dir = Path(out_dir)
     rank, world = _distributed()
     if not resume and (out_dir / "last").exists():
@@ -259,6 +282,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     if not resume:  # the same on every rank: drawn from its own seeded stream (a fine-tuning run's baseline or
         residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))  # mixture may differ)
     data = dataset_json(dataset, residual_scale)
+    scored = position_scale(config, dataset, position_std)
     sampler_model = KinetweenModel(ema, schedule, config, dataset.skeleton, dataset.layout, dataset.normalizer,
                                    dataset.fps, dataset.window, {}, residual_scale)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -293,7 +317,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
                                    time_warp_prob=tcfg.time_warp_prob, mirror=mirror,
                                    mirror_prob=tcfg.mirror_prob), dev)
             terms = batch_losses(ddp, batch, config, dataset, schedule, rng, residual_scale=residual_scale,
-                                 lafan=lafan)
+                                 lafan=lafan, position_scale=scored)
             optimizer.zero_grad(set_to_none=True)
             terms["loss"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
@@ -320,7 +344,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
                        "elapsed_s": f"{t_spent + now - t0:.1f}"}
                 bar.set_postfix(loss=f"{terms['loss'].item():.4f}", sps=f"{rate:.2f}")
             if rank == 0 and (step % tcfg.eval_every == 0 or step == tcfg.steps):
-                val = validate(ema, config, dataset, schedule, dev, residual_scale)
+                val = validate(ema, config, dataset, schedule, dev, residual_scale, scored)
                 row = row or {"step": step}
                 row.update(val_loss=f"{val['loss']:.5f}", **{f"val_{k}": f"{val[k]:.5f}" for k in LOSS_TERMS})
                 score = val["loss"]
@@ -411,7 +435,8 @@ def _to(batch, device):
 
 
 @torch.no_grad()
-def validate(model, config: Config, dataset, schedule, device, residual_scale=None) -> dict[str, float]:
+def validate(model, config: Config, dataset, schedule, device, residual_scale=None,
+             position_scale: torch.Tensor | None = None) -> dict[str, float]:
     """Mean loss terms on a fixed set of validation batches (same key frames, steps and noise every time)."""
     split = "val" if len(dataset.windows("val")) else "train"
     rng = np.random.default_rng(12345)
@@ -421,7 +446,8 @@ def validate(model, config: Config, dataset, schedule, device, residual_scale=No
     n = config.train.eval_batches
     for _ in range(n):
         batch = _to(draw_batch(dataset, split, config.train.batch_size, rng, random_yaw=False), device)
-        terms = batch_losses(model, batch, config, dataset, schedule, rng, gen, residual_scale)
+        terms = batch_losses(model, batch, config, dataset, schedule, rng, gen, residual_scale,
+                             position_scale=position_scale)
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v.item() / n
     return sums

@@ -9,6 +9,10 @@ Each term is a (weighted) root-mean-square error over frames:
 - ``l_p_acc`` position acceleration (not in the paper; weight 0 there): the second difference of the FK joint
   positions (metres per frame²). Velocity terms score each side of a key pose separately; this one scores the
   change of velocity across it, which is the pop, and the frame-to-frame jitter between keys.
+- ``l_p_scored`` FK joint positions z-scored per joint and axis as LaFAN1's L2P scores them (not in the paper;
+  weight 0 there): each coordinate over the benchmark's std of that joint's coordinate (``position_scale``). The
+  metre-scaled ``l_r`` is dominated by horizontal errors (std 43 / 144 cm on x / z), while L2P by vertical ones
+  (std 2-4 cm for the hips, spine and legs): a centimetre of hip height there counts as much as 65 cm of travel.
 Positions are in metres so that the terms are of comparable size.
 
 Which frames count (``TrainConfig.loss_frames``):
@@ -26,7 +30,7 @@ import torch
 
 from kinetween.data.interpolation import surrounding_keys
 
-LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel", "l_p_acc")
+LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel", "l_p_acc", "l_p_scored")
 LOSS_FRAMES = ("all", "task")
 
 
@@ -64,12 +68,14 @@ def masked_rmse(pred: torch.Tensor, true: torch.Tensor, frame_mask: torch.Tensor
 
 def motion_losses(x0_pred: torch.Tensor, x0: torch.Tensor, pos_pred: torch.Tensor, pos_true: torch.Tensor,
                   rot_pred: torch.Tensor, rot_true: torch.Tensor, keyframe_mask: torch.Tensor,
-                  valid: torch.Tensor, weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-    """The six terms.
+                  valid: torch.Tensor, weights: torch.Tensor | None = None,
+                  position_scale: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """The seven terms.
 
     x0_pred, x0: (B, T, F) normalised features; pos_*: (B, T, J, 3) FK positions in metres; rot_*: (B, T, R)
     un-normalised rotation features; keyframe_mask, valid: (B, T) bool (valid = not padding); weights (B, T): the
-    frame weights of ``frame_weights`` (default: every valid frame, the paper's).
+    frame weights of ``frame_weights`` (default: every valid frame, the paper's); position_scale (J, 3): 1 / std per
+    metre of each joint coordinate, 0 on joints the benchmark does not score (``l_p_scored``; None: that term is 0).
     """
     w = valid.float() if weights is None else weights
     both = (valid[:, 1:] & valid[:, :-1]).float()  # a velocity needs two real frames
@@ -83,6 +89,8 @@ def motion_losses(x0_pred: torch.Tensor, x0: torch.Tensor, pos_pred: torch.Tenso
         "l_r_vel": weighted_rmse(rot_pred.diff(dim=1), rot_true.diff(dim=1), w_vel),
         "l_p_vel": weighted_rmse(pos_pred.diff(dim=1), pos_true.diff(dim=1), w_vel),
         "l_p_acc": weighted_rmse(pos_pred.diff(n=2, dim=1), pos_true.diff(n=2, dim=1), w_acc),
+        "l_p_scored": (pos_pred.new_zeros(()) if position_scale is None else
+                       weighted_rmse(pos_pred * position_scale, pos_true * position_scale, w)),
     }
 
 
