@@ -24,14 +24,14 @@ from kinetween.sampling.baselines import interpolation
 
 REAL = Path(__file__).parent / "fixtures" / "real"
 METHODS = ("zero_velocity", "interpolation", "model", "model_best_of_n")
-# evaluate(None, sample_dataset, quick=True)["inbetweening"]: L2Q, L2P, NPSS at transitions 5, 15, 30
+# evaluate(None, sample_dataset, quick=True)["inbetweening"]: L2Q, L2P, NPSS, MPE (cm) at transitions 5, 15, 30
 GOLDEN = {
-    "zero_velocity": {"5": {"l2q": 0.57909255, "l2p": 2.6584555, "npss": 0.0053866419},
-                      "15": {"l2q": 0.85700415, "l2p": 4.5010868, "npss": 0.036893484},
-                      "30": {"l2q": 1.3385891, "l2p": 8.4658849, "npss": 0.11148448}},
-    "interpolation": {"5": {"l2q": 0.29955392, "l2p": 1.5572821, "npss": 0.0039004939},
-                      "15": {"l2q": 0.53811390, "l2p": 2.5203447, "npss": 0.029381607},
-                      "30": {"l2q": 0.66113032, "l2p": 3.7880750, "npss": 0.096397076}},
+    "zero_velocity": {"5": {"l2q": 0.57909255, "l2p": 2.6584555, "npss": 0.0053866419, "mpe": 12.734168},
+                      "15": {"l2q": 0.85700415, "l2p": 4.5010868, "npss": 0.036893484, "mpe": 34.146635},
+                      "30": {"l2q": 1.3385891, "l2p": 8.4658849, "npss": 0.11148448, "mpe": 65.338696}},
+    "interpolation": {"5": {"l2q": 0.29955392, "l2p": 1.5572821, "npss": 0.0039004939, "mpe": 2.8658663},
+                      "15": {"l2q": 0.53811390, "l2p": 2.5203447, "npss": 0.029381607, "mpe": 7.7475857},
+                      "30": {"l2q": 0.66113032, "l2p": 3.7880750, "npss": 0.096397076, "mpe": 15.021122}},
 }
 
 
@@ -86,7 +86,7 @@ def test_scoring_exact_copies_gives_zero_and_an_error_gives_more(test_windows):
     mean, std = np.zeros((ds.skeleton.num_joints, 3)), np.ones((ds.skeleton.num_joints, 3))
     truth = canonicalize(x, ds.layout, ds.skeleton, reference_index=CONTEXT - 1)
     frames = slice(CONTEXT, CONTEXT + 30)
-    assert score_transition(truth, truth, frames, mean, std) == {"l2q": 0.0, "l2p": 0.0, "npss": 0.0}
+    assert score_transition(truth, truth, frames, mean, std) == {"l2q": 0.0, "l2p": 0.0, "npss": 0.0, "mpe": 0.0}
     # A baseline whose keys are every frame reproduces the truth exactly, so it scores 0 as well.
     copy = interpolation(x, torch.ones(x.shape[:2], dtype=torch.bool))
     assert score_transition(canonicalize(copy, ds.layout, ds.skeleton, frame=reference_frame(
@@ -97,6 +97,7 @@ def test_scoring_exact_copies_gives_zero_and_an_error_gives_more(test_windows):
         x, ds.layout, ds.skeleton.parents, CONTEXT - 1)), truth, frames, mean, std)
     J = len(truth.moving)
     assert s["l2p"] == pytest.approx(10.0 * np.sqrt(J), rel=1e-5)
+    assert s["mpe"] == pytest.approx(10.0, rel=1e-5)  # every joint 10 cm off
     assert s["l2q"] == pytest.approx(0.0, abs=1e-9)
 
 
@@ -145,7 +146,7 @@ def _check_schema(r, with_model=True):
     for m in methods:
         for T in TRANSITIONS:
             cell = r["inbetweening"][m][str(T)]
-            assert set(cell) == {"l2p", "l2q", "npss"}
+            assert set(cell) == {"l2p", "l2q", "npss", "mpe"}
             assert all(isinstance(v, float) and np.isfinite(v) for v in cell.values())
     json.dumps({k: v for k, v in r.items()}, allow_nan=False)
 
@@ -214,7 +215,8 @@ def test_validation_benchmark_scores_ratios_and_both_pops(tiny_model, sample_dat
 
     ds = load_dataset(sample_dataset)
     a = validation_benchmark(tiny_model, ds, split="train", windows=8)  # the sample clips' val split is too short
-    assert set(a) == {"score", "ratio_5", "ratio_15", "ratio_30", "pop", "pop_keys"}
+    assert set(a) == {"score", "ratio_5", "ratio_15", "ratio_30", "mpe_ratio_5", "mpe_ratio_15", "mpe_ratio_30", "pop",
+                      "pop_keys"}
     assert all(np.isfinite(v) and v > 0 for v in a.values())
     penalty = max(0.0, a["pop"] - 1.5) + max(0.0, a["pop_keys"] - 1.5)
     assert a["score"] == pytest.approx(np.mean([a["ratio_5"], a["ratio_15"], a["ratio_30"]]) + 0.1 * penalty)

@@ -158,7 +158,8 @@ def _frame0(x, layout, parents):
 # --------------------------------------------------------------------------------------- scoring
 
 def score_transition(pred: ScoredMotion, truth: ScoredMotion, frames, mean, std) -> dict:
-    """L2Q, L2P (z-scored with ``mean``/``std`` (J, 3)) and NPSS of ``pred`` against ``truth`` on ``frames``.
+    """L2Q, L2P (z-scored with ``mean``/``std`` (J, 3)), NPSS and the mean joint position error (``mpe``, in the
+    data's units: cm; every axis alike, as a user measures it) of ``pred`` against ``truth`` on ``frames``.
 
     Over the moving joints: static ones add zeros to the L2 norms but would dilute NPSS's power weighting."""
     j = list(truth.moving)
@@ -166,7 +167,8 @@ def score_transition(pred: ScoredMotion, truth: ScoredMotion, frames, mean, std)
     pq, tq = p.quats[:, :, j], t.quats[:, :, j]
     B, T, J, _ = pq.shape
     return {"l2q": M.l2q(pq, tq), "l2p": M.l2p(p.positions[:, :, j], t.positions[:, :, j], mean[j], std[j]),
-            "npss": M.npss(pq.reshape(B, T, J * 4), tq.reshape(B, T, J * 4))}
+            "npss": M.npss(pq.reshape(B, T, J * 4), tq.reshape(B, T, J * 4)),
+            "mpe": M.mean_position_error(p.positions[:, :, j], t.positions[:, :, j])}
 
 
 def _ci(values) -> dict:
@@ -341,8 +343,9 @@ def scored_position_std(dataset: Dataset) -> np.ndarray:
 def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: int | None = None, seed: int = 0,
                          config: SampleConfig = SampleConfig()) -> dict:
     """The LaFAN1 benchmark on ``split`` with one sample per window at the default sampler, for choosing
-    checkpoints and settings: {"score", "ratio_5", "ratio_15", "ratio_30", "pop", "pop_keys"} where ratio_T is the
-    model's L2P over interpolation's, pop the model's velocity pop at the last context frame over real motion's,
+    checkpoints and settings: {"score", "ratio_5", "ratio_15", "ratio_30", "mpe_ratio_5", ..., "pop", "pop_keys"}
+    where ratio_T is the model's L2P over interpolation's, mpe_ratio_T the same for the mean joint position error
+    (reported, not scored), pop the model's velocity pop at the last context frame over real motion's,
     pop_keys the same at 10 random key poses of whole windows (the report's |c| = 10 pop), and
     score = mean ratio + 0.1 * (max(0, pop - 1.5) + max(0, pop_keys - 1.5)) (a pop within 1.5x real motion's
     costs nothing)."""
@@ -358,6 +361,7 @@ def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: i
                    torch.Generator().manual_seed(seed), bar, result, [])
     b, pops = result["inbetweening"], result["physical"]["lafan_velocity_pop_mps"]
     out = {f"ratio_{T}": b["model"][str(T)]["l2p"] / b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS}
+    out |= {f"mpe_ratio_{T}": b["model"][str(T)]["mpe"] / b["interpolation"][str(T)]["mpe"] for T in TRANSITIONS}
     out["pop"] = float(np.mean([pops["model"][str(T)] / max(pops["real"][str(T)], 1e-6) for T in TRANSITIONS]))
     out["pop_keys"] = _random_key_pop(model, dataset, split, windows or model.config.train.val_windows, seed, config)
     penalty = max(0.0, out["pop"] - 1.5) + (max(0.0, out["pop_keys"] - 1.5) if np.isfinite(out["pop_keys"]) else 0.0)

@@ -55,16 +55,18 @@ def _inbetweening(res: dict) -> list[str]:
              f"{res['config']['context_frames']} context frames + 1 target frame at {res['config']['fps']:g} fps, "
              f"{res['config']['benchmark_windows']} test windows; only the transition frames are scored. "
              f"L2P is z-scored with the position statistics of {res['config']['position_stats']}. "
+             "MPE: mean joint position error in the data's units (cm), every axis alike. "
              "In brackets: the ratio to interpolation on the same windows (below 1 is better).", ""]
-    header = ["method"] + [f"{m} @{t}" for m in ("L2Q", "L2P", "NPSS") for t in Ts]
+    metrics = [m for m in ("l2q", "l2p", "npss", "mpe") if all(m in by_t[t] for by_t in bench.values() for t in Ts)]
+    header = ["method"] + [f"{m.upper()} @{t}" for m in metrics for t in Ts]
     rows = []
     for method, by_t in bench.items():
         row = ["Model (mean of N)" if method == "model" else METHOD_LABELS.get(method, method)]
-        for metric in ("l2q", "l2p", "npss"):
+        for metric in metrics:
             for t in Ts:
                 v, base = by_t[t][metric], interp.get(t, {}).get(metric)
                 ratio = f" ({v / base:.2f}×)" if base and method != "interpolation" else ""
-                row.append(_f(v, 4 if metric == "npss" else 3) + ratio)
+                row.append(_f(v, 4 if metric == "npss" else 2 if metric == "mpe" else 3) + ratio)
         rows.append(row)
     return lines + _table(header, rows)
 

@@ -1,0 +1,40 @@
+"""Score checkpoints on the validation benchmark that chooses ``best/`` (``evaluation.evaluate.validation_benchmark``:
+one sample per window at the default sampler, through the call ``kinetween inbetween`` makes): L2P and the mean joint
+position error (cm, every axis alike: what a user measures) over interpolation's at 5 / 15 / 30 frames, the velocity
+pops over real motion's and the score. Choose settings with it on ``--split val``, never on the test split.
+
+    python benchmarks/score_checkpoints.py CK [CK ...] [--data datasets/bandai15] [--split val] [--windows 128]
+
+``shipped`` names the shipped model.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from kinetween.api import load_model
+from kinetween.data.dataset import load_dataset
+from kinetween.evaluation.evaluate import TRANSITIONS, validation_benchmark
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoints", nargs="+")
+    ap.add_argument("--data", default="datasets/bandai15")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--windows", type=int, default=128)
+    args = ap.parse_args()
+    ds = load_dataset(args.data)
+    Ts = " / ".join(map(str, TRANSITIONS))
+    print(f"| checkpoint | L2P / interp. {Ts} | position error (cm) / interp. {Ts} | pop / real (context) | "
+          "pop / real (10 random keys) | score |\n|---|---|---|---|---|---|")
+    for ck in args.checkpoints:
+        v = validation_benchmark(load_model(None if ck == "shipped" else ck), ds, split=args.split,
+                                 windows=args.windows)
+        print(f"| {ck} | " + " / ".join(f"{v[f'ratio_{T}']:.3f}" for T in TRANSITIONS) + " | "
+              + " / ".join(f"{v[f'mpe_ratio_{T}']:.3f}" for T in TRANSITIONS)
+              + f" | {v['pop']:.2f} | {v['pop_keys']:.2f} | {v['score']:.4f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
