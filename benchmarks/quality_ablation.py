@@ -9,8 +9,8 @@ Every run trains from scratch with the same seed, model size and budget into ``r
 its result exists; an interrupted run resumes), then writes ``docs/results/ablation/NAME.json`` atomically.
 Short runs rank the changes; they are not the shipped model's figures. The ``ft_*`` rows instead fine-tune a
 trained checkpoint for 300 steps on 2 processes: ``ft_*`` ``--init`` (default ``runs/task1/best``, where the
-shipped run started), ``ft2_*`` the stage-2 run's ``runs/task2/best`` and ``ft4_*`` the stage-3 (shipped) run's ``runs/task4/best``,
-each with its recipe.
+shipped run started), ``ft2_*`` the stage-2 run's ``runs/task2/best``, ``ft4_*`` the stage-3 run's ``runs/task4/best`` and ``ft5_*`` the
+stage-4 (shipped) run's ``runs/task5/best``, each with its recipe.
 """
 
 from __future__ import annotations
@@ -62,9 +62,12 @@ FINE_TUNE = {
     "ft4_scored_0.3": ["train.losses.l_p_scored=0.3"],
     "ft4_scored_1": ["train.losses.l_p_scored=1"],
     "ft4_scored_3": ["train.losses.l_p_scored=3"],
+    "ft5_control": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1"],
+    "ft5_acc20": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.losses.l_p_acc=20"],
 }
 FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
 FINE_TUNE_FROM.update({name: "runs/task4/best" for name in FINE_TUNE if name.startswith("ft4_")})
+FINE_TUNE_FROM.update({name: "runs/task5/best" for name in FINE_TUNE if name.startswith("ft5_")})
 FINE_TUNE_STEPS = 300
 STEPS_OF = {"ft4_control_1000": 1000, "ft4_mirror_1000": 1000}  # rows longer than FINE_TUNE_STEPS
 FINE_TUNE_SETTINGS = ["train.warmup_steps=30", "train.lr=2e-4", "train.eval_every=150", "train.eval_batches=4",
