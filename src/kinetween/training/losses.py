@@ -12,7 +12,8 @@ Each term is a (weighted) root-mean-square error over frames:
 - ``l_p_scored`` FK joint positions z-scored per joint and axis as LaFAN1's L2P scores them (not in the paper;
   weight 0 there): each coordinate over the benchmark's std of that joint's coordinate (``position_scale``). The
   metre-scaled ``l_r`` is dominated by horizontal errors (std 43 / 144 cm on x / z), while L2P by vertical ones
-  (std 2-4 cm for the hips, spine and legs): a centimetre of hip height there counts as much as 65 cm of travel.
+  (std 2-4 cm for the hips, spine and legs): a centimetre of hip height there counts as much as 20 cm sideways or
+  65 cm forward.
 Positions are in metres so that the terms are of comparable size.
 
 Which frames count (``TrainConfig.loss_frames``):
