@@ -4,6 +4,9 @@ position error (cm, every axis alike: what a user measures) over interpolation's
 pops over real motion's and the score. Choose settings with it on ``--split val``, never on the test split.
 
     python benchmarks/score_checkpoints.py CK [CK ...] [--data datasets/bandai15] [--split val] [--windows 128]
+        [--noise-scales 1 0.8 ...]
+
+``--noise-scales`` scores each checkpoint at each sampling temperature (``SampleConfig.noise_scale``).
 
 ``shipped`` names the shipped model.
 """
@@ -15,6 +18,7 @@ import argparse
 from kinetween.api import load_model
 from kinetween.data.dataset import load_dataset
 from kinetween.evaluation.evaluate import TRANSITIONS, validation_benchmark
+from kinetween.sampling.inbetween import SampleConfig
 
 
 def main():
@@ -23,17 +27,21 @@ def main():
     ap.add_argument("--data", default="datasets/bandai15")
     ap.add_argument("--split", default="val")
     ap.add_argument("--windows", type=int, default=128)
+    ap.add_argument("--noise-scales", type=float, nargs="+", default=[SampleConfig.noise_scale])
     args = ap.parse_args()
     ds = load_dataset(args.data)
     Ts = " / ".join(map(str, TRANSITIONS))
     print(f"| checkpoint | L2P / interp. {Ts} | position error (cm) / interp. {Ts} | pop / real (context) | "
           "pop / real (10 random keys) | score |\n|---|---|---|---|---|---|")
     for ck in args.checkpoints:
-        v = validation_benchmark(load_model(None if ck == "shipped" else ck), ds, split=args.split,
-                                 windows=args.windows)
-        print(f"| {ck} | " + " / ".join(f"{v[f'ratio_{T}']:.3f}" for T in TRANSITIONS) + " | "
-              + " / ".join(f"{v[f'mpe_ratio_{T}']:.3f}" for T in TRANSITIONS)
-              + f" | {v['pop']:.2f} | {v['pop_keys']:.2f} | {v['score']:.4f} |", flush=True)
+        model = load_model(None if ck == "shipped" else ck)
+        for scale in args.noise_scales:
+            v = validation_benchmark(model, ds, split=args.split, windows=args.windows,
+                                     config=SampleConfig(noise_scale=scale))
+            name = ck if args.noise_scales == [SampleConfig.noise_scale] else f"{ck}, noise scale {scale:g}"
+            print(f"| {name} | " + " / ".join(f"{v[f'ratio_{T}']:.3f}" for T in TRANSITIONS) + " | "
+                  + " / ".join(f"{v[f'mpe_ratio_{T}']:.3f}" for T in TRANSITIONS)
+                  + f" | {v['pop']:.2f} | {v['pop_keys']:.2f} | {v['score']:.4f} |", flush=True)
 
 
 if __name__ == "__main__":

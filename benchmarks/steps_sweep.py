@@ -5,7 +5,9 @@ differences between rows are the sampler's, not the draw's.
 
     python benchmarks/steps_sweep.py --data datasets/bandai15 --split test --out docs/results/steps_sweep
 
-Each setting is written to OUT/<sampler>_<steps>.json as it finishes; a rerun skips the settings already there, so
+A setting is ``sampler:steps`` or ``sampler:steps:noise_scale`` (the sampling temperature,
+``SampleConfig.noise_scale``; 1 when left out). Each setting is written to OUT/<sampler>_<steps>[_t<scale>].json as it
+finishes; a rerun skips the settings already there, so
 an interrupted sweep resumes. ``--table`` only prints the table (Markdown) of what OUT holds.
 With one sample per window and 2 FID repeats the default sweep takes about 2 hours on 2 CPU cores; the 300-step
 settings dominate (about 0.007 s per sample and step here).
@@ -23,16 +25,25 @@ from kinetween.evaluation.evaluate import DEFAULT_EVALUATOR, evaluate
 from kinetween.evaluation.report import write_json
 from kinetween.sampling.inbetween import SampleConfig
 
-REFERENCE = ("ddpm", 300)
+REFERENCE = ("ddpm", 300, 1.0)
 # the reference first, then cheap to dear, so an interrupted sweep still answers "10 steps vs 300"
-SETTINGS = [REFERENCE] + [(s, n) for n in (5, 10, 20) for s in ("ddim", "dpmsolver", "ddpm", "paper")] + \
-           [(s, n) for n in (50,) for s in ("ddim", "dpmsolver", "ddpm", "paper")] + \
-           [("ddim", 100), ("ddpm", 100), ("paper", 100), ("ddim", 300), ("paper", 300)]
+SETTINGS = [REFERENCE] + [(s, n, 1.0) for n in (5, 10, 20) for s in ("ddim", "dpmsolver", "ddpm", "paper")] + \
+           [(s, n, 1.0) for n in (50,) for s in ("ddim", "dpmsolver", "ddpm", "paper")] + \
+           [(s, n, 1.0) for s, n in (("ddim", 100), ("ddpm", 100), ("paper", 100), ("ddim", 300), ("paper", 300))]
 
 
-def parse_setting(text: str) -> tuple[str, int]:
-    sampler, _, steps = text.partition(":")
-    return sampler, int(steps)
+def parse_setting(text: str) -> tuple[str, int, float]:
+    sampler, steps, *scale = text.split(":")
+    return sampler, int(steps), float(scale[0]) if scale else 1.0
+
+
+def _file_name(sampler: str, steps: int, scale: float) -> str:
+    return f"{sampler}_{steps}" + ("" if scale == 1.0 else f"_t{scale:g}") + ".json"
+
+
+def _setting_of(stem: str) -> tuple[str, int, float]:
+    sampler, steps, *scale = stem.split("_")
+    return sampler, int(steps), float(scale[0][1:]) if scale else 1.0
 
 
 def run(args) -> None:
@@ -40,18 +51,19 @@ def run(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     model = load_model(args.checkpoint)
     settings = [parse_setting(s) for s in args.settings] if args.settings else SETTINGS
-    for sampler, steps in settings:
-        path = out / f"{sampler}_{steps}.json"
+    for sampler, steps, scale in settings:
+        path = out / _file_name(sampler, steps, scale)
         if path.exists():
             continue
-        cfg = SampleConfig(sampler=sampler, num_inference_steps=steps, blend_frames=args.blend_frames)
+        cfg = SampleConfig(sampler=sampler, num_inference_steps=steps, blend_frames=args.blend_frames,
+                           noise_scale=scale)
         t = time.perf_counter()
         r = evaluate(model, args.data, evaluator_path=DEFAULT_EVALUATOR, samples=args.samples, repeats=args.repeats,
                      seed=args.seed, config=cfg, progress=args.progress, split=args.split,
                      bench_windows=args.windows, stitching=False)
         r["config"]["checkpoint"] = args.checkpoint or "shipped"
         write_json(r, path)  # atomic, without the example motions: a killed sweep leaves no half-written setting
-        print(f"{sampler:9s} {steps:4d} steps: {time.perf_counter() - t:7.1f} s  " + _row(r), flush=True)
+        print(f"{sampler:9s} {steps:4d} steps, noise scale {scale:g}: {time.perf_counter() - t:7.1f} s  " + _row(r), flush=True)
 
 
 def _figures(r) -> dict:
@@ -67,16 +79,15 @@ def _row(r) -> str:
 
 
 def table(out: Path) -> str:
-    found = {tuple(p.stem.rsplit("_", 1)): json.loads(p.read_text()) for p in sorted(out.glob("*.json"))}
-    found = {(s, int(n)): r for (s, n), r in found.items()}
+    found = {_setting_of(p.stem): json.loads(p.read_text()) for p in sorted(out.glob("*.json"))}
     if not found:
         return f"{out}: no results yet"
     ref = _figures(found[REFERENCE]) if REFERENCE in found else None
     any_r = next(iter(found.values()))
     interp = any_r["inbetweening"]["interpolation"]
-    lines = ["| sampler | steps | L2P@5 | L2P@15 | L2P@30 | FID \\|c\\|=10 | FID \\|c\\|=20 | Diversity \\|c\\|=10 | Multimodality \\|c\\|=10 |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for (s, n), r in sorted(found.items(), key=lambda kv: (kv[0][0], -kv[0][1])):
+    lines = ["| sampler | steps | noise scale | L2P@5 | L2P@15 | L2P@30 | FID \\|c\\|=10 | FID \\|c\\|=20 | Diversity \\|c\\|=10 | Multimodality \\|c\\|=10 |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for (s, n, scale), r in sorted(found.items(), key=lambda kv: (kv[0][0], -kv[0][1], -kv[0][2])):
         f = _figures(r)
         cells = []
         for k in ("l2p5", "l2p15", "l2p30", "fid10", "fid20", "div10", "mm10"):
@@ -84,16 +95,16 @@ def table(out: Path) -> str:
                 cells.append("-")
                 continue
             cell = f"{f[k]:.3f}" if k.startswith("l2p") else f"{f[k]:.2f}"
-            if ref is not None and (s, n) != REFERENCE and ref[k] == ref[k]:
+            if ref is not None and (s, n, scale) != REFERENCE and ref[k] == ref[k]:
                 cell += f" ({f[k] / ref[k] - 1:+.1%})"
             cells.append(cell)
-        lines.append(f"| {s} | {n} | " + " | ".join(cells) + " |")
+        lines.append(f"| {s} | {n} | {scale:g} | " + " | ".join(cells) + " |")
     dist = any_r["distribution"]
     real, di = dist["real"], dist["interpolation"]
-    lines.append(f"| interpolation | - | {interp['5']['l2p']:.3f} | {interp['15']['l2p']:.3f} | "
+    lines.append(f"| interpolation | - | - | {interp['5']['l2p']:.3f} | {interp['15']['l2p']:.3f} | "
                  f"{interp['30']['l2p']:.3f} | {di['10']['fid']['mean']:.2f} | {di['20']['fid']['mean']:.2f} | "
                  f"{di['10']['diversity']['mean']:.2f} | - |")
-    lines.append(f"| real (two halves) | - | - | - | - | {real['fid']['mean']:.2f} | {real['fid']['mean']:.2f} | "
+    lines.append(f"| real (two halves) | - | - | - | - | - | {real['fid']['mean']:.2f} | {real['fid']['mean']:.2f} | "
                  f"{real['diversity']['mean']:.2f} | - |")
     c = any_r["config"]
     lines.append(f"\n{c['split']} split, {c['benchmark_windows']} in-betweening windows, "
@@ -114,7 +125,7 @@ def main():
     ap.add_argument("--windows", type=int, default=None, help="thin the in-betweening windows to this many")
     ap.add_argument("--blend-frames", type=int, default=SampleConfig().blend_frames)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--settings", nargs="*", help="sampler:steps pairs (default: the full sweep)")
+    ap.add_argument("--settings", nargs="*", help="sampler:steps[:noise_scale] (default: the full sweep)")
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--table", action="store_true", help="only print the table of what --out holds")
     args = ap.parse_args()

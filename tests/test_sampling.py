@@ -12,7 +12,7 @@ from conftest import REAL
 from kinetween.api import inbetween_clip, inbetween_poses, load_bvh, save_bvh, stitch
 from kinetween.cli import main
 from kinetween.data.kinematics import global_positions
-from kinetween.errors import CheckpointError, KeyframeError
+from kinetween.errors import CheckpointError, ConfigError, KeyframeError
 from kinetween.sampling.inbetween import SampleConfig
 
 WALK = REAL / "dataset-1_walk_happy_002.bvh"
@@ -198,3 +198,25 @@ def test_cli_sampling_defaults_are_the_library_defaults():
                 continue
             assert args[f.name] == getattr(default, f.name), (argv[0], f.name)
     assert (default.sampler, default.num_inference_steps, default.blend_frames) == ("ddim", 5, 0)
+
+
+def test_noise_scale_is_a_temperature(tiny_model):
+    """1 (the default) is the sampler's own N(0, I) start; 0 makes DDIM one motion whatever the seed; in between
+    the motion lies between the two."""
+    clip = load_bvh(WALK)
+
+    def body(seed, scale):
+        cfg = SampleConfig(sampler="ddim", num_inference_steps=5, noise_scale=scale)
+        return global_positions(inbetween_clip(tiny_model, clip, [0, 40], seed=seed, config=cfg)[0])[5:35]
+
+    assert np.array_equal(body(3, 1.0), global_positions(inbetween_clip(tiny_model, clip, [0, 40], seed=3,
+                                                                          config=FAST)[0])[5:35])
+    cold_a, cold_b = body(3, 0.0), body(4, 0.0)
+    assert np.allclose(cold_a, cold_b, atol=1e-4)
+    hot_a, hot_b = body(3, 1.0), body(4, 1.0)
+    warm_a, warm_b = body(3, 0.5), body(4, 0.5)
+    spread = lambda a, b: np.abs(a - b).mean()  # noqa: E731
+    assert spread(hot_a, hot_b) > 0.1
+    assert 0.05 * spread(hot_a, hot_b) < spread(warm_a, warm_b) < 0.95 * spread(hot_a, hot_b)
+    with pytest.raises(ConfigError, match="noise_scale"):
+        SampleConfig(noise_scale=-0.5)

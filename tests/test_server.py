@@ -19,6 +19,7 @@ from kinetween.data.bvh import bvh_text, load_bvh, read_bvh_text  # noqa: E402
 from kinetween.data.kinematics import global_positions  # noqa: E402
 from kinetween.server.app import create_app  # noqa: E402
 from kinetween.server.clips import SHIPPED_CLIPS, ClipStore  # noqa: E402
+from kinetween.sampling.inbetween import SampleConfig  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 WALK, RUN = "dataset-1_walk_happy_002", "dataset-2_run_active_001"
@@ -64,6 +65,7 @@ def test_health_version_and_schema(client, model):
     assert m["parameters"] == model.denoiser.num_parameters()
     assert set(v["samplers"]) == {"ddim", "ddpm", "paper", "dpmsolver"}
     assert v["defaults"]["sampler"] == "ddim" and v["defaults"]["num_inference_steps"] == 5
+    assert v["defaults"]["noise_scale"] == SampleConfig().noise_scale
     assert v["limits"]["upload_bytes"] == 16 << 20
     paths = client.get("/openapi.json").json()["paths"]
     assert {"/api/health", "/api/version", "/api/clips", "/api/clips/{clip_id}", "/api/clips/{clip_id}/bvh",
@@ -198,14 +200,17 @@ def test_inbetween_is_the_cli_output(client, capsys, tmp_path):
     """The same request as `kinetween inbetween` gives the same BVH text, to the byte."""
     clip = SHIPPED_CLIPS / f"{WALK}.bvh"
     rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0-9,40", "--seed", 7, "--samples", 2,
-                         "--sampler", "ddpm", "--num-inference-steps", 4, "--out", tmp_path / "o.bvh")
+                         "--sampler", "ddpm", "--num-inference-steps", 4, "--noise-scale", 0.5, "--out", tmp_path / "o.bvh")
     assert rc == 0, err
     r = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
-                                            "sampler": "ddpm", "num_inference_steps": 4}).json()
+                                            "sampler": "ddpm", "num_inference_steps": 4, "noise_scale": 0.5}).json()
     assert [m["bvh"] for m in r["motions"]] == [(tmp_path / f"o_{i}.bvh").read_text() for i in range(2)]
     same = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
-                                               "sampler": "ddpm", "num_inference_steps": 4}).json()
-    assert same["motions"] == r["motions"]
+                                               "sampler": "ddpm", "num_inference_steps": 4, "noise_scale": 0.5}).json()
+    assert same["motions"] == r["motions"] and r["noise_scale"] == 0.5
+    hotter = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
+                                                 "sampler": "ddpm", "num_inference_steps": 4}).json()
+    assert hotter["motions"][0]["bvh"] != r["motions"][0]["bvh"]  # the scale reached the sampler
     interp = client.post("/api/inbetween", json={"clip": WALK, "keyframes": [0, 40], "method": "interpolation"})
     assert interp.status_code == 200 and interp.json()["method"] == "interpolation"
 
@@ -262,6 +267,7 @@ BAD_INBETWEEN = [
     ({"clip": WALK, "keyframes": [0, 5], "sampler": "euler"}, 400, "sampler: unknown sampler 'euler'"),
     ({"clip": WALK, "keyframes": [0, 5], "num_inference_steps": -1}, 400, "num_inference_steps: must be from 0"),
     ({"clip": WALK, "keyframes": [0, 5], "eta": 2}, 400, "eta: must be in [0, 1]"),
+    ({"clip": WALK, "keyframes": [0, 5], "noise_scale": 3}, 400, "noise_scale: must be in [0, 2]"),
     ({"clip": WALK, "keyframes": [0, 5], "blend_frames": -1}, 400, "blend_frames: must be from 0"),
     ({"clip": WALK, "keyframes": [0, 5], "method": "magic"}, 422, "method: Input should be"),
     ({"clip": WALK, "keyframes": [0, 5], "start_frame": 500}, 400, "start_frame: 500 is outside the clip's 0..134"),

@@ -166,7 +166,8 @@ def _sample_config(args):
     from kinetween.sampling.inbetween import SampleConfig
 
     return SampleConfig(sampler=args.sampler, num_inference_steps=args.num_inference_steps or None, eta=args.eta,
-                        impute=getattr(args, "impute", False), blend_frames=args.blend_frames,
+                        noise_scale=args.noise_scale, impute=getattr(args, "impute", False),
+                        blend_frames=args.blend_frames,
                         bf16=getattr(args, "bf16", False))
 
 
@@ -496,6 +497,9 @@ def _sampler_args(p):
     p.add_argument("--num-inference-steps", type=_int_in(0, 10_000), default=default.num_inference_steps,
                    help="sampling steps (0 = all of the model's diffusion steps)")
     p.add_argument("--eta", type=_float_in(0.0, 1.0), default=default.eta, help="DDIM stochasticity (ddim only)")
+    p.add_argument("--noise-scale", type=_float_in(0.0, 2.0), default=default.noise_scale,
+                   help="scale of the starting noise, a temperature: below 1 is less varied and closer to the "
+                   "likeliest motion (0 = the same motion for every seed)")
     p.add_argument("--blend-frames", type=_int_in(0, MAX_OUTPUT_FRAMES), default=default.blend_frames,
                    help="frames over which the final key-pose correction is spread")
     p.add_argument("--seed", type=_SEED, default=0)
@@ -682,7 +686,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # The library names its parameters; on the command line they are flags.
 _FLAGS = {"keyframes": "--keyframes", "at": "--at", "length": "--length", "start_frame": "--start-frame",
-          "num_samples": "--samples", "num_inference_steps": "--num-inference-steps", "eta": "--eta",
+          "num_samples": "--samples", "num_inference_steps": "--num-inference-steps", "eta": "--eta", "noise_scale": "--noise-scale",
           "sampler": "--sampler", "blend_frames": "--blend-frames", "transition": "--transition",
           "context": "--context", "method": "--method", "config": "--config", "override": "--set",
           "out_dir": "--out", "resume": "--resume", "batch_size": "--batch-size", "joints": "--joints",

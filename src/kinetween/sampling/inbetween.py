@@ -42,6 +42,9 @@ class SampleConfig:
     sampler: str = "ddim"
     num_inference_steps: int | None = 5  # sampling steps; None = all T of the schedule (diffusion.num_steps)
     eta: float = 0.0  # stochasticity of the DDIM update (0 = deterministic); only DDIM has this knob
+    # the starting noise x_T is drawn as N(0, noise_scale²): below 1 trades variety for closeness to the keys'
+    # likeliest motion (a sampling temperature, not in the paper; 1 = the paper)
+    noise_scale: float = 1.0
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
     blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
     # makes the correction vanish at key poses by construction, so no blend is needed: README "Key poses")
@@ -55,6 +58,8 @@ class SampleConfig:
             raise ConfigError(f"num_inference_steps: must be >= 1 (or None for all), got {self.num_inference_steps}")
         if not 0.0 <= self.eta <= 1.0:
             raise ConfigError(f"eta: must be in [0, 1], got {self.eta}")
+        if not 0.0 <= self.noise_scale <= 2.0:
+            raise ConfigError(f"noise_scale: must be in [0, 2], got {self.noise_scale}")
         if self.eta and self.sampler != "ddim":
             raise ConfigError(f"eta: {self.eta} has no meaning for the {self.sampler!r} sampler (only ddim has eta)")
         if self.blend_frames < 0 or self.overlap < 0:
@@ -99,6 +104,12 @@ def _order_windows(starts, window, first_key):
     return [home] + list(range(home + 1, len(starts))) + list(range(home - 1, -1, -1))
 
 
+def _start_noise(shape, cfg: SampleConfig, generator, device) -> torch.Tensor:
+    """x_T: drawn as ``sample_loop`` draws it (same generator, same order), times ``cfg.noise_scale``."""
+    x = torch.randn(tuple(shape), generator=generator, device=generator.device, dtype=torch.float32)
+    return x.to(device) * cfg.noise_scale
+
+
 def _sampler_for(model, cfg: SampleConfig):
     kwargs = {"num_inference_steps": cfg.num_inference_steps or model.schedule.num_steps}
     if cfg.sampler == "ddim":
@@ -127,6 +138,7 @@ def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, p
         return torch.where(keyframe_mask[..., None], noised, x_t)
 
     z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator,
+                    x_T=_start_noise((N, W, F), cfg, generator, canon.device),
                     impute=impute if cfg.impute else None, device=canon.device)
     return model.normalizer.denormalize(x0_from_target(cond, z))
 
@@ -171,7 +183,7 @@ def _sample_constrained(model, canon: torch.Tensor, keyframe_mask: torch.Tensor,
         return torch.where(dims, model.schedule.add_noise(target, noise, steps), x_t)
 
     z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator, impute=impute,
-                    device=canon.device)
+                    x_T=_start_noise((N, W, F), cfg, generator, canon.device), device=canon.device)
     return model.normalizer.denormalize(x0_from_target(cond, project(z)))
 
 

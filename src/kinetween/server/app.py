@@ -162,9 +162,11 @@ def _sample_config(req):
     if blend is not None and not 0 <= blend <= MAX_OUTPUT_FRAMES:
         raise KinetweenError(f"blend_frames: must be from 0 to {MAX_OUTPUT_FRAMES}, got {blend}")
     eta = float(req.eta) if req.eta is not None else default.eta
+    scale = getattr(req, "noise_scale", None)
     return SampleConfig(sampler=req.sampler if req.sampler is not None else default.sampler,
                         num_inference_steps=default.num_inference_steps if steps is None else (steps or None),
-                        eta=eta, blend_frames=default.blend_frames if blend is None else blend)
+                        eta=eta, noise_scale=default.noise_scale if scale is None else float(scale),
+                        blend_frames=default.blend_frames if blend is None else blend)
 
 
 def _constraints(server: Server, req) -> dict:
@@ -281,7 +283,7 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         d = SampleConfig()
         return {"kinetween": __version__, "samplers": list(SAMPLERS),
                 "defaults": {"sampler": d.sampler, "num_inference_steps": d.num_inference_steps, "eta": d.eta,
-                             "blend_frames": d.blend_frames, "seed": 0, "num_samples": 1, "context": 10},
+                             "noise_scale": d.noise_scale, "blend_frames": d.blend_frames, "seed": 0, "num_samples": 1, "context": 10},
                 "limits": {"upload_bytes": server.upload_bytes, "max_clips": server.clips.max_clips,
                            "max_samples": MAX_SAMPLES, "max_output_frames": MAX_OUTPUT_FRAMES},
                 "model": {"checkpoint": server.checkpoint_label, "parameters": m.denoiser.num_parameters(),
@@ -368,7 +370,7 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         return JSONResponse({
             "fps": motions[0].fps, "frames": motions[0].num_frames, "keyframes": sorted(keys), "seed": req.seed,
             "method": req.method, "sampler": cfg.sampler, "num_inference_steps": cfg.num_inference_steps,
-            "seconds": round(seconds, 4), "warnings": warned,
+            "noise_scale": cfg.noise_scale, "seconds": round(seconds, 4), "warnings": warned,
             "skeleton": skeleton_json(motions[0].skeleton, server.model.layout.trajectory_joint),
             "motions": [motion_json(m, bvh=req.include_bvh, positions=req.include_positions) for m in motions]})
 

@@ -68,6 +68,7 @@ class _Sampling(_Body):
     sampler: StrictStr | None = Field(None, description="ddim, ddpm, paper or dpmsolver (default: the library's)")
     num_inference_steps: StrictInt | None = Field(None, description="sampling steps; 0 = all of the model's")
     eta: StrictFloat | StrictInt | None = Field(None, description="DDIM stochasticity")
+    noise_scale: StrictFloat | StrictInt | None = Field(None, description="scale of the starting noise (temperature)")
     include_positions: StrictBool = Field(True, description="return joint positions for display")
     include_bvh: StrictBool = Field(True, description="return the BVH text")
 
@@ -112,6 +113,7 @@ class InbetweenResponse(BaseModel):
     method: str
     sampler: str
     num_inference_steps: int | None
+    noise_scale: float
     seconds: float = Field(description="time spent generating (model lock held), without parsing and encoding")
     warnings: list[str] = Field([], description="what the CLI would warn about, one line each (e.g. a key pose far "
                                 "from the path: the key pose is kept)")
