@@ -4,7 +4,7 @@ checkpoint: one sample per window at the default sampler, L2P over interpolation
 group's share of the windows. It shows where the model lags; it is a diagnostic, not a way to choose settings (choose
 them on ``--split val``).
 
-    python benchmarks/l2p_by_content.py [--data datasets/bandai15] [--split test] [--checkpoint CK]
+    python benchmarks/l2p_by_content.py [--data datasets/bandai15] [--split test] [--checkpoint CK] [--noise-scale S]
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ def main():
     ap.add_argument("--split", default="test")
     ap.add_argument("--checkpoint", default=None, help="default: the shipped model")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--noise-scale", type=float, default=SampleConfig.noise_scale, help="sampling temperature")
     args = ap.parse_args()
     model, ds = load_model(args.checkpoint), load_dataset(args.data)
     L = CONTEXT + max(TRANSITIONS) + 1
@@ -57,7 +58,8 @@ def main():
     for name in sorted(groups, key=lambda k: -len(groups[k])):
         result = {"physical": {}}
         with tqdm(disable=True) as bar:
-            _benchmark(model, ds, groups[name], stats, dict(QUICK, samples=1, examples=0), SampleConfig(),
+            _benchmark(model, ds, groups[name], stats, dict(QUICK, samples=1, examples=0),
+                       SampleConfig(noise_scale=args.noise_scale),
                        torch.Generator().manual_seed(args.seed), bar, result, [])
         b = result["inbetweening"]
         m = [b["model"][str(T)]["l2p"] for T in TRANSITIONS]

@@ -24,6 +24,7 @@ if CHROMIUM is None:
     pytest.skip("no system Chromium (apt-get install chromium)", allow_module_level=True)
 
 from conftest import FIXTURES  # noqa: E402
+from kinetween.sampling.inbetween import SampleConfig  # noqa: E402
 from kinetween.server import listen, url_of  # noqa: E402
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -152,6 +153,16 @@ def test_editor_workflow(page, server_url, tmp_path):
     assert page.input_value("#seed") == "1"
     other = np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions"))
     assert not np.allclose(other, result) and np.allclose(other[[0, 30, 50]], result[[0, 30, 50]], atol=2e-3)
+
+    # Less variety (the sampling temperature) reaches the request: the same seed, another motion, keys kept.
+    assert page.input_value("#noise-scale") == str(SampleConfig().noise_scale).rstrip("0").rstrip(".")
+    page.fill("#noise-scale", "0.5")
+    page.click("#generate")
+    page.wait_for_function("window.kinetweenEditor.state.result.noiseScale === 0.5", timeout=30_000)
+    assert page.get_attribute("#status", "class") != "error", page.inner_text("#status")
+    cooler = np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions"))
+    assert not np.allclose(cooler, other) and np.allclose(cooler[[0, 30, 50]], other[[0, 30, 50]], atol=2e-3)
+    page.fill("#noise-scale", str(SampleConfig().noise_scale))
 
     # Three variants overlaid, with the interpolation for comparison; the screenshot of the README.
     page.fill("#samples", "3")

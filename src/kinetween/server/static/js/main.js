@@ -210,7 +210,7 @@ async function loadPath(id) {
 
 function samplingRequest() {
   return { seed: Number($("seed").value) || 0, sampler: $("sampler").value,
-           num_inference_steps: Number($("steps").value) };
+           num_inference_steps: Number($("steps").value), noise_scale: Number($("noise-scale").value) };
 }
 
 function constraintsRequest() {
@@ -244,7 +244,8 @@ async function generate() {
   ]);
   const roundTrip = (performance.now() - t0) / 1000;
   showResult({ kind: "inbetween", fps: out.fps, frames: out.frames, keyframes: out.keyframes, seed: out.seed,
-               skeleton: out.skeleton, motions: out.motions, seconds: out.seconds, roundTrip,
+               noiseScale: out.noise_scale, skeleton: out.skeleton, motions: out.motions, seconds: out.seconds,
+               roundTrip,
                interpolation: interp ? interp.motions[0].positions : null, warnings: out.warnings || [],
                joints: request.joints || {}, path: state.path, pathFacing: request.path_facing,
                fixFeet: !!request.fix_feet,
@@ -366,6 +367,7 @@ async function start() {
   for (const s of state.info.samplers) $("sampler").add(new Option(s, s));
   $("sampler").value = state.info.defaults.sampler;
   $("steps").value = state.info.defaults.num_inference_steps;
+  $("noise-scale").value = state.info.defaults.noise_scale;
   state.groups = (await api.jointGroups()).groups;
   buildGroupBoxes();
   wire();
