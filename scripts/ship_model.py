@@ -50,6 +50,7 @@ def main():
             card.append(f"| {method} | " + " | ".join(f"{row[k]['l2p']:.3f}" for k in ("5", "15", "30")) + " |")
         card += ["", f"Command: `kinetween evaluate --data datasets/bandai15 --json ...` "
                      f"(sampler {res['config']['sampler']}, {res['config']['num_inference_steps']} steps, "
+                     f"noise scale {res['config'].get('noise_scale', 1.0)}, "
                      f"{res['config']['samples']} samples)", ""]
     if args.notes:
         card += ["## Notes", "", Path(args.notes).read_text().strip(), ""]

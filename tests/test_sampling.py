@@ -201,16 +201,23 @@ def test_cli_sampling_defaults_are_the_library_defaults():
 
 
 def test_noise_scale_is_a_temperature(tiny_model):
-    """1 (the default) is the sampler's own N(0, I) start; 0 makes DDIM one motion whatever the seed; in between
-    the motion lies between the two."""
+    """1 is the sampler's own N(0, I) start; 0 makes DDIM one motion whatever the seed; in between the motions
+    spread less than at 1."""
+    import torch
+
+    from kinetween.sampling.inbetween import _start_noise
+
+    own = torch.randn((2, 75, 9), generator=torch.Generator().manual_seed(5))
+    assert torch.equal(_start_noise((2, 75, 9), SampleConfig(noise_scale=1.0), torch.Generator().manual_seed(5),
+                                    "cpu"), own)
+    assert torch.equal(_start_noise((2, 75, 9), SampleConfig(noise_scale=0.4), torch.Generator().manual_seed(5),
+                                    "cpu"), own * 0.4)
     clip = load_bvh(WALK)
 
     def body(seed, scale):
         cfg = SampleConfig(sampler="ddim", num_inference_steps=5, noise_scale=scale)
         return global_positions(inbetween_clip(tiny_model, clip, [0, 40], seed=seed, config=cfg)[0])[5:35]
 
-    assert np.array_equal(body(3, 1.0), global_positions(inbetween_clip(tiny_model, clip, [0, 40], seed=3,
-                                                                          config=FAST)[0])[5:35])
     cold_a, cold_b = body(3, 0.0), body(4, 0.0)
     assert np.allclose(cold_a, cold_b, atol=1e-4)
     hot_a, hot_b = body(3, 1.0), body(4, 1.0)

@@ -157,7 +157,8 @@ def format_report(result: dict, images: list[str] = ()) -> str:
     head = ["# kinetween evaluation", "",
             f"- data: `{cfg['data']}` ({cfg['source']}), {cfg['fps']:g} fps, {cfg['window']}-frame windows",
             f"- model: {'none (baselines only)' if model is None else _describe(model.get('info') or {})}",
-            f"- sampling: {cfg['sampler']}, {cfg['num_inference_steps']} steps, eta {cfg['eta']}, blend {cfg['blend_frames']}, "
+            f"- sampling: {cfg['sampler']}, {cfg['num_inference_steps']} steps, eta {cfg['eta']}, "
+            f"noise scale {cfg.get('noise_scale', 1.0)}, blend {cfg['blend_frames']}, "
             f"N = {cfg['samples']} samples, seed {cfg['seed']}{', quick' if cfg['quick'] else ''}",
             f"- evaluator: {cfg['evaluator']['path'] if cfg.get('evaluator') else 'none'}",
             f"- time: {cfg['seconds']['total']:.1f} s", ""]

@@ -43,8 +43,10 @@ class SampleConfig:
     num_inference_steps: int | None = 5  # sampling steps; None = all T of the schedule (diffusion.num_steps)
     eta: float = 0.0  # stochasticity of the DDIM update (0 = deterministic); only DDIM has this knob
     # the starting noise x_T is drawn as N(0, noise_scale²): below 1 trades variety for closeness to the keys'
-    # likeliest motion (a sampling temperature, not in the paper; 1 = the paper)
-    noise_scale: float = 1.0
+    # likeliest motion (a sampling temperature, not in the paper; 1 = the paper). 0.4, chosen on the validation split
+    # (README "Sampling temperature") as the lowest FID that keeps at least half of 1's Multimodality: against 1,
+    # FID 1456 / 1362 instead of 2198 / 1658, L2P 3-4% lower, Multimodality 5.75 instead of 10.04.
+    noise_scale: float = 0.4
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
     blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
     # makes the correction vanish at key poses by construction, so no blend is needed: README "Key poses")
