@@ -11,21 +11,15 @@ from __future__ import annotations
 
 import argparse
 from collections import defaultdict
-from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
 from kinetween.api import load_model
-from kinetween.data.dataset import load_dataset
+from kinetween.data.dataset import clip_content, load_dataset
 from kinetween.evaluation.canonical import position_stats
 from kinetween.evaluation.evaluate import BENCH_STRIDE, CONTEXT, QUICK, TRANSITIONS, _benchmark, _windows
 from kinetween.sampling.inbetween import SampleConfig
-
-
-def content_of(path: str) -> str:
-    parts = Path(path).stem.split("_")
-    return parts[1] if len(parts) >= 3 else parts[0]
 
 
 def windows_by_content(ds, split: str, L: int) -> dict[str, torch.Tensor]:
@@ -35,7 +29,7 @@ def windows_by_content(ds, split: str, L: int) -> dict[str, torch.Tensor]:
     groups = defaultdict(list)
     for piece, row in zip(windows, rows):
         clip = ds.meta["clips"][int(ds.arrays["sequence_clip"][ds.windows(split)[row, 0]])]["path"]
-        groups[content_of(clip)].append(piece)
+        groups[clip_content(clip)].append(piece)
     return {k: torch.stack(v) for k, v in groups.items()}
 
 

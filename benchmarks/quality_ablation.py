@@ -64,6 +64,10 @@ FINE_TUNE = {
     "ft4_scored_3": ["train.losses.l_p_scored=3"],
     "ft5_control": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1"],
     "ft5_acc20": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.losses.l_p_acc=20"],
+    # Rare contents drawn more often (train.balance_contents), scored at the default noise scale 0.4 (compare with
+    # ft5_control's checkpoint scored the same way: benchmarks/score_checkpoints.py runs/ablation/ft5_control/last).
+    "ft5_balance_0.5": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.balance_contents=0.5"],
+    "ft5_balance_1": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.balance_contents=1"],
 }
 FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
 FINE_TUNE_FROM.update({name: "runs/task4/best" for name in FINE_TUNE if name.startswith("ft4_")})

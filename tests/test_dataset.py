@@ -11,7 +11,8 @@ import torch
 
 from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, save_bvh
-from kinetween.data.dataset import SPLITS, _warped_frames, draw_batch, iterate_windows, load_dataset
+from kinetween.data.dataset import (SPLITS, _warped_frames, clip_content, content_balanced_weights, draw_batch,
+                                    iterate_windows, load_dataset, window_contents)
 from kinetween.data.features import (WORLD, CanonicalFrame, canonical_frame, canonicalize_window, features_to_motion,
                                      from_frame, motion_to_features, reference_frame, rotate_about_up, std_floor,
                                      to_frame)
@@ -275,6 +276,35 @@ def test_draw_batch_time_warp_off_draws_the_same_windows(prepared):
             speeds.append(step(warped.features[i]) / step(plain.features[i]))
     assert speeds and not np.allclose(speeds, 1.0, atol=0.02)
     assert all(1 / 1.5 - 0.15 < s < 1.5 + 0.15 for s in speeds)
+
+
+def test_content_balanced_draws_give_rare_contents_their_share(prepared):
+    _, ds, _ = prepared
+    assert clip_content("x/dataset-1_dance-short_normal_001.bvh") == "dance-short"
+    assert clip_content("other_clip.bvh") == "other"
+    contents = np.array(window_contents(ds, "train"))
+    names, counts = np.unique(contents, return_counts=True)
+    assert len(names) >= 2 and counts.max() >= 2 * counts.min()  # the fixture's contents are uneven
+    assert content_balanced_weights(ds, "train", 0.0) is None  # off: the uniform draw, same random stream
+    assert torch.equal(draw_batch(ds, "train", 8, np.random.default_rng(1)).index,
+                       draw_batch(ds, "train", 8, np.random.default_rng(1), weights=None).index)
+
+    def shares(weights, subset=None):
+        rows = draw_batch(ds, "train", 6000, np.random.default_rng(2), weights=weights, subset=subset).index.numpy()
+        return np.array([(contents[rows] == n).mean() for n in names]), rows
+
+    uniform, _ = shares(None)
+    assert np.allclose(uniform, counts / counts.sum(), atol=0.03)
+    equal, _ = shares(content_balanced_weights(ds, "train", 1.0))
+    assert np.allclose(equal, 1 / len(names), atol=0.03)
+    half = content_balanced_weights(ds, "train", 0.5)
+    assert np.isclose(half.sum(), 1.0)
+    between, _ = shares(half)
+    rare = counts.argmin()
+    assert uniform[rare] + 0.02 < between[rare] < equal[rare] - 0.02
+    shard = np.arange(len(contents))[1::2]  # a DDP rank's shard: drawn only from it, still balanced
+    _, rows = shares(half, shard)
+    assert set(rows.tolist()) <= set(shard.tolist())
 
 
 def test_rotate_about_up_turns_facing():

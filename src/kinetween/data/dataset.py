@@ -136,6 +136,34 @@ def load_dataset(path, verify: bool = True) -> Dataset:
     return Dataset(meta, layout, skeleton, normalizer, arrays, path)
 
 
+# --------------------------------------------------------------------------------------- contents
+
+def clip_content(path: str) -> str:
+    """The action a clip shows, from a Bandai-Namco file name (``dataset-1_dance-short_normal_001`` ->
+    ``dance-short``); any other name is its own content (its stem's first ``_`` part)."""
+    parts = Path(path).stem.split("_")
+    return parts[1] if len(parts) >= 3 else parts[0]
+
+
+def window_contents(dataset: Dataset, split: str) -> list[str]:
+    """The content (``clip_content``) of each row of ``dataset.windows(split)``."""
+    clips = dataset.meta["clips"]
+    seq_clip = dataset.arrays["sequence_clip"]
+    return [clip_content(clips[int(seq_clip[s])]["path"]) for s in dataset.windows(split)[:, 0]]
+
+
+def content_balanced_weights(dataset: Dataset, split: str, power: float) -> np.ndarray | None:
+    """Draw probabilities of the rows of ``dataset.windows(split)``: each window weighs (its content's window
+    count) ** -power, so 0 is uniform over windows (None: draw as before), 1 gives every content the same share and
+    0.5 is between (a content with 100x the windows gets 10x the draws instead of 100x)."""
+    if power == 0:
+        return None
+    contents = window_contents(dataset, split)
+    names, inverse, counts = np.unique(contents, return_inverse=True, return_counts=True)
+    w = counts[inverse].astype(np.float64) ** -float(power)
+    return w / w.sum()
+
+
 # --------------------------------------------------------------------------------------- batches
 
 @dataclass
@@ -200,7 +228,8 @@ def _warped_frames(arrays, rows, T, offsets, speed):
 
 def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Generator, window: int | None = None,
                random_yaw: bool = True, subset: np.ndarray | None = None, time_warp: float = 1.0,
-               time_warp_prob: float = 0.5, mirror=None, mirror_prob: float = 0.0) -> Batch:
+               time_warp_prob: float = 0.5, mirror=None, mirror_prob: float = 0.0,
+               weights: np.ndarray | None = None) -> Batch:
     """``batch_size`` windows drawn uniformly with replacement, ``window`` frames long (default the dataset's;
     longer stored windows are cropped at a random offset, shorter ones padded).
 
@@ -213,12 +242,20 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
     more tempi than the captured ones. 1 (the default) draws nothing extra, so the random stream is unchanged.
     ``mirror`` (a ``data.mirror.MirrorMap``) with ``mirror_prob`` > 0 mirrors that share of the windows left to
     right (``data.mirror.mirror_features``); 0 (the default) draws nothing extra either.
+    ``weights`` (one per row of ``dataset.windows(split)``, e.g. ``content_balanced_weights``) draws rows with
+    those probabilities (renormalised over ``subset``) instead of uniformly.
     """
     windows = dataset.windows(split)
     if len(windows) == 0:
         raise DatasetError(f"{dataset.path}: split {split!r} has no windows")
     T = window or dataset.window
-    rows = rng.integers(0, len(windows), size=batch_size) if subset is None else rng.choice(subset, size=batch_size)
+    if weights is not None:
+        pool = np.arange(len(windows)) if subset is None else np.asarray(subset)
+        p = weights[pool] / weights[pool].sum()
+        rows = rng.choice(pool, size=batch_size, p=p)
+    else:
+        rows = rng.integers(0, len(windows), size=batch_size) if subset is None else rng.choice(subset,
+                                                                                                 size=batch_size)
     spare = np.maximum(windows[rows, 2] - T, 0)
     offsets = (rng.random(batch_size) * (spare + 1)).astype(np.int64)
     extra = rng.uniform(-np.pi, np.pi, size=batch_size).astype(np.float32) if random_yaw else None
