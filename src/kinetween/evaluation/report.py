@@ -138,7 +138,7 @@ def write_stitching_report(stitching: dict, path_md) -> Path:
     c = stitching["config"]
     head = ["# kinetween stitching benchmark", "",
             f"- data: `{c['data']}`, {c['split']} split, {c['fps']:g} fps; sampler {c['sampler']}, "
-            f"{c['num_inference_steps']} steps; {c['total_seconds']:.0f} s", ""]
+            f"{c['num_inference_steps']} steps, noise scale {c.get('noise_scale', 1.0)}; {c['total_seconds']:.0f} s", ""]
     path_md = Path(path_md)
     path_md.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(path_md, "\n".join(head + format_section(stitching)))

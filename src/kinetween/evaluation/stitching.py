@@ -288,7 +288,7 @@ def stitching_benchmark(model, data=None, split: str = "test", pairs: int = PAIR
                    "transition_frames": {str(s): max(1, int(round(s * rate))) for s in seconds},
                    "floors": {"hips_jump_mps": SPEED_FLOOR, "acc_mps2": ACC_FLOOR, "jerk_mps3": ACC_FLOOR * rate},
                    "sampler": config.sampler, "num_inference_steps": config.num_inference_steps,
-                   "seconds_per_stitch": {m: timing[m] / max(1, len(plan) * len(seconds)) for m in methods},
+                   "noise_scale": config.noise_scale, "seconds_per_stitch": {m: timing[m] / max(1, len(plan) * len(seconds)) for m in methods},
                    "total_seconds": None},
         "real": {"odd_even": _quantiles(real_oe), "clips": len(own),
                  "foot_skating": float(np.mean([own[c]["foot_skating"] for c in own]))},
