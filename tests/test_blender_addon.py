@@ -23,6 +23,7 @@ import pytest
 from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, read_bvh_text
 from kinetween.data.kinematics import global_positions
+from kinetween.sampling.inbetween import SampleConfig
 
 CLIP = Path(__file__).resolve().parents[1] / "src" / "kinetween" / "assets" / "clips" / "dataset-2_run_active_001.bvh"
 KEYS = [1, 21, 41]  # Blender frames (BVH frame k is frame 1 + k) kept as key poses: 30 fps, so model frames 0, 10, 20
@@ -316,6 +317,8 @@ def test_addon_installs_and_inbetweens_through_the_key_poses(blender, server):
     sent = [s for s in blender["sent"] if s["path"] == "/api/inbetween"]
     assert [s["body"]["seed"] for s in sent] == [0, 1, 2]
     assert sent[0]["body"]["at"] == [0, 10, 20] and sent[0]["body"]["fps"] == 30
+    # the add-on's Variety default is the library's sampling temperature
+    assert all(abs(s["body"]["noise_scale"] - SampleConfig().noise_scale) < 1e-6 for s in sent)
     clip_fk = to_blender(global_positions(load_bvh(CLIP)))  # (T, J, 3), source frame k = Blender frame 1 + k
     names = list(load_bvh(CLIP).skeleton.names)
     for v, s in zip(variants, sent):
@@ -356,6 +359,7 @@ def test_stitch_selected_actions(blender, server):
     assert np.abs(a - b).max() < 1e-3  # the first clip unchanged
     [sent] = [x["body"] for x in blender["stitch_sent"] if x["path"] == "/api/stitch"]
     assert (sent["transition"], len(sent["clips"])) == (20, 2)
+    assert abs(sent["noise_scale"] - SampleConfig().noise_scale) < 1e-6
     motion = read_bvh_text(_post(server, "/api/stitch", sent)["motion"]["bvh"])
     api = to_blender(global_positions(motion))
     assert worst_difference(heads, api, list(motion.skeleton.names), 1) < 1e-3

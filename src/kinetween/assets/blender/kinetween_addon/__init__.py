@@ -64,6 +64,10 @@ class KinetweenSettings(bpy.types.PropertyGroup):
     last_seed: IntProperty(name="Last seed", default=-1, description="the seed of the latest variant")
     steps: IntProperty(name="Steps", default=5, min=0, max=10000,
                        description="sampling steps (0: all of the model's diffusion steps)")
+    # the library's default (SampleConfig.noise_scale; the add-on runs without kinetween installed in Blender)
+    variety: FloatProperty(name="Variety", default=0.4, min=0.0, max=2.0, step=10,
+                           description="scale of the starting noise: lower is closer to the likeliest motion and "
+                           "less varied between seeds; 1 is the paper's")
     key_source: EnumProperty(name="Key poses", default="KEYFRAMES", items=[
         ("KEYFRAMES", "Keyed frames", "the frames of the active action that have keyframes"),
         ("MARKERS", "Markers", "the frames of the scene's timeline markers")])
@@ -181,7 +185,8 @@ def inbetween_requests(context, seeds) -> tuple:
     length = int(math.ceil((end - start) * model_fps / fps - 1e-9)) + 1
     bvh = rig.bvh_text([rig.pose_matrices(curves, f) for f in keys], fps)
     bodies = [{"motion": bvh, "at": at, "length": length, "seed": seed, "num_samples": 1,
-               "num_inference_steps": s.steps, "fps": fps, "include_positions": False} for seed in seeds]
+               "num_inference_steps": s.steps, "noise_scale": s.variety, "fps": fps, "include_positions": False}
+              for seed in seeds]
     return address, rig, curves, keys, start, end, bodies, [(f, model_fps) for f in warnings]
 
 
@@ -279,7 +284,7 @@ class KINETWEEN_OT_stitch(_Operator, bpy.types.Operator):
             clips.append({"motion": rig.bvh_text([rig.pose_matrices(curves, f) for f in range(a, b + 1)], fps)})
         out = client.request(address, "POST", "/api/stitch", {
             "clips": clips, "transition": s.transition, "seed": s.seed, "num_inference_steps": s.steps,
-            "include_positions": False})
+            "noise_scale": s.variety, "include_positions": False})
         motion = BVHMotion(out["motion"]["bvh"])
         first = int(round(strips[0].action.frame_range[0]))
         name = _action_name("+".join(st.action.name for st in strips), f" stitch seed {s.seed}")

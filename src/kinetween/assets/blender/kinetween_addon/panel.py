@@ -37,6 +37,7 @@ def _draw_main(layout, context):
     col.prop(s, "samples")
     col.prop(s, "seed")
     col.prop(s, "steps")
+    col.prop(s, "variety")
     layout.prop(s, "key_source", text="Keys")
     layout.prop(s, "use_key_range")
     if not s.use_key_range:
