@@ -68,6 +68,8 @@ FINE_TUNE = {
     # ft5_control's checkpoint scored the same way: benchmarks/score_checkpoints.py runs/ablation/ft5_control/last).
     "ft5_balance_0.5": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.balance_contents=0.5"],
     "ft5_balance_1": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.balance_contents=1"],
+    # A key envelope flat at the key (model.key_envelope_shape=gauss: no first-order velocity jump from the correction).
+    "ft5_gauss_envelope": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "model.key_envelope_shape=gauss"],
 }
 FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
 FINE_TUNE_FROM.update({name: "runs/task4/best" for name in FINE_TUNE if name.startswith("ft4_")})

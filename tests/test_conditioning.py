@@ -11,6 +11,7 @@ from kinetween.data.features import Normalizer
 from kinetween.diffusion.conditioning import (fit_residual_scale, key_envelope, make_condition, predict_target,
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import lafan_masks
+from kinetween.errors import ConfigError
 from kinetween.model.denoiser import Denoiser
 from kinetween.training.losses import frame_weights
 
@@ -52,6 +53,19 @@ def test_key_envelope_is_zero_at_keys_and_grows_with_distance():
     assert e[0] == 0 and e[11] == 0
     assert torch.all(e[1:6].diff() > 0) and torch.allclose(e[1], torch.tensor(1 - np.exp(-0.5), dtype=e.dtype))
     assert torch.allclose(e, e.flip(0))  # symmetric between two keys
+
+
+def test_gauss_envelope_is_flat_at_the_key_and_meets_exp_far_away():
+    mask = torch.zeros(1, 30, dtype=torch.bool)
+    mask[0, [0, 29]] = True
+    exp, gauss = key_envelope(mask, 2.0)[0, :, 0], key_envelope(mask, 2.0, "gauss")[0, :, 0]
+    assert gauss[0] == 0 and gauss[29] == 0
+    assert torch.allclose(gauss[1], torch.tensor(1 - np.exp(-0.25), dtype=gauss.dtype))
+    assert gauss[1] < 0.6 * exp[1]  # the first frame off a key moves less: a smaller velocity jump
+    assert torch.all(gauss[1:8].diff() > 0) and torch.all(gauss[1:15].diff() >= 0)
+    assert abs(float(gauss[10]) - 1) < 1e-6 and abs(float(exp[14]) - 1) < 1e-3
+    with pytest.raises(ConfigError, match="key_envelope_shape"):
+        _cfg(key_envelope=2.0, key_envelope_shape="cosine")
 
 
 def test_prediction_with_envelope_meets_keys_whatever_the_network_says():

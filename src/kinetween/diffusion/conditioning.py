@@ -13,6 +13,8 @@ Parameterisations (``ModelConfig.parameterization``):
 - ``model.key_envelope`` = tau > 0 (residual only): the network's prediction is multiplied by
   e(d) = 1 - exp(-d / tau), d = frames to the nearest key frame. So ẑ0 = 0 on key frames (key poses are met
   exactly, with no final overwrite needed) and the correction grows smoothly away from them: no pop.
+  ``model.key_envelope_shape="gauss"``: e(d) = 1 - exp(-(d / tau)²), flat at the key (no first-order velocity
+  jump from the correction).
 """
 
 from __future__ import annotations
@@ -67,14 +69,20 @@ class Condition:
     residual: bool
 
 
-def key_envelope(keyframe_mask: torch.Tensor, tau: float) -> torch.Tensor:
-    """(B, T) bool -> (B, T, 1): 1 - exp(-d / tau), d = frames to the nearest key frame (0 on key frames)."""
-    B, T = keyframe_mask.shape
+def envelope_of_distance(keyframe_mask: torch.Tensor, tau: float, shape: str = "exp") -> torch.Tensor:
+    """(N, T) bool -> (N, T): the key envelope at d = frames to the nearest True frame (0 there):
+    1 - exp(-d / tau) ("exp") or 1 - exp(-(d / tau)²) ("gauss")."""
+    N, T = keyframe_mask.shape
     prev, nxt = surrounding_keys(keyframe_mask)
-    t = torch.arange(T, device=keyframe_mask.device).expand(B, T)
+    t = torch.arange(T, device=keyframe_mask.device).expand(N, T)
     far = torch.full_like(t, 10 * T)
-    d = torch.minimum(torch.where(prev >= 0, t - prev, far), torch.where(nxt < T, nxt - t, far))
-    return (1.0 - torch.exp(-d.float() / tau))[..., None]
+    d = torch.minimum(torch.where(prev >= 0, t - prev, far), torch.where(nxt < T, nxt - t, far)).float() / tau
+    return 1.0 - torch.exp(-(d * d if shape == "gauss" else d))
+
+
+def key_envelope(keyframe_mask: torch.Tensor, tau: float, shape: str = "exp") -> torch.Tensor:
+    """(B, T) bool -> (B, T, 1): ``envelope_of_distance`` to the nearest key frame (0 on key frames)."""
+    return envelope_of_distance(keyframe_mask, tau, shape)[..., None]
 
 
 def make_condition(model_cfg, normalizer: Normalizer, known: torch.Tensor, keyframe_mask: torch.Tensor,
@@ -86,7 +94,9 @@ def make_condition(model_cfg, normalizer: Normalizer, known: torch.Tensor, keyfr
     if residual or model_cfg.context_baseline:
         curve = hermite_interpolation if model_cfg.baseline == "hermite" else interpolation
         baseline = normalizer.normalize(curve(known, keyframe_mask))
-    envelope = key_envelope(keyframe_mask, model_cfg.key_envelope) if residual and model_cfg.key_envelope > 0 else None
+    envelope = None
+    if residual and model_cfg.key_envelope > 0:
+        envelope = key_envelope(keyframe_mask, model_cfg.key_envelope, model_cfg.key_envelope_shape)
     scale = None
     if residual and residual_scale is not None:
         scale = torch.as_tensor(residual_scale, dtype=known.dtype, device=known.device)

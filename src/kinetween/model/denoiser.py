@@ -31,6 +31,7 @@ PARAMETERIZATIONS = ("direct", "residual")
 
 
 BASELINE_CURVES = ("linear", "hermite")
+ENVELOPE_SHAPES = ("exp", "gauss")
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,9 @@ class ModelConfig:
     # residual only: frames over which the correction fades in from each key frame, 1 - exp(-d / key_envelope);
     # 0 = off (the paper has no such factor). See diffusion/conditioning.py.
     key_envelope: float = 0.0
+    # its shape: "exp" 1 - exp(-d / tau), or "gauss" 1 - exp(-(d / tau)²), whose slope is 0 at the key, so the
+    # correction adds no velocity jump there to first order (not in the paper).
+    key_envelope_shape: str = "exp"
     # residual / context_baseline: the curve the correction is added to. "linear" (LERP / SLERP, the field's
     # interpolation baseline) or "hermite" (Catmull-Rom curves, velocity continuous through every key pose; not in
     # the paper). See data/interpolation.py.
@@ -71,6 +75,9 @@ class ModelConfig:
             raise ConfigError(f"model.baseline: expected one of {BASELINE_CURVES}, got {self.baseline!r}")
         if not self.key_envelope >= 0.0:
             raise ConfigError(f"model.key_envelope: must be >= 0, got {self.key_envelope}")
+        if self.key_envelope_shape not in ENVELOPE_SHAPES:
+            raise ConfigError(f"model.key_envelope_shape: expected one of {ENVELOPE_SHAPES}, "
+                              f"got {self.key_envelope_shape!r}")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"model.dropout: must be in [0, 1), got {self.dropout}")
 

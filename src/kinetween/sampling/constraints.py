@@ -408,16 +408,13 @@ def masked_interpolation(features: torch.Tensor, known: torch.Tensor) -> torch.T
     return torch.cat([pos_i, rot_i], dim=-1)
 
 
-def masked_envelope(known: torch.Tensor, tau: float) -> torch.Tensor:
-    """(B, T, F) known dims -> (B, T, F): 1 - exp(-d / tau), d = frames to the nearest frame where that dim is
-    known (as ``conditioning.key_envelope``, per dimension)."""
+def masked_envelope(known: torch.Tensor, tau: float, shape: str = "exp") -> torch.Tensor:
+    """(B, T, F) known dims -> (B, T, F): the key envelope at d = frames to the nearest frame where that dim is
+    known (``conditioning.envelope_of_distance``, per dimension)."""
+    from kinetween.diffusion.conditioning import envelope_of_distance
+
     B, T, F = known.shape
-    flat = known.permute(0, 2, 1).reshape(B * F, T)
-    prev, nxt = surrounding_keys(flat)
-    t = torch.arange(T, device=known.device).expand(B * F, T)
-    far = torch.full_like(t, 10 * T)
-    d = torch.minimum(torch.where(prev >= 0, t - prev, far), torch.where(nxt < T, nxt - t, far))
-    env = 1.0 - torch.exp(-d.float() / tau)
+    env = envelope_of_distance(known.permute(0, 2, 1).reshape(B * F, T), tau, shape)
     return env.reshape(B, F, T).permute(0, 2, 1)
 
 
@@ -437,7 +434,7 @@ def constrained_condition(model_cfg, normalizer, known: torch.Tensor, keyframe_m
         masked = normalizer.normalize(masked_interpolation(known, all_known))
         cond.baseline = torch.where(touched, masked, cond.baseline)
     if cond.envelope is not None:
-        cond.envelope = masked_envelope(all_known, model_cfg.key_envelope)
+        cond.envelope = masked_envelope(all_known, model_cfg.key_envelope, model_cfg.key_envelope_shape)
     return Condition(cond.keyframes, cond.keyframe_mask, cond.baseline, cond.envelope, cond.scale, cond.pad_mask,
                      cond.residual)
 

@@ -382,7 +382,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
 
 # Model settings a fine-tuning run may change: they shape no weight (the baseline curve, the key envelope and
 # dropout only change what the same network is asked to do).
-FINE_TUNABLE = ("baseline", "key_envelope", "dropout")
+FINE_TUNABLE = ("baseline", "key_envelope", "key_envelope_shape", "dropout")
 
 
 def init_weights(model, ema, checkpoint, config: Config, dataset) -> None:
