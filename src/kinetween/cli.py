@@ -686,7 +686,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # The library names its parameters; on the command line they are flags.
 _FLAGS = {"keyframes": "--keyframes", "at": "--at", "length": "--length", "start_frame": "--start-frame",
-          "num_samples": "--samples", "num_inference_steps": "--num-inference-steps", "eta": "--eta", "noise_scale": "--noise-scale",
+          "num_samples": "--samples", "num_inference_steps": "--num-inference-steps", "eta": "--eta",
+          "noise_scale": "--noise-scale",
           "sampler": "--sampler", "blend_frames": "--blend-frames", "transition": "--transition",
           "context": "--context", "method": "--method", "config": "--config", "override": "--set",
           "out_dir": "--out", "resume": "--resume", "batch_size": "--batch-size", "joints": "--joints",
