@@ -25,6 +25,7 @@ from pathlib import Path
 from kinetween.data.dataset import load_dataset
 from kinetween.evaluation.evaluate import validation_benchmark
 from kinetween.fileio import write_text_atomic
+from kinetween.sampling.inbetween import SampleConfig
 from kinetween.training.checkpoint import load_model
 
 # The previous recipe (what shipped before): every frame scored, the users' mixture, no scaling or envelope.
@@ -94,7 +95,8 @@ def fine_tune(name: str, init: str, data: str, out_root: Path, results: Path) ->
         cmd += ["--set", s]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1"})
     bench = validation_benchmark(load_model(run_dir / "last"), load_dataset(data), windows=128)
-    out = {"name": name, "steps": STEPS_OF.get(name, FINE_TUNE_STEPS), "init": init, "overrides": sets, "validation": bench}
+    out = {"name": name, "steps": STEPS_OF.get(name, FINE_TUNE_STEPS), "init": init, "overrides": sets,
+           "noise_scale": SampleConfig().noise_scale, "validation": bench}
     write_text_atomic(result_path, json.dumps(out, indent=1))
     return out
 
@@ -115,7 +117,8 @@ def run(name: str, steps: int, data: str, out_root: Path, results: Path) -> dict
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     model = load_model(run_dir / "last")
     bench = validation_benchmark(model, load_dataset(data), windows=128)
-    out = {"name": name, "steps": steps, "overrides": sets, "validation": bench}
+    out = {"name": name, "steps": steps, "overrides": sets, "noise_scale": SampleConfig().noise_scale,
+           "validation": bench}
     write_text_atomic(result_path, json.dumps(out, indent=1))
     return out
 
@@ -129,10 +132,12 @@ def table(results: Path) -> str:
             v = json.loads(p.read_text())["validation"]
             rows.append(f"| {name} | {v['ratio_5']:.3f} | {v['ratio_15']:.3f} | {v['ratio_30']:.3f} | {v['pop']:.2f} |")
     ft = [json.loads((results / f"{n}.json").read_text()) for n in FINE_TUNE if (results / f"{n}.json").exists()]
-    for init, steps in dict.fromkeys((r["init"], r["steps"]) for r in ft):
-        rows += ["", f"| fine-tuning {init} for {steps} steps | L2P / interp. 5 | 15 | 30 | "
-                 "pop / real (context) | pop / real (10 random keys) |", "|---|---|---|---|---|---|"]
-        for r in (r for r in ft if (r["init"], r["steps"]) == (init, steps)):
+    # rows scored before the sampling temperature existed were sampled at noise scale 1
+    key = lambda r: (r["init"], r["steps"], r.get("noise_scale", 1.0))  # noqa: E731
+    for init, steps, scale in dict.fromkeys(key(r) for r in ft):
+        rows += ["", f"| fine-tuning {init} for {steps} steps, scored at noise scale {scale:g} | L2P / interp. 5 | 15 "
+                 "| 30 | pop / real (context) | pop / real (10 random keys) |", "|---|---|---|---|---|---|"]
+        for r in (r for r in ft if key(r) == (init, steps, scale)):
             v = r["validation"]
             sets = " ".join(FINE_TUNE[r["name"]])
             rows.append(f"| {r['name']} ({f'`{sets}`' if sets else 'the recipe as it is'}) | {v['ratio_5']:.3f} | {v['ratio_15']:.3f}"
