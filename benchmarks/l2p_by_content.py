@@ -16,7 +16,7 @@ import torch
 from tqdm import tqdm
 
 from kinetween.api import load_model
-from kinetween.data.dataset import clip_content, load_dataset
+from kinetween.data.dataset import load_dataset, window_contents
 from kinetween.evaluation.canonical import position_stats
 from kinetween.evaluation.evaluate import BENCH_STRIDE, CONTEXT, QUICK, TRANSITIONS, _benchmark, _windows
 from kinetween.sampling.inbetween import SampleConfig
@@ -26,10 +26,10 @@ def windows_by_content(ds, split: str, L: int) -> dict[str, torch.Tensor]:
     """The benchmark's windows (``evaluate._windows``: pieces of L frames every BENCH_STRIDE), grouped by content."""
     rows: list = []
     windows = _windows(ds, L, L, BENCH_STRIDE, None, split, sources=rows)
+    contents = window_contents(ds, split)
     groups = defaultdict(list)
     for piece, row in zip(windows, rows):
-        clip = ds.meta["clips"][int(ds.arrays["sequence_clip"][ds.windows(split)[row, 0]])]["path"]
-        groups[clip_content(clip)].append(piece)
+        groups[contents[row]].append(piece)
     return {k: torch.stack(v) for k, v in groups.items()}
 
 

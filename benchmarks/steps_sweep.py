@@ -63,7 +63,8 @@ def run(args) -> None:
                      bench_windows=args.windows, stitching=False)
         r["config"]["checkpoint"] = args.checkpoint or "shipped"
         write_json(r, path)  # atomic, without the example motions: a killed sweep leaves no half-written setting
-        print(f"{sampler:9s} {steps:4d} steps, noise scale {scale:g}: {time.perf_counter() - t:7.1f} s  " + _row(r), flush=True)
+        print(f"{sampler:9s} {steps:4d} steps, noise scale {scale:g}: {time.perf_counter() - t:7.1f} s  " + _row(r),
+              flush=True)
 
 
 def _figures(r) -> dict:

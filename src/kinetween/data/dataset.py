@@ -159,7 +159,7 @@ def content_balanced_weights(dataset: Dataset, split: str, power: float) -> np.n
     if power == 0:
         return None
     contents = window_contents(dataset, split)
-    names, inverse, counts = np.unique(contents, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(contents, return_inverse=True, return_counts=True)
     w = counts[inverse].astype(np.float64) ** -float(power)
     return w / w.sum()
 
