@@ -71,6 +71,10 @@ FINE_TUNE = {
     "ft5_balance_1": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.balance_contents=1"],
     # A key envelope flat at the key (model.key_envelope_shape=gauss: no first-order velocity jump from the correction).
     "ft5_gauss_envelope": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "model.key_envelope_shape=gauss"],
+    # Arms of another window of the batch (train.arm_mix_prob): gestures over legs and root paths never captured
+    # together, for motion styles outside the training data.
+    "ft5_arm_mix_0.25": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.arm_mix_prob=0.25"],
+    "ft5_arm_mix_0.5": ["train.mirror_prob=0.5", "train.losses.l_p_scored=1", "train.arm_mix_prob=0.5"],
 }
 FINE_TUNE_FROM = {name: "runs/task2/best" for name in FINE_TUNE if name.startswith("ft2_")}  # else --init
 FINE_TUNE_FROM.update({name: "runs/task4/best" for name in FINE_TUNE if name.startswith("ft4_")})

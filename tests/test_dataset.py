@@ -1,9 +1,11 @@
 """Tests for kinetween.data.dataset on the five real sample clips plus a few doctored ones."""
 
 import json
+import re
 import shutil
 import warnings
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,15 +13,15 @@ import torch
 
 from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, save_bvh
-from kinetween.data.dataset import (SPLITS, _warped_frames, clip_content, content_balanced_weights, draw_batch,
-                                    iterate_windows, load_dataset, window_contents)
+from kinetween.data.dataset import (SPLITS, _warped_frames, arm_columns, clip_content, content_balanced_weights,
+                                    draw_batch, iterate_windows, load_dataset, window_contents)
 from kinetween.data.features import (WORLD, CanonicalFrame, canonical_frame, canonicalize_window, features_to_motion,
                                      from_frame, motion_to_features, reference_frame, rotate_about_up, std_floor,
                                      to_frame)
 from kinetween.data.kinematics import global_positions
 from kinetween.data.prepare import prepare
 from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d
-from kinetween.errors import DatasetError
+from kinetween.errors import ConfigError, DatasetError
 
 REAL = Path(__file__).parent / "fixtures" / "real"
 CLIPS = sorted(p.name for p in REAL.glob("*.bvh"))
@@ -305,6 +307,53 @@ def test_content_balanced_draws_give_rare_contents_their_share(prepared):
     shard = np.arange(len(contents))[1::2]  # a DDP rank's shard: drawn only from it, still balanced
     _, rows = shares(half, shard)
     assert set(rows.tolist()) <= set(shard.tolist())
+
+
+def test_arm_mixing_gives_windows_another_windows_arms(prepared):
+    """train.arm_mix_prob: a mixed window's arm rotations are, frame for frame, those of another window of the same
+    batch that is at least as long; every other number (root path, hips, spine, head, legs) is its own; off draws
+    nothing extra."""
+    _, ds, _ = prepared
+    cols = arm_columns(ds)
+    names = ds.skeleton.names
+    arm_joints = {ds.layout.feature_joints[(c - 3) // 6] for c in cols}
+    assert sorted(names[j] for j in arm_joints) == sorted(
+        f"{part}_{side}" for part in ("Shoulder", "UpperArm", "LowerArm", "Hand") for side in "LR")
+    split = ds.meta["clips"][_clip_index(ds, SHORT)]["split"]  # the padded window's split: partners differ in length
+    B = 64
+    plain = draw_batch(ds, split, B, np.random.default_rng(3))
+    mixed = draw_batch(ds, split, B, np.random.default_rng(3), arm_mix_prob=1.0, arm_cols=cols)
+    assert torch.equal(plain.index, mixed.index) and torch.equal(plain.lengths, mixed.lengths)
+    rest = np.setdiff1d(np.arange(ds.layout.feature_dim), cols)
+    assert torch.equal(plain.features[..., rest], mixed.features[..., rest])
+    lengths = plain.lengths.numpy()
+    assert lengths.min() < lengths.max()  # the short clip is in the batch
+    source = {}
+    for i in range(B):
+        source[i] = [j for j in range(B) if torch.equal(mixed.features[i][..., cols], plain.features[j][..., cols])]
+        assert source[i]  # its own arms or another window's, never anything else
+        if i not in source[i]:  # took a partner's: never a shorter one (its padding under this window's frames)
+            assert all(lengths[j] >= lengths[i] for j in source[i])
+    assert sum(i not in source[i] for i in range(B)) >= B // 2
+    shortest = np.flatnonzero(lengths == lengths.min())
+    assert all(any(j != i for j in source[i]) for i in shortest)  # every partner is long enough for these
+    off = np.random.default_rng(3)
+    draw_batch(ds, split, B, off, arm_mix_prob=0.0, arm_cols=cols)
+    ref = np.random.default_rng(3)
+    draw_batch(ds, split, B, ref)
+    assert off.random() == ref.random()  # 0 draws nothing extra: runs without it are unchanged
+    with pytest.raises(ValueError, match="arm_cols"):
+        draw_batch(ds, split, 4, np.random.default_rng(0), arm_mix_prob=0.5)
+
+
+def test_arm_columns_need_sided_joint_names(prepared):
+    """A skeleton whose joint names say no side (Hand1 / Hand2, say) cannot be mixed by arm: a named error."""
+    _, ds, _ = prepared
+    unsided = [re.sub(r"_([LR])$", lambda m: "1" if m.group(1) == "L" else "2", n) for n in ds.skeleton.names]
+    stand_in = SimpleNamespace(layout=ds.layout, path=ds.path,
+                               skeleton=SimpleNamespace(names=unsided, parents=ds.skeleton.parents))
+    with pytest.raises(ConfigError, match="train.arm_mix_prob: .*no sided joints outside the legs"):
+        arm_columns(stand_in)
 
 
 def test_rotate_about_up_turns_facing():

@@ -66,8 +66,9 @@ def test_config_overrides_and_json_round_trip():
         apply_overrides(cfg, ["model.d_model=big"])
     assert apply_overrides(cfg, ["train.time_warp=1.5"]).train.time_warp == 1.5
     assert apply_overrides(cfg, ["train.balance_contents=0.5"]).train.balance_contents == 0.5
+    assert apply_overrides(cfg, ["train.arm_mix_prob=0.25"]).train.arm_mix_prob == 0.25
     for bad in ("train.time_warp=0.5", "train.time_warp=9", "train.time_warp_prob=1.5", "train.balance_contents=2",
-                "train.balance_contents=-0.5"):
+                "train.balance_contents=-0.5", "train.arm_mix_prob=1.5", "train.arm_mix_prob=-0.1"):
         with pytest.raises(ConfigError, match=bad.split("=")[0]):
             apply_overrides(cfg, [bad])
 
@@ -289,9 +290,9 @@ def test_an_older_runs_log_gets_the_new_columns(tmp_path):
 
 
 def test_augmentations_train_and_resume_exactly(sample_dataset, tmp_path):
-    """Mirroring, time warp and content balancing change what the loop sees, and a run with them still resumes bit
-    for bit."""
-    cfg = tiny_config(steps=12, mirror_prob=0.5, time_warp=1.5, balance_contents=0.5, eval_every=6)
+    """Mirroring, time warp, content balancing and arm mixing change what the loop sees, and a run with them still
+    resumes bit for bit."""
+    cfg = tiny_config(steps=12, mirror_prob=0.5, time_warp=1.5, balance_contents=0.5, arm_mix_prob=0.5, eval_every=6)
     straight = train(cfg, sample_dataset, tmp_path / "straight", progress=False)
     train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=5)
     resumed = train(cfg, sample_dataset, tmp_path / "split", resume=True, progress=False)

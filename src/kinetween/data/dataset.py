@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinetween.data.features import FeatureLayout, Normalizer, canonicalize_window, rotate_about_up
-from kinetween.data.mirror import fit_mirror, mirror_features
+from kinetween.data.features import FeatureLayout, Normalizer, body_subtree, canonicalize_window, rotate_about_up
+from kinetween.data.mirror import fit_mirror, mirror_features, mirror_partners
 from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d, wrap_angle
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
-from kinetween.errors import DatasetError
+from kinetween.errors import ConfigError, DatasetError
 
 FORMAT_NAME = "kinetween-dataset"
 FORMAT_VERSION = 1
@@ -179,8 +179,28 @@ class Batch:
     index: torch.Tensor
 
 
+def arm_columns(dataset: Dataset) -> np.ndarray:
+    """Feature columns of the arms: the 6D rotations of the sided joints (``mirror_partners``: a partner other
+    than themselves) outside the legs (the subtrees of ``layout.hip_joints``) — on the shipped skeleton the
+    shoulder, upper arm, forearm and hand of each side. ConfigError when the skeleton names no such joints."""
+    layout, sk = dataset.layout, dataset.skeleton
+    try:
+        partners = mirror_partners(sk.names)
+    except ConfigError as e:
+        raise ConfigError(f"train.arm_mix_prob: {dataset.path}: no left/right joint names to find the arms by ({e})")
+    legs = set()
+    for hip in layout.hip_joints or ():
+        legs.update(body_subtree(sk.parents, hip))
+    cols = [3 + 6 * i + k for i, j in enumerate(layout.feature_joints)
+            if partners[j] != j and j not in legs for k in range(6)]
+    if not cols:
+        raise ConfigError(f"train.arm_mix_prob: {dataset.path}: the skeleton has no sided joints outside the legs "
+                          f"(joints: {', '.join(sk.names)})")
+    return np.asarray(cols, dtype=np.int64)
+
+
 def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None, extra_yaw=None,
-           speed=None, mirror=None, mirrored=None) -> Batch:
+           speed=None, mirror=None, mirrored=None, arm_source=None, arm_cols=None) -> Batch:
     windows = dataset.windows(split)
     if speed is None:
         idx, length = window_frame_indices(dataset.arrays, windows[rows], T, offsets)
@@ -189,6 +209,10 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
         feats, yaw, length = _warped_frames(dataset.arrays, windows[rows], T, offsets, speed)
     if mirrored is not None and mirrored.any():  # feats and yaw are fresh arrays either way: written in place
         feats[mirrored], yaw[mirrored] = mirror_features(feats[mirrored], yaw[mirrored], mirror)
+    if arm_source is not None:  # local rotations, so neither the facing nor the yaw below changes them
+        take = np.flatnonzero((arm_source >= 0) & (length[np.maximum(arm_source, 0)] >= length))
+        feats[take[:, None, None], np.arange(T)[None, :, None], arm_cols[None, None, :]] = \
+            feats[arm_source[take][:, None, None], np.arange(T)[None, :, None], arm_cols[None, None, :]]
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:
         angle = angle + extra_yaw
@@ -229,7 +253,8 @@ def _warped_frames(arrays, rows, T, offsets, speed):
 def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Generator, window: int | None = None,
                random_yaw: bool = True, subset: np.ndarray | None = None, time_warp: float = 1.0,
                time_warp_prob: float = 0.5, mirror=None, mirror_prob: float = 0.0,
-               weights: np.ndarray | None = None) -> Batch:
+               weights: np.ndarray | None = None, arm_mix_prob: float = 0.0,
+               arm_cols: np.ndarray | None = None) -> Batch:
     """``batch_size`` windows drawn uniformly with replacement, ``window`` frames long (default the dataset's;
     longer stored windows are cropped at a random offset, shorter ones padded).
 
@@ -244,6 +269,10 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
     right (``data.mirror.mirror_features``); 0 (the default) draws nothing extra either.
     ``weights`` (one per row of ``dataset.windows(split)``, e.g. ``content_balanced_weights``) draws rows with
     those probabilities (renormalised over ``subset``) instead of uniformly.
+    ``arm_mix_prob`` > 0 (with ``arm_cols``, from ``arm_columns``) gives that share of the windows the arms of
+    another window of the batch, frame for frame: the arms' local rotations are copied, the hips, spine, head,
+    legs and root path stay. Only a partner at least as long (no padding under the window's own frames) is
+    taken; a window left without one keeps its own arms. 0 (the default) draws nothing extra.
     """
     windows = dataset.windows(split)
     if len(windows) == 0:
@@ -265,7 +294,14 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
         log_speed = rng.uniform(-np.log(time_warp), np.log(time_warp), size=batch_size)
         speed = np.where(warped, np.exp(log_speed), 1.0)
     mirrored = rng.random(batch_size) < mirror_prob if mirror is not None and mirror_prob > 0 else None
-    return _batch(dataset, split, rows, T, offsets, extra, speed, mirror, mirrored)
+    arm_source = None
+    if arm_mix_prob > 0:
+        if arm_cols is None:
+            raise ValueError("draw_batch: arm_mix_prob > 0 needs arm_cols (data.dataset.arm_columns)")
+        mixed = rng.random(batch_size) < arm_mix_prob
+        partner = (np.arange(batch_size) + rng.integers(1, max(batch_size, 2), size=batch_size)) % batch_size
+        arm_source = np.where(mixed & (batch_size > 1), partner, -1)
+    return _batch(dataset, split, rows, T, offsets, extra, speed, mirror, mirrored, arm_source, arm_cols)
 
 
 def iterate_windows(dataset: Dataset, split: str, batch_size: int = 64, window: int | None = None):

@@ -22,7 +22,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from kinetween.config import Config, apply_overrides, config_from_json, get_preset
-from kinetween.data.dataset import content_balanced_weights, dataset_mirror, draw_batch, load_dataset
+from kinetween.data.dataset import arm_columns, content_balanced_weights, dataset_mirror, draw_batch, load_dataset
 from kinetween.data.features import body_subtree, canonicalize_window, features_to_positions
 from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale, make_condition, predict_target,
                                              target_from_x0, x0_from_target)
@@ -277,6 +277,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     shard = np.arange(len(dataset.windows("train")))[rank::world]
     mirror = dataset_mirror(dataset) if tcfg.mirror_prob > 0 else None
     weights = content_balanced_weights(dataset, "train", tcfg.balance_contents)
+    arm_cols = arm_columns(dataset) if tcfg.arm_mix_prob > 0 else None
     if tcfg.batch_size % world:
         raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
@@ -316,7 +317,8 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
             batch = _to(draw_batch(dataset, "train", rank_batch, rng, window=_window_of(config, lafan),
                                    random_yaw=tcfg.random_yaw, subset=shard, time_warp=tcfg.time_warp,
                                    time_warp_prob=tcfg.time_warp_prob, mirror=mirror,
-                                   mirror_prob=tcfg.mirror_prob, weights=weights), dev)
+                                   mirror_prob=tcfg.mirror_prob, weights=weights,
+                                   arm_mix_prob=tcfg.arm_mix_prob, arm_cols=arm_cols), dev)
             terms = batch_losses(ddp, batch, config, dataset, schedule, rng, residual_scale=residual_scale,
                                  lafan=lafan, position_scale=scored)
             optimizer.zero_grad(set_to_none=True)
