@@ -19,6 +19,19 @@ ATTRIBUTION = ("Bandai Namco Research Motion Dataset, (c) 2022 Bandai Namco Rese
                "https://github.com/BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset")
 
 
+def _steps_lines(info: dict, cfg, chosen_on: str) -> list[str]:
+    """The card's lines on the steps and the selection: of the run's ``best/``, or of each ingredient of a soup."""
+    if "soup" not in info:
+        return [f"- steps: {info['step']} (global batch {cfg.train.batch_size}, {info.get('world_size', 1)} "
+                f"processes), training time {info['train_seconds'] / 60:.0f} min on 2 CPU cores",
+                f"- best/ chosen on: {cfg.train.select_on} (validation; {chosen_on}) = {info['best_val']:.4f}"]
+    parts = ", ".join(f"`{p['path']}` (step {p['step']}, validation {p['best_val']:.4f})" for p in info["soup"])
+    return [f"- weights: the mean of the EMA weights of {len(info['soup'])} fine-tuning runs' `best/` "
+            f"(`scripts/average_checkpoints.py`): {parts}; their training time together {info['train_seconds'] / 60:.0f}"
+            f" min on 2 CPU cores (global batch {cfg.train.batch_size}, {info.get('world_size', 1)} processes)",
+            f"- validation score of the average ({chosen_on}) = {info['best_val']:.4f}"]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("checkpoint")
@@ -37,9 +50,7 @@ def main():
             f"Attribution: \"{ATTRIBUTION}\".", "",
             "## Training", "",
             f"- config: `small` preset, as saved in `config.json` (model {json.dumps(meta['config']['model'])})",
-            f"- steps: {meta['info']['step']} (global batch {cfg.train.batch_size}, {meta['info'].get('world_size', 1)} "
-            f"processes), training time {meta['info']['train_seconds'] / 60:.0f} min on 2 CPU cores",
-            f"- best/ chosen on: {cfg.train.select_on} (validation; {chosen_on}) = {meta['info']['best_val']:.4f}",
+            *_steps_lines(meta["info"], cfg, chosen_on),
             f"- data: `kinetween prepare ../shared/data/bandai_namco --out datasets/bandai15` (data hash "
             f"{meta['data'].get('data_hash')})", "- weights: fp16 safetensors of the EMA weights", ""]
     if args.eval:
