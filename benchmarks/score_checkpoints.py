@@ -4,9 +4,11 @@ position error (cm, every axis alike: what a user measures) over interpolation's
 pops over real motion's and the score. Choose settings with it on ``--split val``, never on the test split.
 
     python benchmarks/score_checkpoints.py CK [CK ...] [--data datasets/bandai15] [--split val] [--windows 128]
-        [--noise-scales 1 0.8 ...]
+        [--noise-scales 1 0.8 ...] [--seed 0]
 
-``--noise-scales`` scores each checkpoint at each sampling temperature (``SampleConfig.noise_scale``).
+``--noise-scales`` scores each checkpoint at each sampling temperature (``SampleConfig.noise_scale``); ``--seed``
+draws other noise and other random key poses (the same for every checkpoint), to see how much of a difference
+between checkpoints is the draw.
 
 ``shipped`` names the shipped model.
 """
@@ -28,6 +30,7 @@ def main():
     ap.add_argument("--split", default="val")
     ap.add_argument("--windows", type=int, default=128)
     ap.add_argument("--noise-scales", type=float, nargs="+", default=[SampleConfig.noise_scale])
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     ds = load_dataset(args.data)
     Ts = " / ".join(map(str, TRANSITIONS))
@@ -36,7 +39,7 @@ def main():
     for ck in args.checkpoints:
         model = load_model(None if ck == "shipped" else ck)
         for scale in args.noise_scales:
-            v = validation_benchmark(model, ds, split=args.split, windows=args.windows,
+            v = validation_benchmark(model, ds, split=args.split, windows=args.windows, seed=args.seed,
                                      config=SampleConfig(noise_scale=scale))
             name = ck if args.noise_scales == [SampleConfig.noise_scale] else f"{ck}, noise scale {scale:g}"
             print(f"| {name} | " + " / ".join(f"{v[f'ratio_{T}']:.3f}" for T in TRANSITIONS) + " | "

@@ -25,8 +25,9 @@ def _steps_lines(info: dict, cfg, chosen_on: str) -> list[str]:
         return [f"- steps: {info['step']} (global batch {cfg.train.batch_size}, {info.get('world_size', 1)} "
                 f"processes), training time {info['train_seconds'] / 60:.0f} min on 2 CPU cores",
                 f"- best/ chosen on: {cfg.train.select_on} (validation; {chosen_on}) = {info['best_val']:.4f}"]
-    parts = ", ".join(f"`{p['path']}` (step {p['step']}, validation {p['best_val']:.4f})" for p in info["soup"])
-    return [f"- weights: the mean of the EMA weights of {len(info['soup'])} fine-tuning runs' `best/` "
+    parts = ", ".join(f"`{p['path']}` (step {p['step']}, its run's validation score {p['best_val']:.4f})"
+                      for p in info["soup"])
+    return [f"- averaged: the mean of the EMA weights of {len(info['soup'])} fine-tuning runs' `best/` "
             f"(`scripts/average_checkpoints.py`): {parts}; their training time together {info['train_seconds'] / 60:.0f}"
             f" min on 2 CPU cores (global batch {cfg.train.batch_size}, {info.get('world_size', 1)} processes)",
             f"- validation score of the average ({chosen_on}) = {info['best_val']:.4f}"]
