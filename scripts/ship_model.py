@@ -28,8 +28,9 @@ def _steps_lines(info: dict, cfg, chosen_on: str) -> list[str]:
     parts = ", ".join(f"`{p['path']}` (step {p['step']}, its run's validation score {p['best_val']:.4f})"
                       for p in info["soup"])
     return [f"- averaged: the mean of the EMA weights of {len(info['soup'])} fine-tuning runs' `best/` "
-            f"(`scripts/average_checkpoints.py`): {parts}; their training time together {info['train_seconds'] / 60:.0f}"
-            f" min on 2 CPU cores (global batch {cfg.train.batch_size}, {info.get('world_size', 1)} processes)",
+            f"(`scripts/average_checkpoints.py`): {parts}; their training time together "
+            f"{info['train_seconds'] / 60:.0f} min on 2 CPU cores (global batch {cfg.train.batch_size}, "
+            f"{info.get('world_size', 1)} processes)",
             f"- validation score of the average ({chosen_on}) = {info['best_val']:.4f}"]
 
 

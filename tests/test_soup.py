@@ -9,7 +9,7 @@ from safetensors.torch import load_file
 from kinetween.training.checkpoint import load_model
 from kinetween.errors import CheckpointError
 from kinetween.data.dataset import iterate_windows, load_dataset
-from kinetween.sampling.inbetween import SampleConfig, generate
+from kinetween.sampling.inbetween import generate
 from kinetween.training.loop import train
 from kinetween.training.soup import average_checkpoints
 
