@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 
-from kinetween.api import load_model
 from kinetween.data.dataset import load_dataset
 from kinetween.evaluation.evaluate import TRANSITIONS, validation_benchmark
 from kinetween.training.soup import average_checkpoints
@@ -23,9 +22,13 @@ def main():
     ap.add_argument("--windows", type=int, default=128)
     args = ap.parse_args()
     ds = load_dataset(args.data)
-    average_checkpoints(args.checkpoints, args.out)
-    v = validation_benchmark(load_model(args.out), ds, split="val", windows=args.windows)
-    average_checkpoints(args.checkpoints, args.out, best_val=v["score"])
+    v = {}
+
+    def score(model):
+        v.update(validation_benchmark(model, ds, split="val", windows=args.windows))
+        return v["score"]
+
+    average_checkpoints(args.checkpoints, args.out, score=score)
     print(f"{args.out}: the mean of {len(args.checkpoints)} checkpoints; validation L2P / interp. "
           + " / ".join(f"{v[f'ratio_{T}']:.3f}" for T in TRANSITIONS)
           + f", pop / real {v['pop']:.2f} (context) {v['pop_keys']:.2f} (random keys), score {v['score']:.4f}")

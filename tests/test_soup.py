@@ -6,10 +6,11 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from kinetween.training.checkpoint import load_model
-from kinetween.errors import CheckpointError
 from kinetween.data.dataset import iterate_windows, load_dataset
+from kinetween.diffusion.conditioning import KinetweenModel
+from kinetween.errors import CheckpointError
 from kinetween.sampling.inbetween import generate
+from kinetween.training.checkpoint import load_model, read_config
 from kinetween.training.loop import train
 from kinetween.training.soup import average_checkpoints
 
@@ -39,7 +40,10 @@ def _weights(path):
 
 
 def test_soup_is_the_mean_of_the_weights_and_samples(runs, sample_dataset, tmp_path):
-    info = average_checkpoints([runs["a"], runs["b"]], tmp_path / "soup", best_val=0.5)
+    scored = []
+    info = average_checkpoints([runs["a"], runs["b"]], tmp_path / "soup", score=lambda m: scored.append(m) or 0.5)
+    assert len(scored) == 1 and isinstance(scored[0], KinetweenModel)  # scored once, as the loaded soup
+    assert read_config(tmp_path / "soup")["info"]["best_val"] == 0.5  # and the score saved with it
     a, b, soup = _weights(runs["a"]), _weights(runs["b"]), _weights(tmp_path / "soup")
     assert a.keys() == soup.keys() and any(not torch.equal(a[k], b[k]) for k in a)
     for k in a:

@@ -211,8 +211,7 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
         feats[mirrored], yaw[mirrored] = mirror_features(feats[mirrored], yaw[mirrored], mirror)
     if arm_source is not None:  # local rotations, so neither the facing nor the yaw below changes them
         take = np.flatnonzero((arm_source >= 0) & (length[np.maximum(arm_source, 0)] >= length))
-        feats[take[:, None, None], np.arange(T)[None, :, None], arm_cols[None, None, :]] = \
-            feats[arm_source[take][:, None, None], np.arange(T)[None, :, None], arm_cols[None, None, :]]
+        feats[np.ix_(take, np.arange(T), arm_cols)] = feats[np.ix_(arm_source[take], np.arange(T), arm_cols)]
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:
         angle = angle + extra_yaw

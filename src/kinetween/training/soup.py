@@ -16,15 +16,16 @@ import torch
 
 from kinetween.config import config_from_json
 from kinetween.errors import CheckpointError, ConfigError
-from kinetween.training.checkpoint import load_ema, read_config, save_checkpoint
+from kinetween.training.checkpoint import load_ema, load_model, read_config, save_checkpoint
 
 SAME_DATA = ("skeleton", "layout", "normalizer", "fps", "window", "data_hash")
 
 
-def average_checkpoints(paths, out, best_val: float | None = None) -> dict:
+def average_checkpoints(paths, out, score=None) -> dict:
     """Write the mean of the EMA weights of ``paths`` (two or more checkpoint folders) to ``out`` as a sampling
-    checkpoint (config and data of the first; ``info["soup"]`` lists the ingredients, ``info["best_val"]`` is
-    ``best_val``: the soup's own validation score, when the caller has measured it). Returns its info."""
+    checkpoint (config and data of the first; ``info["soup"]`` lists the ingredients). ``score``, a function of
+    the loaded soup (a KinetweenModel) to a float, e.g. its validation benchmark score, is measured on the written
+    checkpoint and saved as ``info["best_val"]`` (None without it). Returns its info."""
     paths = [Path(p) for p in paths]
     out = Path(out)
     if len(paths) < 2:
@@ -54,9 +55,12 @@ def average_checkpoints(paths, out, best_val: float | None = None) -> dict:
     infos = [m["info"] for m in metas]
     info = {"step": max(i.get("step", 0) for i in infos), "world_size": infos[0].get("world_size", 1),
             "train_seconds": sum(i.get("train_seconds", 0.0) for i in infos),
-            "best_val": None if best_val is None else float(best_val),
+            "best_val": None,
             "parameters": infos[0].get("parameters"),
             "soup": [{"path": str(p), "step": i.get("step"), "best_val": i.get("best_val")}
                      for p, i in zip(paths, infos)]}
     save_checkpoint(out, config=configs[0], data=first_data, ema_state=soup, info=info)
+    if score is not None:  # scored as it will be loaded, then the same weights saved again with the score
+        info["best_val"] = float(score(load_model(out)))
+        save_checkpoint(out, config=configs[0], data=first_data, ema_state=soup, info=info)
     return info
