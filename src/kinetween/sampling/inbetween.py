@@ -27,6 +27,7 @@ from kinetween.errors import CheckpointError, ConfigError, KeyframeError
 from kinetween.sampling.baselines import BASELINES
 from kinetween.sampling.constraints import (FeatureConstraints, RootPath, constrained_condition, impose_yaw,
                                             key_feature_mask, masked_interpolation, path_in_frame)
+from kinetween.sampling.progress import counter_for, inbetween_steps
 
 METHODS = ("model", *BASELINES)
 
@@ -121,10 +122,12 @@ def _sampler_for(model, cfg: SampleConfig):
 
 @torch.no_grad()
 def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask, cfg: SampleConfig,
-                      generator: torch.Generator, constraints: FeatureConstraints | None = None) -> torch.Tensor:
-    """Rows already canonical at their first key frame -> un-normalised canonical features (N, W, F)."""
+                      generator: torch.Generator, constraints: FeatureConstraints | None = None,
+                      on_step=None) -> torch.Tensor:
+    """Rows already canonical at their first key frame -> un-normalised canonical features (N, W, F).
+    ``on_step()`` runs after every denoising step (``sampling/progress.py``; it may raise to stop)."""
     if constraints is not None and constraints.any():
-        return _sample_constrained(model, canon, keyframe_mask, pad_mask, cfg, generator, constraints)
+        return _sample_constrained(model, canon, keyframe_mask, pad_mask, cfg, generator, constraints, on_step)
     N, W, F = canon.shape
     cond = make_condition(model.config.model, model.normalizer, canon, keyframe_mask, pad_mask, model.residual_scale)
     context = None
@@ -141,13 +144,13 @@ def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, p
 
     z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator,
                     x_T=_start_noise((N, W, F), cfg, generator, canon.device),
-                    impute=impute if cfg.impute else None, device=canon.device)
+                    impute=impute if cfg.impute else None, device=canon.device, callback=_step_callback(on_step))
     return model.normalizer.denormalize(x0_from_target(cond, z))
 
 
 @torch.no_grad()
 def _sample_constrained(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask, cfg: SampleConfig,
-                        generator: torch.Generator, constraints: FeatureConstraints) -> torch.Tensor:
+                        generator: torch.Generator, constraints: FeatureConstraints, on_step=None) -> torch.Tensor:
     """``_sample_canonical`` with partial constraints (``sampling/constraints.py``): the baseline and envelope
     follow the known dims; at every step the known dims of x_t are replaced by their noised target and those of
     ẑ0 by the target itself (and a facing is imposed by turning the root), and once more on the result."""
@@ -185,20 +188,27 @@ def _sample_constrained(model, canon: torch.Tensor, keyframe_mask: torch.Tensor,
         return torch.where(dims, model.schedule.add_noise(target, noise, steps), x_t)
 
     z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator, impute=impute,
-                    x_T=_start_noise((N, W, F), cfg, generator, canon.device), device=canon.device)
+                    x_T=_start_noise((N, W, F), cfg, generator, canon.device), device=canon.device,
+                    callback=_step_callback(on_step))
     return model.normalizer.denormalize(x0_from_target(cond, project(z)))
+
+
+def _step_callback(on_step):
+    return None if on_step is None else (lambda i, t, out: on_step())
 
 
 @torch.no_grad()
 def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
              config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
-             method: str = "model", chunk: int = 64, constraints: FeatureConstraints | None = None) -> torch.Tensor:
+             method: str = "model", chunk: int = 64, constraints: FeatureConstraints | None = None,
+             on_step=None) -> torch.Tensor:
     """known (N, W, F) un-normalised features (read at key frames only), keyframe_mask (N, W) or (W,), pad_mask
     likewise (True = padding) -> (N, W, F) in the same frame as ``known``, before any final overwrite of the keys.
 
     Each row is canonicalised at its first key frame, as in training, generated and brought back.
     ``constraints``: dims of other frames whose ``known`` value is imposed, and facings (``sampling/constraints``);
-    the interpolation baseline then interpolates each dim through the frames where it is known."""
+    the interpolation baseline then interpolates each dim through the frames where it is known. ``on_step()``:
+    called after each denoising step of each batch of ``chunk`` rows (it may raise to stop)."""
     N, W, F = known.shape
     mask = keyframe_mask.expand(N, W)
     if constraints is not None and not constraints.any():
@@ -231,7 +241,7 @@ def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: 
                 c = FeatureConstraints(c.dims, (torch.remainder(c.yaw.double() - turn + np.pi, 2 * np.pi)
                                                 - np.pi).float())
             c = c.to(device)
-        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c).cpu()
+        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c, on_step).cpu()
         out.append(from_frame(g, frame))
     return torch.cat(out)
 
@@ -277,7 +287,8 @@ def blend_keyframes(features: torch.Tensor, known: torch.Tensor, keyframe_mask: 
 
 def inbetween(model, poses: Motion, at, *, length: int | None = None, num_samples: int = 1, seed: int = 0,
               config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
-              return_features: bool = False, joints=None, path: RootPath | None = None, fix_feet: bool = False):
+              return_features: bool = False, joints=None, path: RootPath | None = None, fix_feet: bool = False,
+              progress=None):
     """Generate ``num_samples`` motions of ``length`` frames at the model's fps through the key poses.
 
     poses: a Motion whose frame i is the key pose placed at output frame ``at[i]`` (its fps is ignored).
@@ -287,7 +298,8 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     (len(at), J) bool mask, or {frame: "legs,root"}; constrained joints are met exactly, the others generated.
     At least one key must be a whole pose. path: a ``RootPath`` (world x, z [, facing] of the trajectory joint
     on output frames), imposed the same way; a whole key pose on a path frame wins. fix_feet: lock planted feet
-    with two-bone IK (``sampling/feet.py``), key poses untouched.
+    with two-bone IK (``sampling/feet.py``), key poses untouched. progress: ``progress(done, total)`` after every
+    denoising step of every window (``sampling/progress.py``); it may raise ``Cancelled`` to stop.
     """
     if method not in METHODS:
         raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
@@ -330,6 +342,8 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     yaw_target = torch.full((length,), float("nan"))
     world_path = _place_path(path, frame, length, user_mask, dim_mask, out, yaw_target, layout, model)
     starts = _window_starts(length, W, config.overlap)
+    counter = counter_for(progress, inbetween_steps(model, length, S, config, method))
+    on_step = counter.step if counter is not None and method == "model" else None
     for wi in _order_windows(starts, W, whole_frames[0]):
         s = starts[wi]
         e = min(s + W, length)
@@ -356,7 +370,10 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
             y = torch.full((W,), float("nan"))
             y[:e - s] = yaw_w
             cons = FeatureConstraints(d, y if torch.isfinite(y).any() else None)
-        pre = generate(model, known, kmask, pad, config, generator, method, constraints=cons)[:, :e - s]
+        pre = generate(model, known, kmask, pad, config, generator, method, constraints=cons,
+                       on_step=on_step)[:, :e - s]
+        if counter is not None and on_step is None:  # a baseline: one unit per window
+            counter.step()
         # Impose (with an optional blend) every frame already fixed: the user's key poses and the overlap with a
         # window generated before, which stays an exact copy.
         window_out = impose_keys(pre, out[:, s:e], fixed, config.blend_frames)

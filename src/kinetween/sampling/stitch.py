@@ -42,6 +42,7 @@ from kinetween.data.motion import Motion, _continuous_quats, interpolate_poses
 from kinetween.data.rotations import quat_slerp
 from kinetween.errors import KeyframeError
 from kinetween.sampling.inbetween import SampleConfig, check_skeleton, inbetween
+from kinetween.sampling.progress import counter_for, inbetween_steps
 
 WORLD = CanonicalFrame(0.0, np.zeros(3))
 VELOCITY_SECONDS = 0.3  # exit / entry velocities: the mean over this long at the end of A / start of B
@@ -150,12 +151,15 @@ def _model_gap(transition: int, fps: float, model_fps: float) -> int:
 
 def stitch(model, clips: list[Motion], *, transition: int, context: int = 10, keep_placement: bool = False,
            seed: int = 0, config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
-           layout=None) -> Motion:
+           layout=None, progress=None) -> Motion:
     """Join ``clips`` (same skeleton and fps) with ``transition`` new frames between each pair (module docstring).
 
     ``method``: "model", or a baseline ("interpolation", "crossfade", "zero-velocity"). ``model`` may be None for
-    the clip-rate baselines when ``layout`` (a FeatureLayout) is given."""
+    the clip-rate baselines when ``layout`` (a FeatureLayout) is given. ``progress(done, total)``: after every
+    denoising step of every transition's windows (``sampling/progress.py``; it may raise ``Cancelled``)."""
     _check(model, clips, transition, context, method, layout)
+    total = stitch_steps(model, [c.num_frames for c in clips], clips[0].fps, transition, context, config, method)
+    counter = counter_for(progress, total)
     base = layout if layout is not None else model.layout
     fps = clips[0].fps
     gap_s = (transition + 1) / fps
@@ -165,7 +169,7 @@ def stitch(model, clips: list[Motion], *, transition: int, context: int = 10, ke
         if not keep_placement:
             nxt = place_after(out, nxt, lay, gap_s)
         mid = transition_between(model, out, nxt, transition=transition, context=context, seed=seed + i,
-                                 config=config, method=method, device=device, layout=lay)
+                                 config=config, method=method, device=device, layout=lay, progress=counter)
         out = Motion(out.skeleton, fps,
                      np.concatenate([out.local_rotations, mid.local_rotations, nxt.local_rotations]),
                      np.concatenate([out.local_positions, mid.local_positions, nxt.local_positions]))
@@ -175,7 +179,7 @@ def stitch(model, clips: list[Motion], *, transition: int, context: int = 10, ke
 def transition_between(model, a: Motion, b: Motion, *, transition: int, context: int = 10, seed: int = 0,
                        config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
                        layout=None, smooth_hz: float | None = SMOOTH_HZ, blend_s: float = BLEND_S,
-                       order: int = 2) -> Motion:
+                       order: int = 2, progress=None) -> Motion:
     """The ``transition`` frames (at ``a.fps``) between ``a`` and ``b`` as they are placed (b starts
     ``(transition + 1) / fps`` seconds after a's last frame). Model path: generate at the model's rate, smooth
     the generated frames (``smooth_hz``; None: not at all), interpolate them to the clips' rate, and blend each
@@ -189,7 +193,7 @@ def transition_between(model, a: Motion, b: Motion, *, transition: int, context:
         return _interpolation(a, b, times / gap_s)
     if method == "crossfade":
         return _crossfade(a, b, lay, times, gap_s)
-    t_g, r_g, p_g = _generate(model, a, b, gap_s, context, seed, config, method, device)
+    t_g, r_g, p_g = _generate(model, a, b, gap_s, context, seed, config, method, device, progress)
     if smooth_hz:
         r_g, p_g = _smooth(t_g, r_g, p_g, smooth_hz)
 
@@ -293,23 +297,45 @@ def _hermite_offset(e, taus, s):
     return out
 
 
-def _generate(model, a: Motion, b: Motion, gap_s, context, seed, config, method, device):
-    """Generate at the model's rate through A's last and B's first ``context`` model frames -> (times after A's
-    last frame, rotations, translations) of every frame of the generated window."""
-    dt = 1.0 / model.fps
+def _key_counts(model_fps, a_frames, b_frames, fps, gap_s, context):
+    """(key frames taken from A's end, from B's start, model frames from A's last to B's first key, B's own time
+    at its first key) of one transition's generated window."""
+    dt = 1.0 / model_fps
     n_gap = int(np.ceil(gap_s / dt - 1e-6))
-    a_end = (a.num_frames - 1) / a.fps
-    b_len = (b.num_frames - 1) / b.fps
+    a_end = (a_frames - 1) / fps
+    b_len = (b_frames - 1) / fps
     offset = n_gap * dt - gap_s  # B's own time at its first key frame
     ka = min(context, int(np.floor(a_end / dt + 1e-6)) + 1)
     kb = max(1, min(context, int(np.floor((b_len - offset) / dt + 1e-6)) + 1))
+    return ka, kb, n_gap, offset
+
+
+def stitch_steps(model, clip_frames, fps, transition, context, config, method) -> int:
+    """The ``total`` that ``stitch`` reports for clips of ``clip_frames`` frames at ``fps``: the denoising steps
+    of every transition's windows (``progress.inbetween_steps``); 0 for the clip-rate baselines."""
+    if method in ("interpolation", "crossfade") or model is None:
+        return 0
+    gap_s, total, a_frames = (transition + 1) / fps, 0, clip_frames[0]
+    for b_frames in clip_frames[1:]:
+        ka, kb, n_gap, _ = _key_counts(model.fps, a_frames, b_frames, fps, gap_s, context)
+        total += inbetween_steps(model, ka + n_gap + kb - 1, 1, config, method)
+        a_frames += transition + b_frames
+    return total
+
+
+def _generate(model, a: Motion, b: Motion, gap_s, context, seed, config, method, device, progress=None):
+    """Generate at the model's rate through A's last and B's first ``context`` model frames -> (times after A's
+    last frame, rotations, translations) of every frame of the generated window."""
+    dt = 1.0 / model.fps
+    ka, kb, n_gap, offset = _key_counts(model.fps, a.num_frames, b.num_frames, a.fps, gap_s, context)
+    a_end = (a.num_frames - 1) / a.fps
     tail = a.at_times(a_end - dt * np.arange(ka - 1, -1, -1))
     head = b.at_times(offset + dt * np.arange(kb))
     poses = Motion(a.skeleton, model.fps, np.concatenate([tail.local_rotations, head.local_rotations]),
                    np.concatenate([tail.local_positions, head.local_positions]))
     at = list(range(ka)) + [ka - 1 + n_gap + j for j in range(kb)]
     gen = inbetween(model, poses, at, length=at[-1] + 1, num_samples=1, seed=seed, config=config, method=method,
-                    device=device)[0]
+                    device=device, progress=progress)[0]
     return (np.arange(gen.num_frames) - (ka - 1)) * dt, gen.local_rotations, gen.local_positions
 
 

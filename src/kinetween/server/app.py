@@ -14,6 +14,7 @@ only compete for them): parsing and encoding of other requests go on while one g
 
 from __future__ import annotations
 
+import asyncio
 import re
 import threading
 import time
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from fastapi import FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -32,8 +34,10 @@ from kinetween.data.bvh import bvh_text, read_bvh_text
 from kinetween.data.motion import Motion
 from kinetween.errors import KeyframeError, KinetweenError
 from kinetween.fileio import MAX_OUTPUT_FRAMES, MAX_SAMPLES
+from kinetween.server import limits
 from kinetween.server import schemas as S
 from kinetween.server.clips import ClipNotFound, ClipStore, ClipStoreFull, clean_label
+from kinetween.server.jobs import JobNotFound, JobQueue
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_UPLOAD_BYTES = 16 << 20  # a request body (BVH text inside JSON): about 25 minutes of a 22-joint clip at 30 fps
@@ -41,7 +45,8 @@ MAX_SEED = 2**63 - 1
 MAX_STEPS = 10_000
 _ERRORS = {"400": {"model": S.Error, "description": "bad input (the message names it)"},
            "404": {"model": S.Error, "description": "no such clip"},
-           "413": {"model": S.Error, "description": "request body over the upload limit"},
+           "413": {"model": S.Error, "description": "request body over the upload limit, or a response over "
+                   "the response budget (GET /api/version: limits)"},
            "422": {"model": S.Error, "description": "a body that does not match the schema"}}
 
 
@@ -72,8 +77,14 @@ class BodyLimit:
         if length is not None and (not length.isdigit() or int(length) > self.limit):
             return await too_big(scope, receive, send)
         chunks, size = [], 0
+        started = asyncio.get_running_loop().time()
         while True:
-            message = await receive()
+            try:
+                message = await limits.receive_body(receive, started, size)
+            except (asyncio.TimeoutError, TimeoutError):
+                return await error(408, f"request body: {size:,} bytes in {limits.body_deadline(size):g} s, too "
+                                   f"slow (at least {limits.MIN_BODY_RATE:,} bytes a second after "
+                                   f"{limits.BODY_GRACE_S:g} s)")(scope, receive, send)
             if message["type"] == "http.disconnect":
                 return
             chunks.append(message.get("body", b""))
@@ -103,6 +114,7 @@ class Server:
         self.lock = threading.Lock()
         self.started = time.time()
         self.requests = 0
+        self.jobs = JobQueue()
 
     def generate(self, fn, warned: list | None = None):
         """Run ``fn()`` (a library call using the model) under the model lock, without autograd; returns
@@ -133,7 +145,11 @@ def _source(server: Server, clip_id, text, what: str) -> tuple[Motion, str]:
     if clip_id is not None:
         clip = server.clips.get(clip_id)
         return clip.motion, clip.name
-    return read_bvh_text(text, what), what
+    from kinetween.server.clips import check_servable
+
+    motion = read_bvh_text(text, what)
+    check_servable(motion, what)
+    return motion, what
 
 
 def _frames(value, what: str) -> list[int]:
@@ -239,8 +255,10 @@ def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: 
 # --- the application ----------------------------------------------------------------------------------------
 
 def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
-               upload_bytes: int = MAX_UPLOAD_BYTES) -> FastAPI:
-    """The server for ``model`` (default: ``load_model(checkpoint)``, the shipped model when None)."""
+               upload_bytes: int = MAX_UPLOAD_BYTES, hosts=None, token: str | None = None) -> FastAPI:
+    """The server for ``model`` (default: ``load_model(checkpoint)``, the shipped model when None). ``hosts``: the
+    Host names it answers (default: localhost's and the test client's); ``token``: needed on every request when
+    given (``limits.Guard``)."""
     if model is None:
         from kinetween.api import load_model
 
@@ -251,10 +269,13 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
                   "API of `kinetween serve` and its browser editor. Errors are {\"error\": \"one line\"}.")
     app.state.server = server
     app.add_middleware(BodyLimit, limit=upload_bytes)
+    app.add_middleware(limits.Guard, hosts=(*limits.LOCAL_HOSTS, limits.TEST_HOST) if hosts is None else hosts,
+                       token=token)
 
     @app.exception_handler(KinetweenError)
     async def _library_error(request: Request, err: KinetweenError):
-        status = 404 if isinstance(err, ClipNotFound) else 507 if isinstance(err, ClipStoreFull) else 400
+        status = 404 if isinstance(err, (ClipNotFound, JobNotFound)) else 507 if isinstance(err, ClipStoreFull) \
+            else getattr(err, "http_status", 400)
         return error(status, str(err))
 
     @app.exception_handler(HTTPException)
@@ -272,7 +293,7 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
     @app.get("/api/health", response_model=S.Health)
     def health():
         return {"status": "ok", "version": __version__, "uptime_s": round(time.time() - server.started, 3),
-                "requests": server.requests}
+                "requests": server.requests, **server.jobs.summary()}
 
     @app.get("/api/version", response_model=S.Version)
     def version():
@@ -286,7 +307,9 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
                              "noise_scale": d.noise_scale, "blend_frames": d.blend_frames, "seed": 0, "num_samples": 1,
                              "context": 10},
                 "limits": {"upload_bytes": server.upload_bytes, "max_clips": server.clips.max_clips,
-                           "max_samples": MAX_SAMPLES, "max_output_frames": MAX_OUTPUT_FRAMES},
+                           "max_samples": MAX_SAMPLES, "max_output_frames": MAX_OUTPUT_FRAMES,
+                           "max_response_joint_frames": limits.MAX_RESPONSE_JOINT_FRAMES,
+                           "max_work": limits.MAX_WORK, "max_stitch_clips": limits.MAX_STITCH_CLIPS},
                 "model": {"checkpoint": server.checkpoint_label, "parameters": m.denoiser.num_parameters(),
                           "fps": m.fps, "window": m.window, "max_keyframes": m.max_keyframes,
                           "trajectory_joint": m.skeleton.names[m.layout.trajectory_joint],
@@ -311,13 +334,18 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
     def get_clip(clip_id: str, fps: float | None = None, include_bvh: bool = True, include_positions: bool = True):
         """The clip with its joint positions for display; ``fps``: resampled to this rate first (the editor
         asks for the model's, so that its timeline counts output frames)."""
-        from kinetween.api import resample
+        from kinetween.api import check_fps, resample
+        from kinetween.server.jobs import streamed
+        from kinetween.server.work import MotionBody
 
         clip = server.clips.get(clip_id)
+        if fps is not None:
+            frames = limits.resampled_frames(clip.motion.num_frames, clip.motion.fps, check_fps(fps, "fps"))
+            limits.check_response(frames, clip.motion.skeleton.num_joints, 1, f"fps={fps:g}")
         motion = clip.motion if fps is None else resample(clip.motion, fps, "fps", source=clip.name)
         skeleton = skeleton_json(motion.skeleton, motion.trajectory_joint())
-        return JSONResponse({**clip.info(server.model), "skeleton": skeleton,
-                             "motion": motion_json(motion, bvh=include_bvh, positions=include_positions)})
+        return streamed({**clip.info(server.model), "skeleton": skeleton,
+                         "motion": MotionBody(motion, bvh=include_bvh, positions=include_positions)})
 
     @app.get("/api/clips/{clip_id}/bvh", response_class=Response, responses=_ERRORS)
     def get_clip_bvh(clip_id: str):
@@ -332,70 +360,23 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         return Response(status_code=204)
 
     @app.post("/api/inbetween", response_model=S.InbetweenResponse, responses=_ERRORS)
-    def inbetween(req: S.InbetweenRequest):
+    async def inbetween(req: S.InbetweenRequest, request: Request):
         """Key poses from a motion (clip id or BVH text) in, ``num_samples`` generated motions out. Forms:
         ``keyframes`` (poses at those output frames of the motion from ``start_frame``), ``at`` alone (every
         frame of the motion is a key pose, placed at ``at``), ``pose_frames`` + ``at`` (retimed key poses).
         Constraints, as the CLI's: ``joints`` (partial-body keys), ``path`` or ``path_clip``, ``fix_feet``."""
-        from kinetween.api import check_fps, check_request, inbetween_clip, inbetween_poses, resample
+        from kinetween.server.jobs import wait_for
+        from kinetween.server.work import inbetween_work
 
-        if (req.keyframes is None) == (req.at is None):
-            raise KeyframeError("keyframes: give exactly one of keyframes (poses taken at those frames) or at (the "
-                                "output frame of each key pose)")
-        if req.pose_frames is not None and req.at is None:
-            raise KeyframeError("pose_frames: needs at (the output frame of each of those poses)")
-        if req.at is not None and req.pose_frames is None and req.start_frame:
-            raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)")
-        fps = check_fps(req.fps, "fps") if req.fps is not None else None
-        motion, label = _source(server, req.clip, req.motion, "motion")
-        cfg = _sample_config(req)
-        kw = dict(length=req.length, num_samples=req.num_samples, seed=req.seed, config=cfg, method=req.method,
-                  **_constraints(server, req))
-        if req.keyframes is not None:
-            keys = _frames(req.keyframes, "keyframes")
-            run = lambda: inbetween_clip(server.model, motion, keys, start_frame=req.start_frame, **kw)  # noqa: E731
-        else:
-            keys = _frames(req.at, "at")
-            check_request(keys, req.length, req.num_samples)
-            poses = motion
-            if req.pose_frames is not None:
-                frames = _frames(req.pose_frames, "pose_frames")
-                if len(frames) != len(keys):
-                    raise KeyframeError(f"pose_frames: {len(frames)} frames given for the {len(keys)} in at")
-                poses = _retimed_poses(server.model, motion, frames, req.start_frame, label)
-            run = lambda: inbetween_poses(server.model, poses, keys, **kw)  # noqa: E731
-        warned: list[str] = []
-        motions, seconds = server.generate(run, warned)
-        if fps is not None:  # as the CLI's --fps: quintic splines through the model's frames (keys kept exactly)
-            motions = [resample(m, fps, "fps") for m in motions]
-        return JSONResponse({
-            "fps": motions[0].fps, "frames": motions[0].num_frames, "keyframes": sorted(keys), "seed": req.seed,
-            "method": req.method, "sampler": cfg.sampler, "num_inference_steps": cfg.num_inference_steps,
-            "noise_scale": cfg.noise_scale, "seconds": round(seconds, 4), "warnings": warned,
-            "skeleton": skeleton_json(motions[0].skeleton, server.model.layout.trajectory_joint),
-            "motions": [motion_json(m, bvh=req.include_bvh, positions=req.include_positions) for m in motions]})
+        return await wait_for(request, server.jobs, await run_in_threadpool(inbetween_work, server, req))
 
     @app.post("/api/stitch", response_model=S.StitchResponse, responses=_ERRORS)
-    def stitch(req: S.StitchRequest):
+    async def stitch(req: S.StitchRequest, request: Request):
         """Two or more clips joined with ``transition`` generated frames between each pair (the CLI's stitch)."""
-        from kinetween.api import stitch as stitch_clips
+        from kinetween.server.jobs import wait_for
+        from kinetween.server.work import stitch_work
 
-        if len(req.clips) < 2:
-            raise KinetweenError(f"clips: stitching needs two or more clips, got {len(req.clips)}")
-        motions = [_source(server, c.clip, c.motion, f"clip {i}")[0] for i, c in enumerate(req.clips, start=1)]
-        cfg = _sample_config(req)
-        out, seconds = server.generate(lambda: stitch_clips(
-            server.model, motions, transition=req.transition, context=req.context, keep_placement=req.keep_placement,
-            seed=req.seed, config=cfg, method=req.method))
-        spans, start = [], 0
-        for m in motions[:-1]:
-            start += m.num_frames
-            spans.append([start, start + req.transition - 1])
-            start += req.transition
-        return JSONResponse({"fps": out.fps, "frames": out.num_frames, "transitions": spans, "seed": req.seed,
-                             "method": req.method, "seconds": round(seconds, 4),
-                             "skeleton": skeleton_json(out.skeleton, out.trajectory_joint()),
-                             "motion": motion_json(out, bvh=req.include_bvh, positions=req.include_positions)})
+        return await wait_for(request, server.jobs, await run_in_threadpool(stitch_work, server, req))
 
     @app.post("/api/convert", response_class=Response, responses=_ERRORS)
     def convert(req: S.ConvertRequest):
@@ -413,6 +394,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
                 body, media = gltf_json(motion, name=stem).encode("utf-8"), "model/gltf+json"
         return Response(body, media_type=media,
                         headers={"Content-Disposition": f'attachment; filename="{stem}.{req.format}"'})
+
+    from kinetween.server.jobs import add_routes
+
+    add_routes(app, server, _ERRORS)
 
     @app.get("/", include_in_schema=False)
     def index():

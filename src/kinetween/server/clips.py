@@ -53,6 +53,16 @@ def clean_label(name, default: str = "upload.bvh") -> str:
     return text or default
 
 
+def check_servable(motion: Motion, label: str) -> None:
+    """What would make a clip fail later, refused at upload with the messages /api/inbetween gives: values not
+    finite or beyond ``api.POSITION_LIMIT``, or a clip larger than one response may be."""
+    from kinetween.api import check_values
+    from kinetween.server.limits import check_response
+
+    check_values(motion, label)
+    check_response(motion.num_frames, motion.skeleton.num_joints, 1, label)
+
+
 class ClipStore:
     """Shipped clips (read once, lazily) and uploads; safe to use from several threads."""
 
@@ -93,6 +103,7 @@ class ClipStore:
                 raise ClipStoreFull(f"clips: this server holds {self.max_clips} uploaded clips already; delete one "
                                     "(DELETE /api/clips/ID) first")
         motion = read_bvh_text(bvh, label)
+        check_servable(motion, label)
         clip = Clip("upload-" + secrets.token_hex(6), label, "upload", motion)
         with self._lock:
             if len(self._uploads) >= self.max_clips:  # another upload took the last place while this one parsed

@@ -161,6 +161,10 @@ class Limits(BaseModel):
     max_clips: int
     max_samples: int
     max_output_frames: int
+    max_response_joint_frames: int = Field(0, description="frames x joints x motions one response may hold (after "
+                                           "resampling to the asked fps)")
+    max_work: int = Field(0, description="windows x denoising steps x samples one request may take")
+    max_stitch_clips: int = 0
 
 
 class ModelInfo(BaseModel):
@@ -195,3 +199,26 @@ class Health(BaseModel):
     version: str
     uptime_s: float
     requests: int = Field(description="generation requests answered so far")
+    running: bool = Field(False, description="a job has the model now")
+    queued: int = Field(0, description="jobs waiting for the model")
+
+
+class JobRequest(_Body):
+    kind: Literal["inbetween", "stitch"]
+    request: dict = Field(description="the body of POST /api/inbetween or POST /api/stitch")
+
+
+class JobQueued(BaseModel):
+    id: str
+    status: Literal["queued"]
+    position: int = Field(description="jobs ahead of this one (the running one included)")
+
+
+class JobState(BaseModel):
+    id: str
+    kind: Literal["inbetween", "stitch"]
+    status: Literal["queued", "running", "done", "failed", "cancelled"]
+    position: int = Field(description="jobs ahead of this one; 0 when running or finished")
+    done: int = Field(description="denoising steps of windows done (windows x steps)")
+    total: int = Field(description="denoising steps of windows in all")
+    error: str | None = Field(None, description="why the job failed, one line")
