@@ -373,7 +373,8 @@ def cmd_serve(args) -> int:
     from kinetween.server import serve
 
     return serve(args.host, args.port, checkpoint=args.checkpoint, device=args.device, open_browser=args.open,
-                 upload_bytes=int(args.max_upload_mb * (1 << 20)), print_fn=lambda line: print(line, flush=True))
+                 upload_bytes=int(args.max_upload_mb * (1 << 20)), allow_hosts=args.allow_host,
+                 print_fn=lambda line: print(line, flush=True))
 
 
 # --- argument types: every value is checked when the command line is read (argparse reports "argument --x: ...")
@@ -543,7 +544,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("serve", help="local HTTP server with the model loaded once: JSON API and a browser editor",
                        formatter_class=fmt)
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (another than localhost makes the "
-                   "server reachable from other machines; it has no authentication)")
+                   "server reachable from other machines: it then needs the token printed in its URL)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="a Host name the server answers besides localhost's and the bound address (repeatable)")
     p.add_argument("--port", type=_int_in(0, 65535), default=8765, help="port (0: any free one)")
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
     p.add_argument("--open", action="store_true", help="open the editor in the default browser")

@@ -54,34 +54,43 @@ def url_of(sock: socket.socket) -> str:
 
 
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, checkpoint=None, device: str = "cpu",
-          open_browser: bool = False, upload_bytes: int | None = None, print_fn=print) -> int:
+          open_browser: bool = False, upload_bytes: int | None = None, allow_hosts=(), print_fn=print) -> int:
     """Load the model, listen on ``host``:``port`` and serve until interrupted (Ctrl-C); returns 0.
-    ``print_fn`` gets the address line once the server answers."""
+    ``print_fn`` gets the address line once the server answers. The server answers the Host names of localhost,
+    ``host`` and ``allow_hosts`` only; bound beyond localhost, it needs a token, printed in its URL."""
     import uvicorn
 
     from kinetween.api import load_model
+    from kinetween.server import limits
     from kinetween.server.app import MAX_UPLOAD_BYTES, create_app
 
     sock = listen(host, port)  # first, so that a busy port is reported before the model loads
     try:
+        token = None
         if not is_loopback(host):
-            warnings.warn(f"--host {host}: the server is reachable from other machines and has no authentication")
+            token = limits.new_token()
+            warnings.warn(f"--host {host}: the server is reachable from other machines; requests need the token in "
+                          "the URL printed below")
+        for name in allow_hosts:
+            if not name or any(c in name for c in "/ ?#@"):
+                raise KinetweenError(f"--allow-host: {name!r} is not a host name")
         model = load_model(checkpoint, device=device)
-        app = create_app(model, checkpoint=checkpoint, upload_bytes=upload_bytes or MAX_UPLOAD_BYTES)
-        config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=2)
-        server = uvicorn.Server(config)
+        app = create_app(model, checkpoint=checkpoint, upload_bytes=upload_bytes or MAX_UPLOAD_BYTES,
+                         hosts=limits.allowed_hosts(host, allow_hosts), token=token)
+        server = uvicorn.Server(limits.uvicorn_config(app))
         url = url_of(sock)
+        page = url + (f"?token={token}" if token else "")
 
         def announce():
             while not server.started and not server.should_exit:
                 time.sleep(0.02)
             if server.started:
                 print_fn(f"kinetween serve: {url} (model {app.state.server.checkpoint_label}, {model.fps:g} fps, "
-                         f"window {model.window}); the editor is at {url}, the API at {url}docs; Ctrl-C stops")
+                         f"window {model.window}); the editor is at {page}, the API at {url}docs; Ctrl-C stops")
                 if open_browser:
                     import webbrowser
 
-                    if not webbrowser.open(url):
+                    if not webbrowser.open(page):
                         print(f"kinetween serve: could not open a browser; open {url}", file=sys.stderr)
 
         threading.Thread(target=announce, daemon=True).start()

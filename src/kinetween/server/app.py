@@ -334,18 +334,23 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
     def get_clip(clip_id: str, fps: float | None = None, include_bvh: bool = True, include_positions: bool = True):
         """The clip with its joint positions for display; ``fps``: resampled to this rate first (the editor
         asks for the model's, so that its timeline counts output frames)."""
-        from kinetween.api import check_fps, resample
+        from kinetween.api import check_fps, check_resample, resample
         from kinetween.server.jobs import streamed
         from kinetween.server.work import MotionBody
 
         clip = server.clips.get(clip_id)
+        frames = clip.motion.num_frames
         if fps is not None:
-            frames = limits.resampled_frames(clip.motion.num_frames, clip.motion.fps, check_fps(fps, "fps"))
+            frames = limits.resampled_frames(frames, clip.motion.fps, check_fps(fps, "fps"))
             limits.check_response(frames, clip.motion.skeleton.num_joints, 1, f"fps={fps:g}")
-        motion = clip.motion if fps is None else resample(clip.motion, fps, "fps", source=clip.name)
-        skeleton = skeleton_json(motion.skeleton, motion.trajectory_joint())
-        return streamed({**clip.info(server.model), "skeleton": skeleton,
-                         "motion": MotionBody(motion, bvh=include_bvh, positions=include_positions)})
+            check_resample(clip.motion, fps, "fps", source=clip.name)
+
+        def doc():  # made as the response is written (streamed: one large response at a time)
+            motion = clip.motion if fps is None else resample(clip.motion, fps, "fps", source=clip.name)
+            return {**clip.info(server.model), "skeleton": skeleton_json(motion.skeleton, motion.trajectory_joint()),
+                    "motion": MotionBody(motion, bvh=include_bvh, positions=include_positions)}
+
+        return streamed(doc, frames * clip.motion.skeleton.num_joints)
 
     @app.get("/api/clips/{clip_id}/bvh", response_class=Response, responses=_ERRORS)
     def get_clip_bvh(clip_id: str):

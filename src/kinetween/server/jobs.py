@@ -203,13 +203,25 @@ class JobQueue:
 
 # --- HTTP --------------------------------------------------------------------------------------------------
 
-def streamed(doc: dict):
-    """A response document (``work.iter_json``) as a streamed JSON response."""
+HEAVY = threading.Lock()  # one large response made at a time, so that clients at once do not add up
+HEAVY_JOINT_FRAMES = 200_000
+
+
+def streamed(doc, size: int = 0):
+    """A response document (``work.iter_json``; or a function making it) as a streamed JSON response; one of
+    more than ``HEAVY_JOINT_FRAMES`` is made and written while no other large one is."""
     from fastapi.responses import StreamingResponse
 
     from kinetween.server.work import iter_json
 
-    return StreamingResponse(iter_json(doc), media_type="application/json")
+    def pieces():
+        if size <= HEAVY_JOINT_FRAMES:
+            yield from iter_json(doc() if callable(doc) else doc)
+            return
+        with HEAVY:
+            yield from iter_json(doc() if callable(doc) else doc)
+
+    return StreamingResponse(pieces(), media_type="application/json")
 
 
 async def wait_for(request, queue: JobQueue, work):
@@ -230,7 +242,7 @@ async def wait_for(request, queue: JobQueue, work):
         queue.cancel(job)
         raise
     if job.status == "done":
-        return streamed(job.result)
+        return streamed(job.result, work.size)
     if job.exception is not None:
         raise job.exception
     raise KinetweenError(f"{work.kind}: {job.error or job.status}")
@@ -270,7 +282,7 @@ def add_routes(app, server, errors: dict) -> None:
                                                                       "description": "the job is not done"}})
     def job_result(job_id: str):
         """Exactly what POST /api/inbetween or /api/stitch answers, once the job is done."""
-        return streamed(server.jobs.result(job_id))
+        return streamed(server.jobs.result(job_id), server.jobs.get(job_id).work.size)
 
     @app.delete("/api/jobs/{job_id}", response_model=S.JobState, responses=errors)
     def cancel_job(job_id: str, request: Request):

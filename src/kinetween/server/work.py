@@ -130,6 +130,12 @@ def inbetween_work(server, req) -> Work:
         limits.check_work(windows * steps * S, detail=f"{windows} windows x {steps} steps x {S} samples")
     kw = dict(length=req.length, num_samples=S, seed=req.seed, config=cfg, method=req.method,
               **_constraints(server, req))
+    if kw.get("joints") is not None:  # group names, here rather than once the job runs
+        from kinetween.sampling.constraints import key_feature_mask
+        from kinetween.sampling.inbetween import check_skeleton_layout
+
+        check_skeleton_layout(model, motion, "key poses")
+        key_feature_mask(motion.skeleton, model.layout, keys, kw["joints"])
     if req.keyframes is not None:
         def call(progress):
             return inbetween_clip(model, motion, keys, start_frame=req.start_frame, progress=progress, **kw)

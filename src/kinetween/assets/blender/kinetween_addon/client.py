@@ -33,11 +33,24 @@ def _one_line(text) -> str:
     return " ".join(str(text).split())
 
 
+def split_token(address: str):
+    """"http://host:8765/?token=abc" -> ("http://host:8765", "abc"); no token: (the address, None)."""
+    parts = urllib.parse.urlsplit(address.strip())
+    token = urllib.parse.parse_qs(parts.query).get("token", [None])[0]
+    base = urllib.parse.urlunsplit((parts.scheme, parts.netloc, parts.path, "", "")) if parts.query else address
+    return base.rstrip("/"), token
+
+
 def request(address: str, method: str, path: str, body=None, timeout: float = 300.0) -> dict:
-    """``method path`` on the server at ``address`` with a JSON body; the decoded JSON answer."""
-    url = address.rstrip("/") + path
+    """``method path`` on the server at ``address`` with a JSON body; the decoded JSON answer. An address with
+    ``?token=...`` (the URL a server bound beyond localhost prints) sends that token with every request."""
+    base, token = split_token(address)
+    url = base + path
     data = json.dumps(body).encode("utf-8") if body is not None else None
-    req = urllib.request.Request(url, data=data, method=method, headers={"Content-Type": "application/json"})
+    headers = {"Content-Type": "application/json"}
+    if token:
+        headers["X-Kinetween-Token"] = token
+    req = urllib.request.Request(url, data=data, method=method, headers=headers)
     try:
         with _OPENER.open(req, timeout=timeout) as r:
             return json.loads(r.read().decode("utf-8"))
