@@ -581,12 +581,22 @@ def _full_order(chans) -> str:
 
 def _write_bvh(out, motion: Motion) -> None:
     """The file, frame values written a chunk of frames at a time (no whole-file string in memory)."""
+    for piece in iter_bvh(motion):
+        out.write(piece)
+
+
+def iter_bvh(motion: Motion):
+    """The BVH text of ``motion`` in pieces: the hierarchy, then chunks of frames (``"".join`` is ``bvh_text``)."""
+    out = io.StringIO()
     _write_hierarchy(out, motion.skeleton)
     out.write(f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {1.0 / motion.fps:.7f}\n")
+    yield out.getvalue()
     plan = _ChannelPlan(motion.skeleton)
     for a in range(0, motion.num_frames, _FRAME_CHUNK):
         values = plan.values(motion.local_rotations[a:a + _FRAME_CHUNK], motion.local_positions[a:a + _FRAME_CHUNK])
+        out = io.StringIO()
         np.savetxt(out, values, fmt="%.6f", delimiter=" ")
+        yield out.getvalue()
 
 
 def bvh_text(motion: Motion) -> str:

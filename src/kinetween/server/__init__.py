@@ -53,6 +53,18 @@ def url_of(sock: socket.socket) -> str:
     return f"http://{f'[{host}]' if ':' in host else host}:{port}/"
 
 
+def _few_malloc_arenas() -> None:
+    """glibc gives each thread of the pool a malloc arena of its own, which keeps memory a large request freed
+    from going back to the others; two arenas keep the process's size near what it uses (no-op elsewhere)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt(-8, 2)  # M_ARENA_MAX
+    except (OSError, AttributeError):
+        pass
+
+
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, checkpoint=None, device: str = "cpu",
           open_browser: bool = False, upload_bytes: int | None = None, allow_hosts=(), print_fn=print) -> int:
     """Load the model, listen on ``host``:``port`` and serve until interrupted (Ctrl-C); returns 0.
@@ -64,6 +76,7 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, checkpoint=None
     from kinetween.server import limits
     from kinetween.server.app import MAX_UPLOAD_BYTES, create_app
 
+    _few_malloc_arenas()
     sock = listen(host, port)  # first, so that a busy port is reported before the model loads
     try:
         token = None

@@ -56,8 +56,10 @@ def one_line(message: str, limit: int = 1000) -> str:
     return message if len(message) <= limit else message[:limit - 3] + "..."
 
 
-def error(status: int, message) -> JSONResponse:
-    return JSONResponse({"error": one_line(message)}, status_code=status)
+def error(status: int, message, close: bool = False) -> JSONResponse:
+    """The answer to a refused request; ``close``: and the connection closed after it (a body not read)."""
+    return JSONResponse({"error": one_line(message)}, status_code=status,
+                        headers={"Connection": "close"} if close else None)
 
 
 class BodyLimit:
@@ -72,7 +74,7 @@ class BodyLimit:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         too_big = error(413, f"request body: more than the {self.limit:,} bytes this server accepts "
-                        "(kinetween serve --max-upload-mb)")
+                        "(kinetween serve --max-upload-mb)", close=True)
         length = dict(scope.get("headers") or []).get(b"content-length")
         if length is not None and (not length.isdigit() or int(length) > self.limit):
             return await too_big(scope, receive, send)
@@ -82,9 +84,9 @@ class BodyLimit:
             try:
                 message = await limits.receive_body(receive, started, size)
             except (asyncio.TimeoutError, TimeoutError):
-                return await error(408, f"request body: {size:,} bytes in {limits.body_deadline(size):g} s, too "
+                return await error(408, f"request body: {size:,} bytes after {limits.body_deadline(size):.0f} s, too "
                                    f"slow (at least {limits.MIN_BODY_RATE:,} bytes a second after "
-                                   f"{limits.BODY_GRACE_S:g} s)")(scope, receive, send)
+                                   f"{limits.BODY_GRACE_S:g} s)", close=True)(scope, receive, send)
             if message["type"] == "http.disconnect":
                 return
             chunks.append(message.get("body", b""))

@@ -102,12 +102,24 @@ class ClipStore:
             if len(self._uploads) >= self.max_clips:
                 raise ClipStoreFull(f"clips: this server holds {self.max_clips} uploaded clips already; delete one "
                                     "(DELETE /api/clips/ID) first")
-        motion = read_bvh_text(bvh, label)
+        from kinetween.server import limits
+
+        if len(bvh) > limits.HEAVY_UPLOAD_CHARS:  # one large parse at a time
+            with limits.HEAVY:
+                motion = read_bvh_text(bvh, label)
+        else:
+            motion = read_bvh_text(bvh, label)
         check_servable(motion, label)
         clip = Clip("upload-" + secrets.token_hex(6), label, "upload", motion)
+        size = motion.num_frames * motion.skeleton.num_joints
         with self._lock:
             if len(self._uploads) >= self.max_clips:  # another upload took the last place while this one parsed
                 raise ClipStoreFull(f"clips: this server holds {self.max_clips} uploaded clips already; delete one "
+                                    "(DELETE /api/clips/ID) first")
+            held = sum(c.motion.num_frames * c.motion.skeleton.num_joints for c in self._uploads.values())
+            if held + size > limits.MAX_HELD_JOINT_FRAMES:
+                raise ClipStoreFull(f"clips: {label} ({size:,} joint frames) with the {held:,} held already is more "
+                                    f"than the {limits.MAX_HELD_JOINT_FRAMES:,} this server keeps; delete a clip "
                                     "(DELETE /api/clips/ID) first")
             self._uploads[clip.id] = clip
         return clip

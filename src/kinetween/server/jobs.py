@@ -31,7 +31,7 @@ from kinetween.server import schemas as S
 
 KEEP_S = 15 * 60
 KEEP_JOBS = 32
-KEEP_JOINT_FRAMES = 3_000_000  # of the results of finished jobs, together
+KEEP_JOINT_FRAMES = 2_000_000  # of the results of finished jobs, together
 MAX_QUEUED = 64
 FINISHED = ("done", "failed", "cancelled")
 
@@ -203,15 +203,12 @@ class JobQueue:
 
 # --- HTTP --------------------------------------------------------------------------------------------------
 
-HEAVY = threading.Lock()  # one large response made at a time, so that clients at once do not add up
-HEAVY_JOINT_FRAMES = 200_000
-
-
 def streamed(doc, size: int = 0):
     """A response document (``work.iter_json``; or a function making it) as a streamed JSON response; one of
-    more than ``HEAVY_JOINT_FRAMES`` is made and written while no other large one is."""
+    more than ``limits.HEAVY_JOINT_FRAMES`` is made and written while no other large one is."""
     from fastapi.responses import StreamingResponse
 
+    from kinetween.server.limits import HEAVY, HEAVY_JOINT_FRAMES
     from kinetween.server.work import iter_json
 
     def pieces():

@@ -14,6 +14,8 @@
 - **Connection timeouts**: request headers must arrive within ``HEADER_TIMEOUT_S`` of the connection's start (or
   of the last response), a body at no less than ``MIN_BODY_RATE`` bytes a second after ``BODY_GRACE_S``, and an
   idle kept-alive connection is closed after ``KEEP_ALIVE_S``.
+- **Memory held**: the uploaded clips together at most ``MAX_HELD_JOINT_FRAMES``; large responses and uploads are
+  made one at a time (``HEAVY``).
 """
 
 from __future__ import annotations
@@ -24,10 +26,12 @@ import ipaddress
 import json
 import secrets
 import socket
+import threading
 
 from kinetween.errors import KinetweenError
 
-MAX_RESPONSE_JOINT_FRAMES = 1_500_000  # frames x joints x motions of one response (about 90 MB of JSON)
+MAX_RESPONSE_JOINT_FRAMES = 1_000_000  # frames x joints x motions of one response (about 80 MB of JSON)
+MAX_HELD_JOINT_FRAMES = 3_000_000  # of the uploaded clips a server holds, together (about 170 MB)
 MAX_WORK = 5_000  # windows x denoising steps x samples of one request
 MAX_STITCH_CLIPS = 100
 HEADER_TIMEOUT_S = 10.0
@@ -35,6 +39,9 @@ BODY_GRACE_S = 10.0
 MIN_BODY_RATE = 64 * 1024  # bytes a second, on average, after the grace
 KEEP_ALIVE_S = 5.0
 MAX_CONNECTIONS = 200  # open connections and tasks; more are answered 503 at once
+HEAVY = threading.Lock()  # one large response or upload made at a time, so that clients at once do not add up
+HEAVY_JOINT_FRAMES = 200_000  # a response over this takes HEAVY
+HEAVY_UPLOAD_CHARS = 1 << 20  # an upload over this is parsed under HEAVY
 LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1")
 TEST_HOST = "testserver"  # Starlette's TestClient's Host; no public DNS name can take it
 TOKEN_HEADER = "x-kinetween-token"

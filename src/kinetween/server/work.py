@@ -20,7 +20,6 @@ from kinetween.server import limits
 
 SEPARATORS = (",", ":")  # as Starlette's JSONResponse writes JSON
 BLOCK_JOINT_FRAMES = 20_000  # joint frames of positions written at once
-TEXT_BLOCK = 1 << 20  # characters of BVH text written at once
 
 
 def dumps(value) -> str:
@@ -36,29 +35,28 @@ class MotionBody:
     positions: bool = True
 
     def chunks(self):
-        from kinetween.data.bvh import bvh_text
-        from kinetween.data.kinematics import global_positions
+        from kinetween.data.bvh import iter_bvh
+        from kinetween.data.kinematics import forward_kinematics
 
         m = self.motion
         yield f'{{"frames":{m.num_frames},"fps":{dumps(float(m.fps))},"bvh":'
         if self.bvh:
-            text = bvh_text(m)
             yield '"'
-            for a in range(0, len(text), TEXT_BLOCK):
-                yield dumps(text[a:a + TEXT_BLOCK])[1:-1]
+            for text in iter_bvh(m):
+                yield dumps(text)[1:-1]
             yield '"'
-            del text
         else:
             yield "null"
         yield ',"positions":'
         if self.positions:
-            pos = global_positions(m)
-            if not np.isfinite(pos).all():
-                raise KinetweenError("positions: the motion has joint positions that are not finite")
             step = max(1, BLOCK_JOINT_FRAMES // max(1, m.skeleton.num_joints))
             yield "["
-            for a in range(0, len(pos), step):
-                yield ("," if a else "") + dumps(np.round(pos[a:a + step], 3).tolist())[1:-1]
+            for a in range(0, m.num_frames, step):
+                pos = forward_kinematics(m.local_rotations[a:a + step], m.local_positions[a:a + step],
+                                         m.skeleton.parents)[1]
+                if not np.isfinite(pos).all():
+                    raise KinetweenError(f"positions: frame {a} or after has joint positions that are not finite")
+                yield ("," if a else "") + dumps(np.round(pos, 3).tolist())[1:-1]
             yield "]"
         else:
             yield "null"
