@@ -46,16 +46,18 @@ def test_the_temp_path_keeps_the_suffix_writers_go_by(tmp_path):
 
 
 @pytest.mark.parametrize("before", [None, 0o600, 0o644, 0o755])
-def test_file_mode_follows_the_umask_also_when_overwriting(tmp_path, umask022, before):
+def test_new_file_follows_the_umask_and_an_overwritten_one_keeps_its_mode(tmp_path, umask022, before):
     path = tmp_path / "out.bvh"
     if before is not None:
         path.write_text("old")
         os.chmod(path, before)
     write_text_atomic(path, "new")
-    assert file_mode(path) == 0o644
+    assert file_mode(path) == (0o644 if before is None else before)
     os.umask(0o077)
     write_text_atomic(path, "newer")
-    assert file_mode(path) == 0o600
+    assert file_mode(path) == (0o644 if before is None else before) and path.read_text() == "newer"
+    write_text_atomic(tmp_path / "fresh.bvh", "x")
+    assert file_mode(tmp_path / "fresh.bvh") == 0o600
 
 
 def test_folder_mode_follows_the_umask(tmp_path, umask022):
@@ -115,7 +117,7 @@ def test_every_writer_goes_through_the_helper(tmp_path, umask022):
         path.write_text("old")
         os.chmod(path, 0o600)
         write(path)
-        assert file_mode(path) == 0o644, name
+        assert file_mode(path) == 0o600, name  # a private output stays private
         assert path.read_bytes() != b"old", name
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(writers)
 

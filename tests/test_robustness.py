@@ -493,20 +493,23 @@ def test_prepare_on_a_full_disk_is_one_line_and_leaves_nothing(tmp_path, capsys)
 
 
 
-def test_outputs_follow_the_umask_also_over_an_existing_file(work, capsys, umask022):
+def test_outputs_follow_the_umask_and_an_overwritten_one_keeps_its_mode(work, capsys, umask022):
     tmp, clip = work
     for name in ("o.bvh", "o.glb", "o.gltf"):
         (tmp / name).write_text("old")
         os.chmod(tmp / name, 0o600 if name != "o.glb" else 0o644)
         assert run_cli(capsys, "convert", clip, tmp / name)[0] == 0
-        assert file_mode(tmp / name) == 0o644, name
+        assert file_mode(tmp / name) == (0o600 if name != "o.glb" else 0o644), name
+    (tmp / "s_1.gif").write_text("old")
+    os.chmod(tmp / "s_1.gif", 0o600)
     assert run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0,20", "--out", tmp / "s.bvh", "--samples", "2",
                "--gif", *FAST)[0] == 0
-    for name in ("s_0.bvh", "s_1.bvh", "s_0.gif", "s_1.gif"):
+    for name in ("s_0.bvh", "s_1.bvh", "s_0.gif"):
         assert file_mode(tmp / name) == 0o644, name
+    assert file_mode(tmp / "s_1.gif") == 0o600
     os.umask(0o077)
-    assert run_cli(capsys, "convert", clip, tmp / "o.bvh")[0] == 0
-    assert file_mode(tmp / "o.bvh") == 0o600
+    assert run_cli(capsys, "convert", clip, tmp / "new.bvh")[0] == 0
+    assert file_mode(tmp / "new.bvh") == 0o600
 
 
 def test_prepared_dataset_files_follow_the_umask(tmp_path, umask022):

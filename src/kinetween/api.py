@@ -127,6 +127,8 @@ def resample(motion: Motion, fps: float, what: str = "fps", source=None) -> Moti
     """``motion.resample(fps)`` with the rate and the size of the result checked first (``check_resample``), so
     that a slow clip (``Frame Time: 1000``) or ``--fps 1e6`` is an error, not 10 GB."""
     check_resample(motion, fps, what, source)
+    if abs(float(fps) - motion.fps) > 1e-9:  # splines through non-finite or huge values fail inside scipy
+        check_values(motion, source if source is not None else what)
     return motion.resample(float(fps))
 
 
@@ -256,10 +258,56 @@ def _constraints(model, keys, kwargs: dict) -> dict:
     if source is not None:
         length = kwargs.get("length") or max(keys) + 1
         path = path_from_clip(model, source, length=length, facing=kwargs.pop("path_facing", True))
+        kwargs["_borrowed"] = True  # anchored at the key poses once they are known (anchor_path)
     kwargs.pop("path_facing", None)
     if path is not None:
         kwargs["path"] = path
     return kwargs
+
+
+def anchor_path(path, poses: Motion, at, layout):
+    """A path borrowed from another clip (``path_from``), moved so that it starts where the character is: its
+    shape and facing kept, its place not. It is shifted on the ground so that it passes through the root of the
+    key pose it takes over from: the last key at or before the path's first frame that is not a key (the first
+    key when none is before it); at that frame, or the path's frame nearest it."""
+    from kinetween.data.kinematics import forward_kinematics
+    from kinetween.sampling.constraints import RootPath
+
+    at = [int(a) for a in at]
+    free = [int(f) for f in path.frames if int(f) not in set(at)]
+    before = [i for i, a in enumerate(at) if free and a <= min(free)]
+    k = max(before, key=lambda i: at[i]) if before else int(np.argmin(at))
+    _, g = forward_kinematics(poses.local_rotations[k:k + 1], poses.local_positions[k:k + 1], poses.skeleton.parents)
+    root = g[0, layout.trajectory_joint][[0, 2]]
+    frames = np.asarray(path.frames)
+    i = int(np.argmin(np.abs(frames - at[k])))
+    xz = np.asarray(path.xz, dtype=np.float64) + (root - np.asarray(path.xz[i], dtype=np.float64))
+    keep = frames >= min(at[k], int(frames[i]))  # before it the key poses lead, not the borrowed path
+    yaw = None if path.yaw is None else np.asarray(path.yaw)[keep]
+    return RootPath(frames[keep], xz[keep], yaw)
+
+
+def _anchored(model, kwargs: dict, poses: Motion, at) -> dict:
+    if kwargs.pop("_borrowed", False) and kwargs.get("path") is not None:
+        kwargs["path"] = anchor_path(kwargs["path"], poses, at, model.layout)
+    return kwargs
+
+
+def _joint_frames(kwargs: dict, keys: list[int]) -> list[int]:
+    """Key frames plus the frames ``joints`` keys that are not among them (a partial key is a key: its pose is
+    taken from the clip like the others')."""
+    joints = kwargs.get("joints")
+    if not isinstance(joints, dict):
+        return keys
+    extra = []
+    for f in joints:
+        try:
+            f = int(f)
+        except (TypeError, ValueError):
+            continue  # key_feature_mask names it
+        if f not in keys and f not in extra and 0 <= f < MAX_OUTPUT_FRAMES:
+            extra.append(f)
+    return keys + sorted(extra)
 
 
 def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) -> list[Motion]:
@@ -276,6 +324,7 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
     if not keys:
         raise KeyframeError("keyframes: no key frame given")
+    keys = _joint_frames(kwargs, keys)
     check_request(keys, kwargs.get("length"), kwargs.get("num_samples", 1))
     kwargs = _constraints(model, keys, kwargs)
     if isinstance(start_frame, bool) or not isinstance(start_frame, (int, np.integer)) \
@@ -291,7 +340,7 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     poses = Motion(source.skeleton, model.fps, source.local_rotations[take], source.local_positions[take])
     from kinetween.sampling.inbetween import inbetween
 
-    return inbetween(model, poses, keys, **kwargs)
+    return inbetween(model, poses, keys, **_anchored(model, kwargs, poses, keys))
 
 
 def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
@@ -307,7 +356,7 @@ def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
     check_values(poses, where)
     from kinetween.sampling.inbetween import inbetween
 
-    return inbetween(model, poses, at, **kwargs)
+    return inbetween(model, poses, at, **_anchored(model, kwargs, poses, at))
 
 
 def stitch(model, clips, **kwargs) -> Motion:
@@ -485,7 +534,10 @@ def job_joints(job: dict) -> dict[int, str] | None:
 
 def job_frames(job: dict) -> list[int]:
     """The output frames of a job's key poses (its keyframes or at)."""
-    v = job["at"] if job.get("poses") is not None else job["keyframes"]
+    v = job.get("at") if job.get("poses") is not None else job.get("keyframes")
+    if v is None:
+        raise KeyframeError("at: none given (the output frame of each of the poses)" if job.get("poses") is not None
+                            else "keyframes: none given (the output frames of the clip's key poses)")
     return parse_frames(v, "at" if job.get("poses") is not None else "keyframes") if isinstance(v, str) else list(v)
 
 

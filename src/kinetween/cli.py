@@ -289,25 +289,18 @@ def cmd_inbetween(args) -> int:
 
 
 def cmd_stitch(args) -> int:
-    from kinetween.api import load_motion, resample, save_motion, stitch
+    from kinetween.api import load_motion, resample, stitch
 
     _check_stitch_io(args)
     model = _load(args)
     clips = [load_motion(c) for c in args.clips]
     m = stitch(model, clips, transition=args.transition, context=args.context, keep_placement=args.keep_placement,
                seed=args.seed, config=_sample_config(args), method=args.method, device=args.device)
+    a = clips[0].num_frames
+    with StagedFiles() as staged:  # the motion and its previews all or nothing
+        _stage_outputs(staged, [m], [args.out], args, highlight=range(a, a + args.transition))
     if args.fps:
         m = resample(m, args.fps, "--fps")
-    save_motion(m, args.out)
-    if args.gif or args.mp4:
-        from kinetween.render import render_motion
-
-        a = clips[0].num_frames
-        for flag, ext in ((args.gif, ".gif"), (args.mp4, ".mp4")):
-            if flag:
-                from pathlib import Path
-
-                render_motion(m, Path(args.out).with_suffix(ext), highlight=range(a, a + args.transition))
     print(f"wrote {args.out}: {m.num_frames} frames at {m.fps:g} fps")
     return 0
 

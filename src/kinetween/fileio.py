@@ -2,7 +2,8 @@
 renamed into place, so a reader sees the old version or the new one, never a partial one.
 
 New files get ``0o666 & ~umask`` and folders ``0o777 & ~umask``, as ``open`` and ``mkdir`` would give them
-(``mkstemp`` / ``mkdtemp`` make 0600 / 0700); an overwritten file takes the new mode, not the old one's.
+(``mkstemp`` / ``mkdtemp`` make 0600 / 0700); an overwritten file keeps its permissions, as ``open(path, "w")``
+would keep them (a private 0600 output stays private).
 
 Also here: several files written all-or-nothing (``StagedFiles``), the folder swap and its crash recovery
 (``write_dir_atomic``, ``recover_dir``), the run-folder lock (``RunLock``), the check that an output is not one
@@ -19,6 +20,7 @@ import os
 import re
 import shutil
 import socket
+import stat
 import tempfile
 import time
 from contextlib import contextmanager
@@ -54,6 +56,15 @@ def new_file_mode() -> int:
     return 0o666 & ~_umask()
 
 
+def mode_for(path) -> int:
+    """The permissions a write of ``path`` gives it: those of the file it replaces, else ``new_file_mode()``."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return new_file_mode()
+    return stat.S_IMODE(st.st_mode) if stat.S_ISREG(st.st_mode) else new_file_mode()
+
+
 def _tmp_prefix(path: Path, kind: str = "") -> str:
     # The writer's pid is in the name, so that a leftover of a killed process can be told from a live write.
     return f".{path.name}.{kind}{os.getpid()}-"
@@ -70,7 +81,7 @@ def atomic_path(path, suffix: str = ".tmp") -> Iterator[Path]:
     tmp = Path(name)
     try:
         yield tmp
-        os.chmod(tmp, new_file_mode())
+        os.chmod(tmp, mode_for(path))
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -107,9 +118,8 @@ class StagedFiles:
         return Path(final)
 
     def commit(self) -> None:
-        mode = new_file_mode()
-        for tmp, _ in self._items:
-            os.chmod(tmp, mode)
+        for tmp, final in self._items:
+            os.chmod(tmp, mode_for(final))
         for tmp, final in self._items:
             os.replace(tmp, final)
         self._items = []

@@ -24,6 +24,7 @@ from kinetween.fileio import MAX_FPS, MAX_RENDER_FRAMES, MIN_FPS, atomic_path
 
 ANIMATION_EXTENSIONS = (".gif", ".mp4")
 EXTENSIONS = ANIMATION_EXTENSIONS + (".png",)
+GIF_MAX_DELAY_CS = 65535  # a GIF frame delay is a 16-bit count of centiseconds
 PANEL_PX = 320
 DPI = 100
 KEY_RGB = np.array([0.84, 0.10, 0.11])      # highlighted (key) poses
@@ -51,6 +52,9 @@ def _check_motion(motion: Motion, out_path, fps, animated: bool) -> float:
     fps = float(motion.fps if fps is None else fps)
     if not (np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
         raise KinetweenError(f"{out_path}: cannot play at {fps:g} fps (from {MIN_FPS:g} to {MAX_FPS:g})")
+    if animated and Path(out_path).suffix.lower() == ".gif" and 100.0 / fps > GIF_MAX_DELAY_CS - 1:
+        raise KinetweenError(f"{out_path}: a GIF shows a frame for at most {GIF_MAX_DELAY_CS / 100:g} s, and at "
+                             f"{fps:g} fps each is {1 / fps:g} s; render an .mp4, or at a higher --fps")
     if animated and motion.num_frames > MAX_RENDER_FRAMES:
         raise KinetweenError(f"{out_path}: {motion.num_frames} frames is longer than kinetween renders "
                              f"({MAX_RENDER_FRAMES}); render part of it, or at a lower --fps")

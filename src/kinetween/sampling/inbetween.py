@@ -416,6 +416,7 @@ def _place_path(path: RootPath | None, frame: CanonicalFrame, length: int, user_
             i = int(np.argmax(far))
             warnings.warn(f"path: frame {int(frames[on_key][i])} is a key pose {far[i]:.1f} units from the path; "
                           "the key pose is kept")
+    _warn_far_start(frames, xz, on_key, user_mask, out, model.fps)
     keep = ~on_key & ~dim_mask[frames, 0].numpy() & ~dim_mask[frames, 2].numpy()  # a keyed root wins too
     f = frames[keep]
     out[:, f, 0] = torch.as_tensor(xz[keep, 0], dtype=out.dtype)
@@ -427,6 +428,25 @@ def _place_path(path: RootPath | None, frame: CanonicalFrame, length: int, user_
         yaw_target[frames[free_rot]] = torch.as_tensor(yaw[free_rot], dtype=yaw_target.dtype)
         yaw_frames = (frames[free_rot], np.asarray(path.yaw)[free_rot])
     return (f, np.asarray(path.xz, dtype=np.float64)[keep]), yaw_frames
+
+
+FAR_START, FAR_SPEED = 50.0, 300.0  # units (cm), units a second: how far a path may start from the nearest key
+
+
+def _warn_far_start(frames, xz, on_key, user_mask, out, fps) -> None:
+    """One warning when the path's first point (not itself a key frame) is farther from the nearest whole key pose's
+    root than the root could go in the frames between (FAR_START + FAR_SPEED x seconds): the motion would be
+    dragged there."""
+    i0 = int(np.argmin(frames))
+    whole = torch.nonzero(user_mask).flatten().numpy()
+    if on_key[i0] or not len(whole):
+        return
+    f0 = int(frames[i0])
+    k = int(whole[np.argmin(np.abs(whole - f0))])
+    d = float(np.linalg.norm(xz[i0] - out[0, k][[0, 2]].double().numpy()))
+    if d > FAR_START + FAR_SPEED * abs(f0 - k) / fps:
+        warnings.warn(f"path: it starts {d:.0f} units from the key pose at frame {k} (its frame {f0}); the root will "
+                      "be pulled there (give a path that starts at the character, or borrow one with --path-from)")
 
 
 def _thin_keys(mask: torch.Tensor, user: torch.Tensor, limit: int) -> torch.Tensor:

@@ -32,6 +32,7 @@ from kinetween.errors import ConfigError
 from kinetween.model.denoiser import Denoiser
 from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_state, np_rng_from_state, read_config,
                                           save_checkpoint)
+from kinetween.training.guards import check_model_size, resumed_best
 from kinetween.training.losses import LOSS_TERMS, frame_weights, motion_losses, total_loss
 
 LAFAN_CONTEXT = 10  # past frames of the LaFAN1 set-up
@@ -253,6 +254,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     dev = torch.device(device)
     torch.manual_seed(tcfg.seed + rank)
     rng = np.random.default_rng([tcfg.seed, rank])
+    check_model_size(config.model, device)  # counted on the meta device, before anything is allocated
     model = Denoiser(config.model).to(dev)
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
@@ -269,6 +271,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
         scale = read_config(out_dir / "last")["data"].get("residual_scale")
         residual_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
         step, best_val, t_spent = info["step"], info["best_val"], info.get("train_seconds", 0.0)
+        best_val = resumed_best(out_dir, best_val)  # best/'s own score (a kill may have come before best/)
         if np_state is not None and world == 1:
             rng = np_rng_from_state(np_state)
         elif world > 1:  # only rank 0's generator is saved; the others continue on a stream of their own
@@ -359,6 +362,9 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
                     best_val = score
                     t_spent += time.time() - t0
                     t0 = time.time()
+                    if not (out_dir / "last").exists():  # last/ first: a kill at any instant leaves a run to resume
+                        save("last", with_state=True)
+                        last_save = time.time()
                     save("best", with_state=False)
             if row is not None:
                 with csv_path.open("a", newline="") as f:
@@ -417,10 +423,14 @@ def _start_log(csv_path: Path, fields: list[str]) -> None:
         with csv_path.open("w", newline="") as f:
             csv.writer(f).writerow(fields)
         return
-    with csv_path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-        f.seek(0)
-        header = next(csv.reader(f), [])
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+            f.seek(0)
+            header = next(csv.reader(f), [])
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise ConfigError(f"{csv_path}: not this run's CSV log ({type(err).__name__}: {' '.join(str(err).split())[:120]}); "
+                          "move it away to resume (the checkpoints are untouched)") from None
     if header == fields:
         return
     tmp = csv_path.with_suffix(".csv.tmp")
