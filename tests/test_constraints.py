@@ -157,7 +157,7 @@ def test_cli_partial_keys_through_a_written_file(model, walk15, tmp_path, capsys
 
 @pytest.mark.parametrize("args,needle", [
     (["--joints", "25:lgs"], "--joints: frame 25: unknown joint group 'lgs'"),
-    (["--joints", "30:legs"], "--joints: frame 30 is not a key frame"),
+    (["--joints", "500:legs"], "--joints: frame 500 is not a key frame and past the end of the clip"),
     (["--joints", "25legs"], "--joints: cannot read '25legs'"),
     (["--joints", "25-20:legs"], "--joints: bad frame range"),
     (["--joints", "25:legs;25:arms"], "--joints: frame 25 is given twice"),
@@ -322,8 +322,9 @@ def test_jobs_with_constraints(model, walk15, tmp_path):
             {"clip": str(WALK), "keyframes": "0,1,40", "path_from": str(RUN), "joints": "40:upper-body",
              "out": str(tmp_path / "c.bvh")}]
     (tmp_path / "jobs.json").write_text(json.dumps(jobs))
-    with pytest.warns(UserWarning, match="key pose is kept"):  # the run's path starts far from the walk's keys
+    with pytest.warns(UserWarning, match="path: it starts") as caught:  # p.csv starts far from the walk's keys
         assert main(["inbetween", "--jobs", str(tmp_path / "jobs.json")]) == 0
+    assert not [w for w in caught if "key pose is kept" in str(w.message)]  # the run's path is anchored at the keys
     a = load_bvh(tmp_path / "a.bvh")
     legs = [1, *joint_groups(walk15.skeleton, model.layout)["legs"]]
     assert np.abs(global_positions(a)[25, legs] - global_positions(walk15)[25, legs]).max() < 1e-3

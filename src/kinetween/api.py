@@ -324,7 +324,7 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
     if not keys:
         raise KeyframeError("keyframes: no key frame given")
-    keys = _joint_frames(kwargs, keys)
+    given, keys = keys, _joint_frames(kwargs, keys)
     check_request(keys, kwargs.get("length"), kwargs.get("num_samples", 1))
     kwargs = _constraints(model, keys, kwargs)
     if isinstance(start_frame, bool) or not isinstance(start_frame, (int, np.integer)) \
@@ -333,6 +333,10 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     check_values(clip, where, slice(int(start_frame), None))
     source = resample(clip.slice(int(start_frame)), model.fps, "fps", source=where)
     length = kwargs.get("length")
+    late = [f for f in keys[len(given):] if f >= source.num_frames]
+    if late:
+        raise KeyframeError(f"joints: frame {late[0]} is not a key frame and past the end of the clip "
+                            f"({source.num_frames} frames at {model.fps:g} fps), so it has no pose to key")
     if min(keys) >= 0 and source.num_frames <= max(keys) < (length or max(keys) + 1):
         raise KeyframeError(f"keyframes: frame {max(keys)} is past the end of the clip ({source.num_frames} frames "
                             f"at {model.fps:g} fps from source frame {start_frame})")
