@@ -121,7 +121,8 @@ def inbetween_work(server, req) -> Work:
     length = req.length if req.length is not None else max(keys) + 1
     S = req.num_samples
     motion, label = _source(server, req.clip, req.motion, "motion")
-    limits.check_response(limits.resampled_frames(length, model.fps, fps), motion.skeleton.num_joints, S)
+    if req.include_bvh or req.include_positions or fps is not None:  # otherwise the answer holds no frames
+        limits.check_response(limits.resampled_frames(length, model.fps, fps), motion.skeleton.num_joints, S)
     cfg = _sample_config(req)
     if req.method == "model":
         windows, steps = window_count(length, model.window, cfg.overlap), model_steps(model, cfg)
@@ -160,6 +161,8 @@ def inbetween_work(server, req) -> Work:
                 "motions": [MotionBody(m, req.include_bvh, req.include_positions) for m in motions]}
 
     size = limits.resampled_frames(length, model.fps, fps) * motion.skeleton.num_joints * S
+    if not (req.include_bvh or req.include_positions):
+        size = 0
     return Work("inbetween", inbetween_steps(model, length, S, cfg, req.method), size, run)
 
 
@@ -178,8 +181,9 @@ def stitch_work(server, req) -> Work:
     total, size = 0, 0
     if 1 <= req.transition <= 1_000_000 and 1 <= req.context <= 1_000:  # otherwise the library refuses them
         out_frames = sum(frames) + req.transition * (len(motions) - 1)
-        size = out_frames * motions[0].skeleton.num_joints
-        limits.check_response(out_frames, motions[0].skeleton.num_joints)
+        if req.include_bvh or req.include_positions:
+            size = out_frames * motions[0].skeleton.num_joints
+            limits.check_response(out_frames, motions[0].skeleton.num_joints)
         total = stitch_steps(server.model, frames, motions[0].fps, req.transition, req.context, cfg, req.method)
         if req.method == "model":
             limits.check_work(total, detail=f"{len(motions) - 1} transitions")
