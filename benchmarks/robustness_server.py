@@ -3,7 +3,8 @@ request matrix of the issue's cases, counted.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/robustness_server.py [--fuzz 5000] [--seed 0] [--out FILE]
 
-Fuzz: ``--fuzz`` BVH files, each a seeded mutation (``robustness.mutate_bvh``) of a small valid clip, sent to
+Fuzz: ``--fuzz`` BVH files, each a seeded mutation of a small valid clip (half ``robustness.mutate_bvh``, half
+one to three values of its frames made hostile: NaN, inf, 1e308, beyond 1e7, denormals), sent to
 ``POST /api/clips``; every accepted one is then read through every endpoint that takes a clip (``GET
 /api/clips/{id}`` at its own rate, at the model's and at 60 fps, its ``/bvh``, ``POST /api/convert`` to glTF,
 ``POST /api/inbetween`` with the model at one step, as a ``path_clip`` and with the interpolation baseline,
@@ -64,6 +65,28 @@ class Tally:
         return r
 
 
+HOSTILE = [b"nan", b"inf", b"-inf", b"1e308", b"-1e308", b"1e7", b"10000001", b"-3e7", b"1e-320", b"-0", b"1e300",
+           b"123456789012", b"0", b"359.9999", b"-720"]
+
+
+def mutate_values(seed: bytes, rnd: random.Random) -> bytes:
+    """A file whose structure stays valid: one to three numbers of its MOTION section made hostile (non-finite,
+    huge, tiny), the kind that passes a parser and fails later."""
+    import re
+
+    head, sep, body = seed.partition(b"MOTION")
+    lines = body.split(b"\n")
+    rows = [i for i, ln in enumerate(lines) if re.match(rb"\s*-?[0-9]", ln)]
+    for _ in range(rnd.randint(1, 3)):
+        if not rows:
+            break
+        i = rnd.choice(rows)
+        values = lines[i].split()
+        values[rnd.randrange(len(values))] = rnd.choice(HOSTILE)
+        lines[i] = b" ".join(values)
+    return head + sep + b"\n".join(lines)
+
+
 def fuzz(client, n: int, seed: int, progress: bool = True) -> dict:
     import robustness
 
@@ -73,7 +96,8 @@ def fuzz(client, n: int, seed: int, progress: bool = True) -> dict:
     accepted = 0
     t0 = time.perf_counter()
     for i in range(n):
-        data = robustness.mutate_bvh(rnd.choice(seeds), rnd)
+        seed_bytes = rnd.choice(seeds)
+        data = mutate_values(seed_bytes, rnd) if rnd.random() < 0.5 else robustness.mutate_bvh(seed_bytes, rnd)
         text = data.decode("utf-8", errors="replace")
         r = uploads.count(f"upload {i}", lambda: client.post("/api/clips", json={"name": f"fuzz{i}.bvh", "bvh": text}))
         if r is None or r.status_code != 201:

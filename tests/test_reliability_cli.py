@@ -236,3 +236,24 @@ def test_readme_partial_key_at_a_frame_not_in_keyframes(tmp_path, capsys):
                            "25:legs,root;40:arms", "--out", tmp_path / "o.bvh", "--method", "interpolation")
     assert rc == 0, err
     assert load_bvh(tmp_path / "o.bvh").num_frames == 41
+
+
+def test_a_full_disk_in_training_names_the_file(sample_dataset, tmp_path, capsys):
+    import resource
+    import signal
+
+    from kinetween.training.loop import train
+
+    out = tmp_path / "run"
+    train(tiny_config(2), sample_dataset, out, progress=False)
+    limit = (out / "log.csv").stat().st_size + 10  # the next log row, the plot and the checkpoints do not fit
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    old = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+    try:
+        line = refused(capsys, "train", "--data", sample_dataset, "--out", out, "--config", "tiny", "--resume",
+                       "--steps", "4")
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, old)
+    assert "no space left" in line and str(out) in line, line

@@ -89,8 +89,8 @@ def _parse_hierarchy(ts: _Tokens) -> Skeleton:
         if len(names) >= MAX_JOINTS:
             raise BVHError(path, ln, f"more than {MAX_JOINTS} joints; kinetween reads skeletons up to that size")
         if depth > MAX_DEPTH:
-            raise BVHError(path, ln, f"joints nested more than {MAX_DEPTH} deep; kinetween reads hierarchies up to "
-                                     "that depth")
+            raise BVHError(path, ln, f"the hierarchy is nested more than {MAX_DEPTH} deep; kinetween reads "
+                                     "hierarchies up to that depth")
         ts.take("{")
         ts.take("OFFSET")
         offsets.append([ts.number(f"OFFSET of {_show(name)}") for _ in range(3)])

@@ -28,7 +28,7 @@ from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
 from kinetween.diffusion.schedule import make_schedule
-from kinetween.errors import ConfigError
+from kinetween.errors import ConfigError, write_error
 from kinetween.model.denoiser import Denoiser
 from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_state, np_rng_from_state, read_config,
                                           save_checkpoint)
@@ -179,9 +179,22 @@ def _plot(csv_path: Path, png_path: Path):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     tmp = png_path.with_suffix(".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, png_path)
+    try:
+        fig.savefig(tmp)
+        os.replace(tmp, png_path)
+    except OSError as err:  # a full disk: named, the run's checkpoints untouched
+        tmp.unlink(missing_ok=True)
+        raise write_error(png_path, err) from None
+    finally:
+        plt.close(fig)
+
+
+def _append_row(csv_path: Path, fields: list[str], row: dict) -> None:
+    try:
+        with csv_path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields).writerow(row)
+    except OSError as err:
+        raise write_error(csv_path, err) from None
 
 
 def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
@@ -367,8 +380,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
                         last_save = time.time()
                     save("best", with_state=False)
             if row is not None:
-                with csv_path.open("a", newline="") as f:
-                    csv.DictWriter(f, fieldnames=fields).writerow(row)
+                _append_row(csv_path, fields, row)
             if rank == 0 and (time.time() - last_save > 60 * tcfg.checkpoint_minutes):
                 t_spent += time.time() - t0
                 t0 = time.time()
@@ -420,8 +432,11 @@ def _start_log(csv_path: Path, fields: list[str]) -> None:
     """Create the run's log.csv, or bring an older one's header up to ``fields`` (a resumed run of an older
     version): the rows are rewritten under the new header, columns it lacks left empty."""
     if not csv_path.exists():
-        with csv_path.open("w", newline="") as f:
-            csv.writer(f).writerow(fields)
+        try:
+            with csv_path.open("w", newline="") as f:
+                csv.writer(f).writerow(fields)
+        except OSError as err:
+            raise write_error(csv_path, err) from None
         return
     try:
         with csv_path.open(newline="", encoding="utf-8") as f:
