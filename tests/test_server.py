@@ -307,8 +307,9 @@ def test_joint_groups_listing(client, model):
 
 
 def _path_rows(model, yaw: bool) -> list[list]:
-    """A curved ground path from the walk's start over output frames 10-39 (with a turning facing, in degrees)."""
-    start = _keyed_positions(WALK)[0, model.layout.trajectory_joint]
+    """A curved ground path from the last key pose before it (output frame 9) over output frames 10-39 (with a
+    turning facing, in degrees)."""
+    start = _keyed_positions(WALK)[9, model.layout.trajectory_joint]
     return [[f, float(start[0] + 3 * (f - 10)), float(start[2] + 0.05 * (f - 10) ** 2)] + ([2.0 * f] if yaw else [])
             for f in range(10, 40)]
 
@@ -363,12 +364,9 @@ def test_constraint_is_the_library_output_and_is_met(client, model, tmp_path, ki
         warnings.simplefilter("always")
         library = inbetween_clip(model, walk, KEYS, seed=2, num_samples=2, **kw)
     assert [m["bvh"] for m in r.json()["motions"]] == [bvh_text(m) for m in library]
-    # The CLI's warnings come back with the answer: the run's path starts 8.8 m from the walk's key poses.
-    assert r.json()["warnings"] == list(dict.fromkeys(str(w.message) for w in caught))
-    assert bool(r.json()["warnings"]) == (kind == "path-clip-no-facing")
-    if kind == "path-clip-no-facing":
-        assert r.json()["warnings"][0].startswith("path: frame 0 is a key pose 878.5 units from the path; the key "
-                                                  "pose is kept")
+    # The CLI's warnings come back with the answer: none here (a borrowed path is anchored at the key pose it takes
+    # over from, not 8.8 m away where the run was; the path rows start at the key pose)
+    assert r.json()["warnings"] == list(dict.fromkeys(str(w.message) for w in caught)) == []
     out = read_bvh_text(r.json()["motions"][0]["bvh"])
     names = list(model.skeleton.names)
     g, key = global_positions(out), global_positions(walk15)
@@ -391,7 +389,8 @@ def test_constraint_is_the_library_output_and_is_met(client, model, tmp_path, ki
         else:
             source = load_bvh(SHIPPED_CLIPS / f"{body['path_clip']}.bvh").resample(15.0)
             frames = np.array([f for f in range(min(out.num_frames, source.num_frames)) if f not in KEYS])
-            xz = global_positions(source)[frames][:, traj, [0, 2]]
+            track = global_positions(source)[:, traj][:, [0, 2]]  # anchored at key 9, the key it takes over from
+            xz = track[frames] - track[9] + g[9, traj, [0, 2]]
             yaw = _yaw(source, model.layout)[frames] if body.get("path_facing", True) else None
         assert np.abs(g[frames][:, traj, [0, 2]] - xz).max() < TOL_CM
         if yaw is not None:
