@@ -94,14 +94,14 @@ POSE_LIMIT = 1e6  # |axis-angle| in radians
 TRANS_LIMIT_M = 1e5  # |translation| in metres (1e7 cm, the limit kinetween works with)
 
 
-def _load_npz(path: Path, keys) -> dict:
+def _load_npz(path: Path, keys, stream=None) -> dict:
     """The arrays ``keys`` of an ``.npz`` (the others are not read), each one's size read from its ``.npy`` header
     and checked before it is loaded: a small file that declares a huge array (a zip bomb) is an error, not an
     allocation. An object array (it would need pickle, which is refused) comes back as None."""
     from numpy.lib import format as npy
 
     try:
-        fh = open_regular(path)
+        fh = open_regular(path) if stream is None else stream
     except FileNotFoundError:
         raise AMASSError(path, None, "no such file") from None
     except OSError as err:
@@ -217,15 +217,17 @@ def body_model_joints(model_path, betas=None) -> np.ndarray:
     return joints
 
 
-def load_amass(path, body_model=None) -> Motion:
+def load_amass(path, body_model=None, *, stream=None) -> Motion:
     """An AMASS ``.npz`` as a Motion (T, 22 joints), Y up, centimetres, at the file's frame rate.
 
     ``body_model``: an SMPL-H / SMPL-X ``.npz`` body model of the subject's gender; its rest joints with the
     file's ``betas`` give the bone lengths. Without it the neutral SMPL skeleton is used (and ``betas`` are
     ignored), with a ``NeutralSkeletonWarning``. Raises ``AMASSError`` naming the file and key at fault.
+    ``stream``: an open binary, seekable stream to read instead of the file (a zip archive's member); ``path``
+    then only names it.
     """
     path = Path(path)
-    data = _load_npz(path, ("poses", "trans", "mocap_framerate", "mocap_frame_rate", "betas"))
+    data = _load_npz(path, ("poses", "trans", "mocap_framerate", "mocap_frame_rate", "betas"), stream)
     _, poses = _get(data, path, "poses")
     if np.ndim(poses) >= 1 and len(poses) * NUM_BODY_JOINTS > MAX_JOINT_FRAMES:
         raise AMASSError(path, "poses", f"{len(poses)} frames is more than kinetween reads "

@@ -489,6 +489,16 @@ def load_bvh(path) -> Motion:
         raise BVHError(path, None, f"cannot read file: {err.strerror or err}") from None
 
 
+def read_bvh_stream(f, path) -> Motion:
+    """Read BVH from an open binary stream (a zip archive's member, say) with the bounds of ``load_bvh``;
+    ``path`` is the name error messages give."""
+    try:
+        prefix = f.read(HEADER_LIMIT)
+        return _read(None if len(prefix) < HEADER_LIMIT else f, prefix, path)
+    except OSError as err:
+        raise BVHError(path, None, f"cannot read file: {err.strerror or err}") from None
+
+
 def _children(sk: Skeleton) -> list[list[int]]:
     children: list[list[int]] = [[] for _ in sk.names]
     for j, p in enumerate(sk.parents):

@@ -31,12 +31,11 @@ from kinetween.data.features import FeatureLayout, Normalizer, body_subtree, can
 from kinetween.data.mirror import fit_mirror, mirror_features, mirror_partners
 from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d, wrap_angle
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
+from kinetween.data.splits import SPLIT_FRACTIONS, SPLITS  # noqa: F401  (re-exported)
 from kinetween.errors import ConfigError, DatasetError
 
 FORMAT_NAME = "kinetween-dataset"
 FORMAT_VERSION = 1
-SPLITS = ("train", "val", "test")
-SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 
 
 # --------------------------------------------------------------------------------------- windows

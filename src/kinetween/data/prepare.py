@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from kinetween.data.bvh import load_bvh
-from kinetween.data.dataset import FORMAT_NAME, FORMAT_VERSION, SPLIT_FRACTIONS, SPLITS, window_frame_indices, data_hash
+from kinetween.data.dataset import FORMAT_NAME, FORMAT_VERSION, window_frame_indices, data_hash
 from kinetween.data.features import (WORLD, Normalizer, canonicalize_window, facing_yaw, make_layout,
                                      motion_to_features)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.skeleton import Skeleton, skeleton_to_json
+from kinetween.data.sources import find_clips, open_clip
+from kinetween.data.splits import RULE as SPLIT_RULE, SPLIT_FRACTIONS, SPLITS, clip_key, split_clips
 from kinetween.errors import BVHError, ConfigError, DatasetError, write_reason
 from kinetween.fileio import MAX_FPS, MAX_JOINT_FRAMES, MAX_OUTPUT_FRAMES, MIN_FPS, recover_dir, write_dir_atomic
 
@@ -68,16 +69,10 @@ class PrepareSummary:
 
 def _read_clip(path: str):
     # Runs in a worker: return the error text, since BVHError does not survive pickling.
-    # AMASS .npz clips all go on the neutral SMPL skeleton (betas ignored): one skeleton per dataset.
-    from kinetween.data.amass import NeutralSkeletonWarning, load_amass
     from kinetween.errors import AMASSError
 
     try:
-        if path.lower().endswith(".npz"):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", NeutralSkeletonWarning)
-                return load_amass(path), None
-        return load_bvh(path), None
+        return open_clip(path), None
     except (BVHError, AMASSError) as err:
         return None, str(err)
 
@@ -121,29 +116,6 @@ class _Serial:
         return map(fn, items)
 
 
-def _find_files(sources):
-    """[(root index, relative posix path, path, named explicitly)], sorted within each source."""
-    if isinstance(sources, (str, os.PathLike)):
-        sources = [sources]
-    found, seen, roots = [], set(), []
-    for i, src in enumerate(map(Path, sources)):
-        roots.append(str(src))
-        if src.is_dir():
-            # AMASS subject folders hold a shape.npz (betas and gender only) beside the motions.
-            paths = sorted(p for p in src.rglob("*") if p.is_file() and (p.suffix.lower() == ".bvh" or (
-                p.suffix.lower() == ".npz" and p.name != "shape.npz")))
-            items = [(p, p.relative_to(src).as_posix(), False) for p in paths]
-        elif src.is_file():
-            items = [(src, src.name, True)]
-        else:
-            raise DatasetError(f"{src}: no such file or folder")
-        for p, rel, explicit in items:
-            if p.resolve() not in seen:
-                seen.add(p.resolve())
-                found.append((i, rel, p, explicit))
-    return roots, found
-
-
 def _comparable(motion, animated) -> Skeleton:
     """The skeleton with the translations actually used as offsets (position channels replace offsets in the
     shared data), and animated translations (the trajectory) zeroed, for ``Skeleton.same_layout``."""
@@ -151,17 +123,6 @@ def _comparable(motion, animated) -> Skeleton:
     offsets = motion.local_positions[0].copy()
     offsets[animated] = 0.0
     return Skeleton(sk.names, sk.parents, offsets, sk.channels, sk.end_sites)
-
-
-def _split_clips(n: int, seed: int) -> np.ndarray:
-    """(n,) split index per clip (0 train, 1 val, 2 test): a seeded permutation; with >= 3 clips every split
-    gets at least one (5 clips -> 3/1/1); with fewer, all clips are for training."""
-    split = np.zeros(n, dtype=np.int64)
-    if n >= 3:
-        k = [max(1, int(np.floor(f * n + 0.5))) for f in SPLIT_FRACTIONS[1:]]
-        perm = np.random.default_rng(seed).permutation(n)
-        split[perm[:k[0]]], split[perm[k[0]:k[0] + k[1]]] = 1, 2
-    return split
 
 
 def _cut(length: int, window: int, stride: int, dense: bool, min_frames: int):
@@ -203,8 +164,9 @@ def _check_out_dir(out: Path):
 def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: int | None = None, seed: int = 0,
             workers: int | None = None, min_frames: int | None = None, progress: bool = True,
             paper_rotations: int = 0) -> PrepareSummary:
-    """Read every ``*.bvh`` under ``sources`` (folders, searched recursively, or files), resample to ``fps``,
-    split 80/10/10 by clip with ``seed``, cut windows and write ``out_dir/arrays.npz`` and ``meta.json``.
+    """Read every clip under ``sources`` (folders, searched recursively, ``.zip`` archives, read in place, or
+    files; BVH and AMASS ``.npz``), resample to ``fps``, split 80/10/10 by clip name (``data.splits``: adding clips
+    never moves the ones already there), cut windows and write ``out_dir/arrays.npz`` and ``meta.json``.
 
     Unreadable files are skipped with a warning; clips whose skeleton differs from the majority's are refused
     (a differing file named explicitly in ``sources`` raises DatasetError); clips shorter than ``min_frames``
@@ -212,7 +174,7 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     windows start every ``stride`` frames (default window // 8), validation and test windows do not overlap.
     Normalisation statistics come from the training windows canonicalised at their first frame (the training
     loop canonicalises at the first key frame, which is near the start). ``paper_rotations=k`` stores each
-    training window k times with fixed random yaws, as the paper augments; off by default since
+    training window k times with fixed random yaws (drawn with ``seed``), as the paper augments; off by default since
     ``canonicalize_window`` removes any global yaw.
     """
     t0 = time.perf_counter()
@@ -226,12 +188,12 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
                           f"stride={stride}, min_frames={min_frames}, paper_rotations={paper_rotations}")
     out = Path(out_dir)
     _check_out_dir(out)
-    roots, found = _find_files(sources)
+    roots, found = find_clips(sources)
     if not found:
         raise DatasetError(f"no .bvh or AMASS .npz files under {', '.join(roots)}")
 
     # Parse in parallel; results come back in file order, so everything after is deterministic.
-    paths = [str(f[2]) for f in found]
+    paths = [f.path for f in found]
     workers = min(workers or os.cpu_count() or 1, len(paths))
     with ProcessPoolExecutor(workers, initializer=_die_with_parent, initargs=(os.getpid(),)) if workers > 1 \
             else _Serial() as pool:
@@ -266,8 +228,8 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     refused = []
     for i in sorted(set(range(len(clips))) - set(major)):
         why = "; ".join(d for d in comparable[major[0]].same_layout(comparable[i]) if d) or "different layout"
-        msg = f"{clips[i][0][2]}: skeleton differs from the majority of {len(major)} clips ({why})"
-        if clips[i][0][3]:
+        msg = f"{clips[i][0].path}: skeleton differs from the majority of {len(major)} clips ({why})"
+        if clips[i][0].explicit:
             raise DatasetError(msg)
         refused.append(msg)
     if refused:
@@ -276,18 +238,18 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
 
     # Resample: every frame phase of an integer ratio is its own sequence.
     resampled, dropped = [], []
-    for (root, rel, path, _), m in clips:
+    for src, m in clips:
         ratio = m.fps / fps
         k = int(round(ratio)) if abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1 else 1
         phases = [m.resample(fps, phase) for phase in range(k)]
         if phases[0].num_frames < min_frames:
-            dropped.append(f"{path} ({phases[0].num_frames} frames at {fps:g} fps)")
+            dropped.append(f"{src.path} ({phases[0].num_frames} frames at {fps:g} fps)")
         else:
-            resampled.append(({"root": root, "path": rel, "source_fps": m.fps, "source_frames": m.num_frames},
+            resampled.append(({"root": src.root, "path": src.rel, "source_fps": m.fps, "source_frames": m.num_frames},
                               [p for p in phases if p.num_frames >= min_frames]))
     if not resampled:
         raise DatasetError(f"every clip is shorter than min_frames={min_frames} at {fps:g} fps")
-    split_of = _split_clips(len(resampled), seed)
+    split_of = split_clips([clip_key(info["path"]) for info, _ in resampled])
     layout = make_layout([seqs[0] for (_, seqs), s in zip(resampled, split_of) if s == 0])
     traj = layout.trajectory_joint
 
@@ -327,7 +289,7 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
               "clips": clip_count, "sequences": seq_count, "windows": {s: len(arrays[f"windows_{s}"]) for s in SPLITS},
               "minutes": {s: round(v, 4) for s, v in minutes.items()}, "frames": int(offsets[-1])}
     meta = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "fps": fps, "window": window, "stride": stride,
-            "min_frames": min_frames, "split_seed": seed, "split_fractions": list(SPLIT_FRACTIONS),
+            "min_frames": min_frames, "split_rule": SPLIT_RULE, "split_fractions": list(SPLIT_FRACTIONS),
             "paper_rotations": paper_rotations, "stats_reference": "first frame of each training window",
             "roots": roots, "clips": [info for info, _ in resampled], "dropped": dropped, "refused": refused,
             "unreadable": unreadable, "skeleton": skeleton_to_json(clips[0][1].skeleton), "layout": layout.to_json(),
