@@ -25,6 +25,7 @@ class LossWeights:
     l_p_vel: float = 1.0
     l_p_acc: float = 0.0  # not in the paper
     l_p_scored: float = 0.0  # not in the paper: positions z-scored per joint and axis as the benchmark's L2P
+    l_foot: float = 0.0  # not in the paper: predicted slide of joints the real motion has planted (MDM's foot term)
 
 
 @dataclass(frozen=True)

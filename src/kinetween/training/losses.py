@@ -14,6 +14,10 @@ Each term is a (weighted) root-mean-square error over frames:
   metre-scaled ``l_r`` is dominated by horizontal errors (std 43 / 144 cm on x / z), while L2P by vertical ones
   (std 2-4 cm for the hips, spine and legs): a centimetre of hip height there counts as much as 20 cm sideways or
   65 cm forward.
+- ``l_foot`` planted contacts (not in the paper; weight 0 there): the RMSE of the predicted frame-to-frame
+  displacement of every joint where the real motion has it planted (``contact_mask``: within 5 cm of the window's
+  lowest point and moving under 1 cm per frame, 0.15 m/s at 15 fps), as MDM's foot-contact term; the velocity
+  terms score a planted toe's 2 cm/frame slide no more than any other 2 cm of velocity error anywhere.
 Positions are in metres so that the terms are of comparable size.
 
 Which frames count (``TrainConfig.loss_frames``):
@@ -31,7 +35,9 @@ import torch
 
 from kinetween.data.interpolation import surrounding_keys
 
-LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel", "l_p_acc", "l_p_scored")
+LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel", "l_p_acc", "l_p_scored", "l_foot")
+CONTACT_HEIGHT_M = 0.05  # a joint this close to the window's lowest point can be planted...
+CONTACT_STEP_M = 0.01  # ...when it moves less than this per frame (0.15 m/s at 15 fps)
 LOSS_FRAMES = ("all", "task")
 
 
@@ -67,11 +73,23 @@ def masked_rmse(pred: torch.Tensor, true: torch.Tensor, frame_mask: torch.Tensor
     return weighted_rmse(pred, true, frame_mask.float())
 
 
+def contact_mask(pos_true: torch.Tensor, valid: torch.Tensor, up: int = 1) -> torch.Tensor:
+    """(B, T - 1, J) bool: joint j is planted from frame t to t + 1 in the real motion ``pos_true`` (B, T, J, 3),
+    metres: both frames real, both within ``CONTACT_HEIGHT_M`` of the window's lowest joint height over its real
+    frames, and the step between them under ``CONTACT_STEP_M``. Hands on the floor count as much as feet."""
+    height = pos_true[..., up]
+    lowest = torch.where(valid[..., None], height, torch.full_like(height, float("inf"))).amin(dim=(1, 2))
+    low = height <= lowest[:, None, None] + CONTACT_HEIGHT_M  # (B, T, J)
+    still = pos_true.diff(dim=1).norm(dim=-1) < CONTACT_STEP_M  # (B, T - 1, J)
+    both = (valid[:, 1:] & valid[:, :-1])[..., None]
+    return low[:, 1:] & low[:, :-1] & still & both
+
+
 def motion_losses(x0_pred: torch.Tensor, x0: torch.Tensor, pos_pred: torch.Tensor, pos_true: torch.Tensor,
                   rot_pred: torch.Tensor, rot_true: torch.Tensor, keyframe_mask: torch.Tensor,
                   valid: torch.Tensor, weights: torch.Tensor | None = None,
                   position_scale: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-    """The seven terms.
+    """The eight terms.
 
     x0_pred, x0: (B, T, F) normalised features; pos_*: (B, T, J, 3) FK positions in metres; rot_*: (B, T, R)
     un-normalised rotation features; keyframe_mask, valid: (B, T) bool (valid = not padding); weights (B, T): the
@@ -92,7 +110,16 @@ def motion_losses(x0_pred: torch.Tensor, x0: torch.Tensor, pos_pred: torch.Tenso
         "l_p_acc": weighted_rmse(pos_pred.diff(n=2, dim=1), pos_true.diff(n=2, dim=1), w_acc),
         "l_p_scored": (pos_pred.new_zeros(()) if position_scale is None else
                        weighted_rmse(pos_pred * position_scale, pos_true * position_scale, w)),
+        "l_foot": _contact_slide(pos_pred, contact_mask(pos_true, valid), w_vel),
     }
+
+
+def _contact_slide(pos_pred, contact, w_vel) -> torch.Tensor:
+    """RMSE of the predicted displacement (B, T - 1, J, 3) at the planted (b, t, j) of ``contact``, each weighted by
+    its frame pair's velocity weight; 0 when nothing is planted."""
+    w = contact.float() * w_vel[..., None]
+    step_sq = pos_pred.diff(dim=1).float().pow(2).sum(-1)
+    return ((step_sq * w).sum() / w.sum().clamp(min=1e-6) + 1e-12).sqrt()
 
 
 def total_loss(terms: dict[str, torch.Tensor], weights) -> torch.Tensor:
