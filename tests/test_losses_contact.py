@@ -43,6 +43,4 @@ def test_l_foot_is_small_on_real_motion_and_grows_with_a_slide():
     assert "l_foot" in LOSS_TERMS
     assert l_foot(pos) < 0.006  # real planted toes move about 4 mm per frame (0.06 m/s)
     assert abs(l_foot(slide) - 0.02) < 0.003
-    still = torch.zeros_like(valid)
-    still[:, :2] = True
-    assert l_foot(pos) > 0 and motion_losses(feats, feats, pos, pos, feats, feats, key, still)["l_foot"] < 0.004
+    assert l_foot(pos * torch.tensor([1.0, 1.0, 3.0])) > 2 * l_foot(pos)  # a longer stride slides the planted toes

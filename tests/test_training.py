@@ -37,6 +37,8 @@ def _terms(err: float):
 def test_each_loss_is_zero_for_the_truth_and_grows_with_error():
     zero, small, large = _terms(0.0), _terms(0.1), _terms(1.0)
     for k in LOSS_TERMS:
+        if k == "l_foot":  # scores the prediction's slide where the truth is planted, not a difference to the
+            continue       # truth: tests/test_losses_contact.py
         assert zero[k].item() < 1e-5, k
         assert 0.03 < small[k].item() < large[k].item(), k
 
