@@ -76,6 +76,7 @@ def test_bad_plans_raise_kinetween_errors_naming_the_problem(change, word):
         bench.run_bench(dataclasses.replace(MINIMAL, **change))
 
 
+@pytest.mark.multiprocess
 def test_two_process_training_cell_runs_under_torchrun():
     plan = bench.BenchPlan(sections=("training",), train_configs=("tiny",), train_dtypes=("fp32",), train_procs=(2,),
                            train_batch={"tiny": 4}, train_steps=1)

@@ -29,8 +29,9 @@ EXPORT_HELPER = Path(kinetween.__file__).parent / "assets" / "blender" / "export
 KEY_FRAMES = [0, 7, 19]  # source frames exported as key poses
 BLENDER = os.environ.get("KINETWEEN_BLENDER") or shutil.which("blender")
 
-pytestmark = pytest.mark.skipif(BLENDER is None, reason="Blender not found (not on PATH and KINETWEEN_BLENDER "
-                                                        "unset); install Debian's blender package to run these")
+pytestmark = [pytest.mark.blender,
+              pytest.mark.skipif(BLENDER is None, reason="Blender not found (not on PATH and KINETWEEN_BLENDER "
+                                                         "unset); install Debian's blender package to run these")]
 
 
 def to_blender(p):

@@ -32,9 +32,10 @@ BLENDER = os.environ.get("KINETWEEN_BLENDER") or shutil.which("blender")
 BPY_PYTHON = os.environ.get("KINETWEEN_BPY_PYTHON")
 KINETWEEN = Path(sys.executable).with_name("kinetween")
 
-pytestmark = pytest.mark.skipif(BLENDER is None and BPY_PYTHON is None,
-                                reason="Blender not found (not on PATH, KINETWEEN_BLENDER and KINETWEEN_BPY_PYTHON "
-                                "unset); install Debian's blender package to run these")
+pytestmark = [pytest.mark.blender,
+              pytest.mark.skipif(BLENDER is None and BPY_PYTHON is None,
+                                 reason="Blender not found (not on PATH, KINETWEEN_BLENDER and KINETWEEN_BPY_PYTHON "
+                                 "unset); install Debian's blender package to run these")]
 
 SCRIPT = r'''
 import builtins, json, sys, traceback

@@ -328,7 +328,7 @@ def test_prepare_workers_die_with_a_killed_parent():
         assert len(workers) == 2 and all(_alive(p) for p in workers)
         parent.send_signal(signal.SIGKILL)
         parent.wait(10)
-        deadline = time.time() + 10
+        deadline = time.time() + 60  # met at once when the workers die; generous for a loaded machine
         while time.time() < deadline and any(_alive(p) for p in workers):
             time.sleep(0.1)
         assert not any(_alive(p) for p in workers)

@@ -36,7 +36,7 @@ def live():
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 120  # a loaded machine starts slowly; a met wait returns at once
     while not server.started and time.monotonic() < deadline:
         time.sleep(0.02)
     assert server.started
@@ -108,16 +108,16 @@ def test_serve_command_prints_its_address_opens_the_editor_and_stops_on_ctrl_c(t
         line = proc.stdout.readline()
         assert line.startswith("kinetween serve: http://127.0.0.1:"), line + proc.stderr.read()
         url = line.split()[2]
-        health = httpx.get(url + "api/health", timeout=10).json()
+        health = httpx.get(url + "api/health", timeout=60).json()
         assert health["status"] == "ok"
-        page = httpx.get(url, timeout=10)
+        page = httpx.get(url, timeout=60)
         assert page.status_code == 200 and "kinetween editor" in page.text
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60
         while not (opened.exists() and opened.read_text().strip()) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert opened.read_text().strip() == url
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
+        out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

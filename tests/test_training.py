@@ -197,6 +197,7 @@ def test_second_train_without_resume_refuses(sample_dataset, tmp_path):
     assert (tmp_path / "run" / "last" / "model.safetensors").read_bytes() == before
 
 
+@pytest.mark.multiprocess
 def test_two_process_gloo_run_keeps_ranks_identical(sample_dataset, tmp_path):
     check = tmp_path / "check.py"
     check.write_text(f"""
@@ -348,3 +349,22 @@ def test_position_scale_is_the_benchmarks_z_scoring(sample_dataset, tmp_path):
         train(on, sample_dataset, tmp_path / "no_std", progress=False)
     run = train(on, sample_dataset, tmp_path / "run", progress=False, position_std=scored_position_std)
     assert run.step == 3 and not (tmp_path / "no_std" / "last").exists()
+
+
+def test_residual_scale_is_fitted_on_scale_batches_batches(sample_dataset, monkeypatch):
+    from kinetween.data.dataset import load_dataset
+    from kinetween.training import loop
+
+    drawn = []
+    draw = loop.draw_batch
+    monkeypatch.setattr(loop, "draw_batch", lambda *a, **k: drawn.append(a[2]) or draw(*a, **k))
+    ds = load_dataset(sample_dataset)
+    cfg = dataclasses.replace(tiny_config(), model=dataclasses.replace(tiny_config().model,
+                                                                       feature_dim=ds.layout.feature_dim))
+    assert get_preset("tiny").train.scale_batches == 2 and get_preset("small").train.scale_batches == 16
+    scale = loop.fit_scale(cfg, ds, np.random.default_rng(0))
+    assert drawn == [64, 64] and scale.shape == (ds.layout.feature_dim,) and np.all(scale > 0)
+    more = loop.fit_scale(apply_overrides(cfg, ["train.scale_batches=3"]), ds, np.random.default_rng(0))
+    assert len(drawn) == 5 and not np.allclose(more, scale)  # a third batch changes the fitted std
+    with pytest.raises(ConfigError, match=r"train\.scale_batches: must be an integer >= 1"):
+        apply_overrides(cfg, ["train.scale_batches=0"])

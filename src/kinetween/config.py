@@ -69,6 +69,7 @@ class TrainConfig:
     lafan_max_gap: int = 30
     # Residual models: scale the diffused residual to unit std per dimension (statistics saved in the checkpoint).
     residual_scaling: bool = False
+    scale_batches: int = 16  # batches of 64 training windows the residual's std is fitted on (training/loop.fit_scale)
     # best/ is the checkpoint with the lowest validation "loss" (the mixture's five terms), or the best
     # "benchmark" score: the mean LaFAN1 L2P ratio to interpolation at 5/15/30 frames on validation windows.
     select_on: str = "loss"
@@ -92,7 +93,7 @@ class TrainConfig:
 
         for name, lo in (("steps", 1), ("batch_size", 1), ("warmup_steps", 0), ("eval_every", 1), ("eval_batches", 1),
                          ("log_every", 1), ("num_threads", 0), ("max_keyframes", 0), ("lafan_max_gap", 1),
-                         ("val_windows", 1), ("seed", 0)):
+                         ("val_windows", 1), ("seed", 0), ("scale_batches", 1)):
             v = getattr(self, name)
             if not is_int(v) or v < lo or v > 2**63 - 1:
                 bad(name, f"an integer >= {lo}")
@@ -146,7 +147,8 @@ PRESETS: dict[str, Config] = {
                                 **TASK_TRAINING)),
     "tiny": Config(MODEL_PRESETS["tiny"], DiffusionConfig(num_steps=50),
                    TrainConfig(batch_size=16, lr=1e-3, warmup_steps=10, steps=200, eval_every=50, eval_batches=2,
-                               ema_decay=0.9, log_every=5, **dict(TASK_TRAINING, select_on="loss"))),
+                               ema_decay=0.9, log_every=5, scale_batches=2,
+                               **dict(TASK_TRAINING, select_on="loss"))),
 }
 
 

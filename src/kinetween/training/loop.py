@@ -124,10 +124,12 @@ def position_scale(config: Config, dataset, position_std) -> torch.Tensor | None
     return torch.from_numpy(np.where(std > 1e-3, 1.0 / std_m, 0.0)).float()
 
 
-def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int = 16) -> np.ndarray | None:
+def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int | None = None) -> np.ndarray | None:
     """Per-dimension std of the residual x0 - interpolation on the frames the loss scores (residual models with
-    ``residual_scaling``), from ``batches`` training batches drawn as training draws them; None otherwise."""
+    ``residual_scaling``), from ``batches`` (default ``train.scale_batches``) batches of 64 windows drawn as training
+    draws them; None otherwise."""
     mcfg, tcfg = config.model, config.train
+    batches = tcfg.scale_batches if batches is None else batches
     if mcfg.parameterization != "residual" or not tcfg.residual_scaling:
         return None
     residuals, weights = [], []
