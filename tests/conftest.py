@@ -9,6 +9,11 @@ from pathlib import Path
 
 import pytest
 
+# One torch thread per test process (set before anything imports torch; an explicit OMP_NUM_THREADS wins): the
+# suite's models are small, and on a shared 2-core machine a second intra-op thread waits on a busy core far more
+# than it helps. Subprocesses the tests start (the CLI, servers, torchrun) inherit it.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 FIXTURES = Path(__file__).parent / "fixtures"
 REAL = FIXTURES / "real"
 

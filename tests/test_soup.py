@@ -20,15 +20,15 @@ from conftest import tiny_config
 @pytest.fixture(scope="module")
 def runs(sample_dataset, tmp_path_factory):
     """Two short runs that differ in their augmentation and learning rate (same seed: the same residual scale),
-    one with another train.seed, one of another model size."""
+    one with another train.seed, one of another model size (the last two only need to exist: one step each)."""
     root = tmp_path_factory.mktemp("soup")
     out = {}
-    for name, cfg in {"a": tiny_config(8, eval_every=8),
-                      "b": tiny_config(8, eval_every=8, lr=5e-4, mirror_prob=0.5),
-                      "seed": tiny_config(8, eval_every=8, seed=3)}.items():
+    for name, cfg in {"a": tiny_config(2, eval_every=2),
+                      "b": tiny_config(2, eval_every=2, lr=5e-4, mirror_prob=0.5),
+                      "seed": tiny_config(1, eval_every=1, seed=3)}.items():
         train(cfg, sample_dataset, root / name, progress=False)
         out[name] = root / name / "last"
-    big = tiny_config(8, eval_every=8)
+    big = tiny_config(1, eval_every=1)
     big = dataclasses.replace(big, model=dataclasses.replace(big.model, ff_dim=big.model.ff_dim * 2))
     train(big, sample_dataset, root / "big", progress=False)
     out["big"] = root / "big" / "last"
