@@ -9,9 +9,14 @@ from kinetween import bench
 from kinetween.cli import main
 from kinetween.errors import KinetweenError
 
-MINIMAL = bench.BenchPlan(sample_models=("tiny",), samplers=("ddim",), steps=(5,), batches=(1,), bf16_models=(),
+# The start-up and server sections start processes and a server: timed for real in test_server_startup.py, and
+# their wiring into run_bench checked below without starting anything.
+MINIMAL = bench.BenchPlan(sections=("sampling", "training", "parse", "prepare"),
+                          sample_models=("tiny",), samplers=("ddim",), steps=(5,), batches=(1,), bf16_models=(),
                           train_configs=("tiny",), train_dtypes=("fp32",), train_procs=(1,), train_batch={"tiny": 4},
-                          train_steps=1, repeats=1, parse_mb=0.2, parse_runs=1)
+                          train_steps=1, repeats=1, parse_mb=0.2, parse_runs=1,
+                          cell_budget_s=600.0)  # always measured, never extrapolated: a loaded machine's slow warm-up
+                                                # (first-call costs) once made the 5-step cell an estimate
 
 SAMPLING_KEYS = {"model", "label", "params", "dtype", "batch", "sampler", "steps", "estimated", "seconds", "runs",
                  "gflop", "gflops"}
@@ -63,6 +68,21 @@ def test_minimal_bench_returns_the_documented_figures_and_the_cli_writes_them(tm
     printed = capsys.readouterr().out
     assert "Sampling: seconds per 75-frame in-between" in printed and "windows/s" in printed
     assert "tiny (random weights)" in printed and "MB/s" in printed
+
+
+def test_startup_and_server_sections_are_bench_servers_figures_for_the_plans_counts(monkeypatch):
+    import dataclasses
+
+    from kinetween import bench_server
+
+    seen = {}
+    monkeypatch.setattr(bench_server, "server_speed", lambda **kw: seen.update(server=kw) or {"round_trip_s": 0.05})
+    monkeypatch.setattr(bench_server, "startup_speed", lambda **kw: seen.update(startup=kw) or {"help": {"best": 0.2}})
+    plan = dataclasses.replace(MINIMAL, sections=("startup", "server"), server_requests=2, server_clients=(1, 2))
+    result = bench.run_bench(plan)
+    assert result["server"] == {"round_trip_s": 0.05} and result["startup"] == {"help": {"best": 0.2}}
+    assert seen == {"server": {"requests": 2, "clients": (1, 2), "checkpoint": None}, "startup": {"runs": 1}}
+    assert not {"sampling", "training", "parse", "prepare"} & set(result)  # only the sections asked for
 
 
 @pytest.mark.parametrize("change, word", [({"samplers": ("euler",)}, "sampler"),

@@ -141,14 +141,19 @@ def test_editor_workflow(page, server_url, tmp_path):
     # The downloaded BVH is the API's answer to the same request.
     request = {"clip": WALK, "pose_frames": [0, 1, 2, 30, 40], "at": [0, 1, 2, 30, 50], "length": 60, "seed": 0,
                "sampler": "ddim", "num_inference_steps": 5, "num_samples": 1}
-    t0 = time.perf_counter()
-    api = httpx.post(server_url + "api/inbetween", json=request, timeout=WAIT_S).json()
-    api_seconds = time.perf_counter() - t0
-    # The page adds little to the server's own answer: under 1 s on an idle machine, and on a loaded one within
-    # twice the same request sent straight to the API (plus 0.5 s), measured here and now.
+    api_times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        api = httpx.post(server_url + "api/inbetween", json=request, timeout=WAIT_S).json()
+        api_times.append(time.perf_counter() - t0)
+    api_seconds = sorted(api_times)[1]
+    # Interactive: under 1 s from the click to the drawn result on an idle machine, where the API answers in about
+    # 0.1 s. A loaded machine slows the page and the server alike, so there the limit is 6x the same request's own
+    # round trip to the API (median of 3), measured here and now: the page also parses and draws what the API sends
+    # (3.3x the API's time, measured at a load average of 12 on 2 cores).
     print(f"click to in-between on the page: {seconds:.3f} s; the same request to the API: {api_seconds:.3f} s")
-    assert seconds < max(1.0, 2 * api_seconds + 0.5), f"the in-between took {seconds:.2f} s to appear " \
-                                                       f"(the API answered in {api_seconds:.2f} s)"
+    assert seconds < max(1.0, 6 * api_seconds), f"the in-between took {seconds:.2f} s to appear " \
+                                                 f"(the API answered in {api_seconds:.2f} s)"
     with page.expect_download() as dl:
         page.click("#download-bvh")
     assert dl.value.suggested_filename == "dataset-1_walk_happy_002_inbetween_seed0_0.bvh"

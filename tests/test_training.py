@@ -128,7 +128,7 @@ def test_tiny_model_learns(sample_dataset):
 
     before = loss_now(1)
     rng = np.random.default_rng(2)
-    for _ in range(150):
+    for _ in range(60):  # the loss is down to about 0.34x by step 40 and flat after (0.32x at 150); 0.5x asserted
         model.train()
         loss = batch_losses(model, batch, cfg, ds, schedule, rng)["loss"]
         opt.zero_grad()
@@ -173,10 +173,10 @@ def test_missing_or_corrupt_checkpoint_is_a_clean_error(tmp_path, tiny_checkpoin
 
 
 def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(sample_dataset, tmp_path):
-    cfg = tiny_config(24, eval_every=8, log_every=4)
+    cfg = tiny_config(12, eval_every=4, log_every=2)  # stopped between two logs and two validations, resumed past both
     train(cfg, sample_dataset, tmp_path / "straight", progress=False)
-    first = train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=10)
-    assert first.interrupted and first.step == 10
+    first = train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=5)
+    assert first.interrupted and first.step == 5
     train(cfg, sample_dataset, tmp_path / "split", resume=True, progress=False)
     a = load_file(str(tmp_path / "straight" / "last" / "train_state.safetensors"))
     b = load_file(str(tmp_path / "split" / "last" / "train_state.safetensors"))
@@ -293,17 +293,17 @@ def test_an_older_runs_log_gets_the_new_columns(tmp_path):
 def test_augmentations_train_and_resume_exactly(sample_dataset, tmp_path):
     """Mirroring, time warp, content balancing and arm mixing change what the loop sees, and a run with them still
     resumes bit for bit."""
-    cfg = tiny_config(steps=12, mirror_prob=0.5, time_warp=1.5, balance_contents=0.5, arm_mix_prob=0.5, eval_every=6)
+    cfg = tiny_config(steps=8, mirror_prob=0.5, time_warp=1.5, balance_contents=0.5, arm_mix_prob=0.5, eval_every=4)
     straight = train(cfg, sample_dataset, tmp_path / "straight", progress=False)
-    train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=5)
+    train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=3)
     resumed = train(cfg, sample_dataset, tmp_path / "split", resume=True, progress=False)
     a = load_file(str(tmp_path / "straight" / "last" / "model.safetensors"))
     b = load_file(str(tmp_path / "split" / "last" / "model.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    plain = train(tiny_config(steps=12, eval_every=6), sample_dataset, tmp_path / "plain", progress=False)
+    plain = train(tiny_config(steps=8, eval_every=4), sample_dataset, tmp_path / "plain", progress=False)
     c = load_file(str(tmp_path / "plain" / "last" / "model.safetensors"))
     assert any(not torch.equal(a[k], c[k]) for k in a)
-    assert straight.step == resumed.step == plain.step == 12
+    assert straight.step == resumed.step == plain.step == 8
 
 
 def test_scored_position_term_weighs_errors_as_l2p_does():
