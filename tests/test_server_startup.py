@@ -27,19 +27,22 @@ def test_commands_without_a_model_do_not_import_torch(argv, tmp_path):
     proc = subprocess.run(bench_server._command(argv), capture_output=True, text=True, cwd=tmp_path,
                           env=bench_server._env(), timeout=120)
     assert proc.returncode == 0, proc.stderr
-    torch_imported = bench_server._torch_imported(proc.stderr)
-    # `inbetween --help` shows the sampler defaults, which are the library's (torch): the one exception here.
-    assert torch_imported is (argv == ["inbetween", "--help"])
+    # `inbetween --help` shows the sampler defaults, which are the library's: kinetween.config has them without torch.
+    assert bench_server._torch_imported(proc.stderr) is False
     if argv[0] == "inbetween":
         text = " ".join(proc.stdout.split())
         assert "--sampler {ddpm,paper,ddim,dpmsolver}" in text and "diffusion steps) (default: 5)" in text
 
 
 def test_python_api_imports_without_torch_and_loads_it_on_use():
-    code = ("import sys, kinetween as kt\nassert 'torch' not in sys.modules\nclip = kt.load_bvh(sys.argv[1])\n"
-            "kt.save_bvh(clip, sys.argv[2])\nassert 'torch' not in sys.modules\ncfg = kt.SampleConfig()\n"
-            "assert 'torch' in sys.modules and cfg.sampler == 'ddim' and kt.inbetween.__module__ == "
-            "'kinetween.sampling.inbetween'\nfrom kinetween.api import SampleConfig, inbetween\n")
+    """Importing kinetween and its config, and making a SampleConfig, import no torch; generating does."""
+    code = ("import sys, kinetween as kt, kinetween.config\nassert 'torch' not in sys.modules\n"
+            "clip = kt.load_bvh(sys.argv[1])\nkt.save_bvh(clip, sys.argv[2])\ncfg = kt.SampleConfig()\n"
+            "assert kt.SampleConfig.from_options(num_inference_steps=0).num_inference_steps is None\n"
+            "assert 'torch' not in sys.modules and cfg.sampler == 'ddim' and kt.SampleConfig is "
+            "kinetween.config.SampleConfig\nfrom kinetween.api import SampleConfig, inbetween\n"
+            "[out] = kt.inbetween_clip(kt.load_model(), clip, [0, 20], method='interpolation')\n"
+            "assert 'torch' in sys.modules and out.num_frames == 21\n")
     proc = subprocess.run([sys.executable, "-c", code, str(CLIP), "/dev/null"], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -2,17 +2,11 @@
 
 __version__ = "0.1.0"
 
-from kinetween.api import (SHIPPED_MODEL, Motion, inbetween_clip, inbetween_poses, load_bvh, load_model,  # noqa: E402
-                           load_motion, save_bvh, save_motion, stitch)
+from kinetween.api import (SHIPPED_MODEL, InbetweenRequest, Motion, inbetween, inbetween_clip,  # noqa: E402
+                           inbetween_poses, load_bvh, load_model, load_motion, run_inbetween, save_bvh, save_motion,
+                           stitch)
+from kinetween.config import SampleConfig  # noqa: E402
 
 __all__ = ["load_model", "load_bvh", "save_bvh", "load_motion", "save_motion", "inbetween", "inbetween_clip",
-           "inbetween_poses", "stitch", "Motion", "SampleConfig", "SHIPPED_MODEL", "__version__"]
-
-
-def __getattr__(name):
-    """``SampleConfig`` and ``inbetween`` come from kinetween.api on first use (they import torch; see there)."""
-    if name in ("SampleConfig", "inbetween"):
-        from kinetween import api
-
-        return getattr(api, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+           "inbetween_poses", "stitch", "run_inbetween", "InbetweenRequest", "Motion", "SampleConfig",
+           "SHIPPED_MODEL", "__version__"]

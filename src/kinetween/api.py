@@ -9,33 +9,29 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
-import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from kinetween.checks import (MOTION_EXTENSIONS, POSITION_LIMIT, check_fps, check_motion_path,  # noqa: F401
+                              check_request, check_resample, check_values, output_frames, resample)
+from kinetween.config import MAX_OUTPUT_FRAMES, MAX_RENDER_FRAMES, STITCH_CONTEXT, SampleConfig, check_seed
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.motion import Motion
+from kinetween.diffusion.keyframes import frame_list, parse_frame_spec  # noqa: F401
 from kinetween.errors import CheckpointError, KeyframeError, KinetweenError, quote
-from kinetween.fileio import (MAX_FPS, MAX_GENERATED_FRAMES, MAX_JOINT_FRAMES, MAX_JSON_BYTES, MAX_OUTPUT_FRAMES,
-                              MAX_SAMPLES, MIN_FPS, check_outputs, json_depth_ok, read_bytes_limited)
+from kinetween.fileio import MAX_JOINT_FRAMES, StagedFiles, check_outputs
 
 SHIPPED_MODEL = Path(__file__).parent / "assets" / "model"
 
 
-def __getattr__(name):
-    """``inbetween`` and ``SampleConfig`` are imported on first use: they import torch, which reading, converting and
-    drawing motions (``kinetween info`` / ``convert`` / ``render``, ``kinetween --help``) never need."""
-    if name in ("inbetween", "SampleConfig"):
-        from kinetween.sampling import inbetween as sampling
-
-        return getattr(sampling, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 __all__ = ["load_model", "load_bvh", "save_bvh", "load_motion", "save_motion", "inbetween", "inbetween_clip",
-           "inbetween_poses", "stitch", "Motion", "SampleConfig", "SHIPPED_MODEL"]
+           "inbetween_poses", "stitch", "run_inbetween", "InbetweenRequest", "InbetweenResult", "Motion",
+           "SampleConfig", "SHIPPED_MODEL"]
 
 
 def load_model(checkpoint=None, device: str = "cpu"):
@@ -61,20 +57,6 @@ def load_motion(path, *, body_model=None) -> Motion:
     return load_bvh(path)
 
 
-MOTION_EXTENSIONS = (".bvh", ".glb", ".gltf")
-
-
-def check_motion_path(path, what: str = "output") -> str:
-    """The extension of a motion output, or KinetweenError naming the file when it is not one kinetween writes
-    (a GIF, MP4 or PNG is a preview: ``--gif`` / ``--mp4`` / ``kinetween render``)."""
-    ext = Path(path).suffix.lower()
-    if ext not in MOTION_EXTENSIONS:
-        hint = " (for a preview use --gif / --mp4, or `kinetween render`)" if ext in (".gif", ".mp4", ".png") else ""
-        raise KinetweenError(f"{path}: cannot write a motion as {ext or 'a file without extension'!r}; the {what} must "
-                             f"end in {', '.join(MOTION_EXTENSIONS)}{hint}")
-    return ext
-
-
 def save_motion(motion: Motion, path) -> None:
     """By the extension: ``.bvh`` BVH, ``.glb`` binary glTF 2.0, ``.gltf`` glTF 2.0 JSON with the buffer embedded
     (metres; see gltf.py); any other extension is refused (KinetweenError), nothing is written."""
@@ -86,92 +68,8 @@ def save_motion(motion: Motion, path) -> None:
     save_bvh(motion, path)
 
 
-def output_frames(motion: Motion, fps: float) -> int:
-    """How many frames ``motion.resample(fps)`` makes (phase 0), computed without making them."""
-    if abs(fps - motion.fps) < 1e-9:
-        return motion.num_frames
-    ratio = motion.fps / fps
-    if abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1:
-        k = int(round(ratio))
-        return -(-motion.num_frames // k)
-    n = (motion.num_frames - 1) / ratio + 1e-9
-    return int(min(n, 1e18)) + 1
-
-
-def check_fps(fps, what: str = "fps") -> float:
-    """A frame rate kinetween works at: finite, MIN_FPS..MAX_FPS."""
-    try:
-        value = float(fps)
-    except (TypeError, ValueError):
-        raise KinetweenError(f"{what}: expected a frame rate, got {quote(fps)}") from None
-    if not (math.isfinite(value) and MIN_FPS <= value <= MAX_FPS):
-        raise KinetweenError(f"{what}: must be a frame rate from {MIN_FPS:g} to {MAX_FPS:g}, got {fps}")
-    return value
-
-
-def check_resample(motion: Motion, fps: float, what: str = "fps", source=None) -> int:
-    """The frame count of ``motion`` resampled to ``fps``, or KinetweenError when the rate is out of range or the
-    result would exceed ``MAX_JOINT_FRAMES`` frames x joints."""
-    fps = check_fps(fps, what)
-    n = output_frames(motion, fps)
-    J = motion.skeleton.num_joints
-    if n * J > MAX_JOINT_FRAMES:
-        src = f"{source}: " if source is not None else ""
-        raise KinetweenError(f"{src}{motion.num_frames} frames at {motion.fps:g} fps resampled to {fps:g} fps would be "
-                             f"{n:,} frames of {J} joints, more than kinetween makes ({MAX_JOINT_FRAMES:,} frames x "
-                             f"joints)")
-    return n
-
-
-def resample(motion: Motion, fps: float, what: str = "fps", source=None) -> Motion:
-    """``motion.resample(fps)`` with the rate and the size of the result checked first (``check_resample``), so
-    that a slow clip (``Frame Time: 1000``) or ``--fps 1e6`` is an error, not 10 GB."""
-    check_resample(motion, fps, what, source)
-    return motion.resample(float(fps))
-
-
-POSITION_LIMIT = 1e7  # |translation| in file units (cm: 100 km); beyond it forward kinematics loses all precision
-
-
-def check_values(motion: Motion, where, frames=None) -> None:
-    """KinetweenError naming ``where`` and the first frame (and joint) whose rotation is not finite or whose
-    translation is not finite or beyond ``POSITION_LIMIT``; ``frames`` (a slice or indices) limits the check."""
-    sel = slice(None) if frames is None else frames
-    pos, rot = motion.local_positions[sel], motion.local_rotations[sel]
-    with np.errstate(invalid="ignore"):
-        bad = ~(np.abs(pos) <= POSITION_LIMIT).all(axis=-1) | ~np.isfinite(rot).all(axis=-1)  # (T, J)
-    if bad.any():
-        t, j = (int(i) for i in np.argwhere(bad)[0])
-        frame = int(np.arange(motion.num_frames)[sel][t])
-        name = quote(motion.skeleton.names[j])
-        if not np.isfinite(rot[t, j]).all():
-            raise KinetweenError(f"{where}: frame {frame}: joint {name} has a rotation that is not finite")
-        value = float(pos[t, j][np.argmax(~(np.abs(pos[t, j]) <= POSITION_LIMIT))])
-        raise KinetweenError(f"{where}: frame {frame}: joint {name} has a translation of {value:g}, beyond the "
-                             f"{POSITION_LIMIT:g} kinetween works with")
-
-
 def _as_motion(m) -> Motion:
     return m if isinstance(m, Motion) else load_motion(m)
-
-
-def check_request(keys, length=None, num_samples: int = 1) -> None:
-    """The size of an in-betweening request, before anything is generated: key frames and ``length`` within
-    ``MAX_OUTPUT_FRAMES``, ``num_samples`` within ``MAX_SAMPLES``, and their product within
-    ``MAX_GENERATED_FRAMES``. Raises KeyframeError naming the parameter."""
-    if isinstance(num_samples, bool) or not isinstance(num_samples, (int, np.integer)) or not 1 <= num_samples <= MAX_SAMPLES:
-        raise KeyframeError(f"num_samples: must be an integer from 1 to {MAX_SAMPLES}, got {num_samples!r}")
-    if length is not None and (isinstance(length, bool) or not isinstance(length, (int, np.integer))
-                               or not 1 <= length <= MAX_OUTPUT_FRAMES):
-        raise KeyframeError(f"length: must be an integer from 1 to {MAX_OUTPUT_FRAMES}, got {length!r}")
-    keys = list(keys)
-    if keys and max(keys) >= MAX_OUTPUT_FRAMES:
-        raise KeyframeError(f"keyframes: frame {max(keys)} is past the longest output kinetween makes "
-                            f"({MAX_OUTPUT_FRAMES} frames)")
-    frames = length if length is not None else (max(keys) + 1 if keys else 1)
-    if frames * num_samples > MAX_GENERATED_FRAMES:
-        raise KeyframeError(f"num_samples: {num_samples} samples of {frames} frames is {frames * num_samples:,} frames to "
-                            f"generate, more than kinetween makes in one request ({MAX_GENERATED_FRAMES:,})")
 
 
 def joint_groups(model) -> dict[str, list[str]]:
@@ -197,9 +95,9 @@ def path_from_rows(rows, what: str = "path"):
         return quote(v if isinstance(v, str) else json.dumps(v, default=str)[:80])
 
     if isinstance(rows, (str, bytes)) or not isinstance(rows, (list, tuple)):
-        raise KeyframeError(f"{what}: expected a list of [frame, x, z] or [frame, x, z, yaw] rows, got {shown(rows)}")
+        raise KeyframeError(f"{what}: expected a list of [frame, x, z] or [frame, x, z, yaw] rows, got {shown(rows)}", param=what)
     if not rows:
-        raise KeyframeError(f"{what}: no path rows (expected rows of frame, x, z[, yaw])")
+        raise KeyframeError(f"{what}: no path rows (expected rows of frame, x, z[, yaw])", param=what)
     out, width, seen = [], None, set()
     for n, row in enumerate(rows, start=1):
         where = f"{what}: row {n}"
@@ -248,7 +146,7 @@ def _constraints(model, keys, kwargs: dict) -> dict:
     kwargs = dict(kwargs)
     path, source = kwargs.pop("path", None), kwargs.pop("path_from", None)
     if path is not None and source is not None:
-        raise KeyframeError("path: give a path or path_from (a clip), not both")
+        raise KeyframeError("path: give a path or path_from (a clip), not both", param="path")
     if isinstance(path, (list, tuple)):
         path = path_from_rows(path)
     elif path is not None and not isinstance(path, RootPath):
@@ -275,18 +173,18 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     clip = _as_motion(clip)
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
     if not keys:
-        raise KeyframeError("keyframes: no key frame given")
+        raise KeyframeError("keyframes: no key frame given", param="keyframes")
     check_request(keys, kwargs.get("length"), kwargs.get("num_samples", 1))
     kwargs = _constraints(model, keys, kwargs)
     if isinstance(start_frame, bool) or not isinstance(start_frame, (int, np.integer)) \
             or not 0 <= start_frame < clip.num_frames:
-        raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{clip.num_frames - 1}")
+        raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{clip.num_frames - 1}", param="start_frame")
     check_values(clip, where, slice(int(start_frame), None))
     source = resample(clip.slice(int(start_frame)), model.fps, "fps", source=where)
     length = kwargs.get("length")
     if min(keys) >= 0 and source.num_frames <= max(keys) < (length or max(keys) + 1):
         raise KeyframeError(f"keyframes: frame {max(keys)} is past the end of the clip ({source.num_frames} frames "
-                            f"at {model.fps:g} fps from source frame {start_frame})")
+                            f"at {model.fps:g} fps from source frame {start_frame})", param="keyframes")
     take = np.clip(keys, 0, source.num_frames - 1)
     poses = Motion(source.skeleton, model.fps, source.local_rotations[take], source.local_positions[take])
     from kinetween.sampling.inbetween import inbetween
@@ -301,7 +199,7 @@ def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
     poses = _as_motion(poses)
     at = [int(a) for a in at]
     if len(at) != poses.num_frames:
-        raise KeyframeError(f"at: {len(at)} frames given for the {poses.num_frames} poses in the file")
+        raise KeyframeError(f"at: {len(at)} frames given for the {poses.num_frames} poses in the file", param="at")
     check_request(at, kwargs.get("length"), kwargs.get("num_samples", 1))
     kwargs = _constraints(model, at, kwargs)
     check_values(poses, where)
@@ -314,12 +212,13 @@ def stitch(model, clips, **kwargs) -> Motion:
     """``sampling.stitch.stitch`` with its inputs checked first: every clip has finite values within range,
     ``transition`` and ``context`` are positive, the output is not larger than kinetween makes."""
     clips = list(clips)
+    check_seed(kwargs.get("seed", 0))
     for i, c in enumerate(clips, start=1):
         check_values(c, f"clip {i}")
     for name in ("transition", "context"):
         v = kwargs.get(name, 1)
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 1 <= v <= MAX_OUTPUT_FRAMES:
-            raise KeyframeError(f"{name}: must be an integer from 1 to {MAX_OUTPUT_FRAMES}, got {v!r}")
+            raise KeyframeError(f"{name}: must be an integer from 1 to {MAX_OUTPUT_FRAMES}, got {v!r}", param=name)
     if clips:
         total = sum(c.num_frames for c in clips) + kwargs.get("transition", 0) * (len(clips) - 1)
         if total * clips[0].skeleton.num_joints > MAX_JOINT_FRAMES:
@@ -330,184 +229,194 @@ def stitch(model, clips, **kwargs) -> Motion:
     return _stitch(model, clips, **kwargs)
 
 
-def parse_frames(text, what: str = "keyframes", limit: int = MAX_OUTPUT_FRAMES) -> list[int]:
-    """A frame list such as "0-9,40" -> [0, ..., 9, 40], every frame in 0..limit-1 and checked before the list
-    is made (so "0-99999999" is an error, not 100 million integers). Raises KeyframeError naming ``what``."""
-    from kinetween.diffusion.keyframes import parse_frame_spec
+def inbetween(model, poses: Motion, at, **kwargs) -> list[Motion]:
+    """``sampling.inbetween.inbetween``: the key poses ``poses`` (a Motion at the model's fps) placed at ``at``,
+    without the checks of ``inbetween_poses``."""
+    from kinetween.sampling.inbetween import inbetween as _inbetween
 
-    text = str(text)
-    if len(text) > 100_000:
-        raise KeyframeError(f"{what}: frame list of {len(text):,} characters is too long")
-    total = 0
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        bounds = part.split("-", 1) if "-" in part[1:] else [part]
-        if "-" in part[1:] and part.startswith("-"):
-            bounds = ["-" + part[1:].split("-", 1)[0], part[1:].split("-", 1)[1]]
-        try:
-            lo, hi = int(bounds[0]), int(bounds[-1])
-        except ValueError:
-            raise KeyframeError(f"{what}: cannot read {quote(part)} in the frame list (use e.g. 0-9,40)") from None
-        for v in (lo, hi):
-            if not 0 <= v < limit:
-                raise KeyframeError(f"{what}: frame {v} is outside 0..{limit - 1} (the longest output kinetween "
-                                    f"makes is {limit} frames)")
-        total += max(0, hi - lo + 1)
-        if total > limit:
-            raise KeyframeError(f"{what}: more than {limit} frames in the list")
-    try:
-        return parse_frame_spec(text)
-    except KeyframeError as err:
-        raise KeyframeError(f"{what}: {str(err)[:200]}") from None
+    return _inbetween(model, poses, at, **kwargs)
 
 
-JOB_KEYS = ("clip", "start_frame", "keyframes", "poses", "at", "out", "length", "seed", "joints", "path", "path_from",
-            "fix_feet")
+# --- one request, from any entry point ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class InbetweenRequest:
+    """One in-betweening request, built alike by the CLI (its flags, or a ``--jobs`` entry: ``jobs.job_request``)
+    and the server (a JSON body), and run by ``run_inbetween``. Field names are the library's keyword names.
+
+    Key poses come from ``clip`` at the output frames ``keyframes`` (its frame ``start_frame`` is output frame 0),
+    or from ``poses``, every frame placed at ``at`` (with ``pose_frames``: those frames of ``poses`` at the
+    model's fps from ``start_frame``). ``clip``, ``poses`` and ``path_from`` are Motions or motion files; ``path`` a
+    RootPath, a CSV file or its rows; frame lists text ("0-9,40") or integers. ``fps``: the outputs resampled to
+    this rate. ``out``: where ``run_inbetween`` writes them (OUT_0 ... for several samples), all or nothing.
+    ``label``: the prefix of its error messages ("job 2"); ``name``: the source's name in them."""
+
+    clip: object = None
+    keyframes: object = None
+    start_frame: int = 0
+    poses: object = None
+    at: object = None
+    pose_frames: object = None
+    length: int | None = None
+    num_samples: int = 1
+    seed: int = 0
+    config: SampleConfig = SampleConfig()
+    method: str = "model"
+    joints: object = None
+    path: object = None
+    path_from: object = None
+    path_facing: bool = True
+    fix_feet: bool = False
+    fps: float | None = None
+    out: object = None
+    label: str | None = None
+    name: str | None = None
+
+    def frames(self) -> list[int]:
+        """The output frames of the key poses."""
+        if self.poses is not None:
+            if self.at is None:
+                raise KeyframeError("at: poses need at (the output frame of each pose)", param="at")
+            return frame_list(self.at, "at")
+        if self.clip is None:
+            raise KinetweenError("inbetween: give clip with keyframes, or poses with at")
+        if self.keyframes is None:
+            raise KeyframeError("keyframes: a clip needs keyframes (the output frames of its key poses, e.g. 0-9,40)",
+                                param="keyframes")
+        return frame_list(self.keyframes, "keyframes")
+
+    def outputs(self, previews=()) -> list[Path]:
+        """The files it writes: OUT (one sample) or OUT_0 ... OUT_{n-1}, each with its ``previews`` (".gif")."""
+        out = Path(self.out)
+        paths = [out] if self.num_samples == 1 else [out.with_name(f"{out.stem}_{i}{out.suffix}")
+                                                     for i in range(self.num_samples)]
+        return [q for p in paths for q in [p, *(p.with_suffix(ext) for ext in previews)]]
+
+    def inputs(self) -> list:
+        return [v for v in (self.clip, self.poses, self.path, self.path_from) if isinstance(v, (str, Path))]
 
 
-MAX_JOBS = 1000
-MAX_SEED = 2**63 - 1
+@dataclass(frozen=True)
+class InbetweenResult:
+    motions: list          # num_samples Motions (resampled to the request's fps)
+    keyframes: list[int]   # the output frames of the key poses, at the model's fps
+    paths: list[Path]      # the files written (none without ``out``)
 
 
-def read_jobs(path) -> list[dict]:
-    """A JSON job list for ``kinetween inbetween --jobs``: every job checked (keys, types, ranges, one source, an
-    output kinetween can write, no output twice, no output that is an input) before any runs. Raises
-    KinetweenError naming the file and the job."""
-    import json
-
-    try:
-        raw = read_bytes_limited(path, MAX_JSON_BYTES, "job list")
-        text = raw.decode("utf-8")
-    except OSError as err:
-        raise KinetweenError(f"{path}: cannot read the job list ({err.strerror or err})") from None
-    except UnicodeDecodeError as err:
-        raise KinetweenError(f"{path}: not a JSON job list (not UTF-8 text: byte {err.start})") from None
-    if not json_depth_ok(text):
-        raise KinetweenError(f"{path}: not a job list (JSON nested too deeply)")
-    try:
-        jobs = json.loads(text)
-    except (RecursionError, ValueError) as err:
-        raise KinetweenError(f"{path}: not a JSON job list ({str(err)[:200]})") from None
-    if not isinstance(jobs, list) or not all(isinstance(j, dict) for j in jobs):
-        raise KinetweenError(f"{path}: expected a JSON list of objects")
-    if not jobs:
-        raise KinetweenError(f"{path}: the job list is empty")
-    if len(jobs) > MAX_JOBS:
-        raise KinetweenError(f"{path}: {len(jobs)} jobs, more than {MAX_JOBS} in one list")
-
-    def is_int(v):
-        return isinstance(v, int) and not isinstance(v, bool)
-
-    for i, job in enumerate(jobs, start=1):
-        where = f"{path}: job {i}"
-        unknown = sorted(set(job) - set(JOB_KEYS))
-        if unknown:
-            raise KinetweenError(f"{where}: unknown key(s) {', '.join(quote(u) for u in unknown[:5])}; expected "
-                                 f"{', '.join(JOB_KEYS)}")
-        for key in ("clip", "poses", "out", "path", "path_from"):
-            if job.get(key) is not None and (not isinstance(job[key], str) or not job[key].strip()
-                                             or "\0" in job[key]):
-                raise KinetweenError(f"{where}: {key} must be a path, got {quote(job[key])}")
-        if job.get("path") is not None and job.get("path_from") is not None:
-            raise KinetweenError(f"{where}: give path or path_from, not both")
-        if job.get("fix_feet") is not None and not isinstance(job["fix_feet"], bool):
-            raise KinetweenError(f"{where}: fix_feet must be true or false, got {quote(json.dumps(job['fix_feet']))}")
-        if job.get("joints") is not None:
-            try:
-                job_joints(job)
-            except KeyframeError as err:
-                raise KinetweenError(f"{where}: {err}") from None
-        if (job.get("clip") is None) == (job.get("poses") is None):
-            raise KinetweenError(f"{where}: give exactly one of clip (with keyframes) or poses (with at)")
-        need, other = ("keyframes", "at") if job.get("clip") is not None else ("at", "keyframes")
-        if job.get(need) is None:
-            raise KinetweenError(f"{where}: {need} is required with {'clip' if need == 'keyframes' else 'poses'}")
-        if job.get(other) is not None or (need == "at" and job.get("start_frame") is not None):
-            extra = other if job.get(other) is not None else "start_frame"
-            raise KinetweenError(f"{where}: {extra} does not go with {'clip' if need == 'keyframes' else 'poses'}")
-        for key, lo, hi in (("start_frame", 0, None), ("length", 1, MAX_OUTPUT_FRAMES), ("seed", 0, MAX_SEED)):
-            v = job.get(key)
-            if v is None:
-                continue
-            if not is_int(v):
-                raise KinetweenError(f"{where}: {key} must be an integer, got {quote(json.dumps(v))}")
-            if v < lo or (hi is not None and v > hi):
-                raise KinetweenError(f"{where}: {key} must be {f'from {lo} to {hi}' if hi else f'>= {lo}'}, got {v}")
-        v = job[need]
-        if isinstance(v, str):
-            try:
-                frames = parse_frames(v, need)
-            except KeyframeError as err:
-                raise KinetweenError(f"{where}: {err}") from None
-        elif isinstance(v, list) and v and all(is_int(f) for f in v):
-            bad = [f for f in v if not 0 <= f < MAX_OUTPUT_FRAMES]
-            if bad:
-                raise KinetweenError(f"{where}: {need}: frame {bad[0]} is outside 0..{MAX_OUTPUT_FRAMES - 1}")
-            frames = v
-        else:
-            raise KinetweenError(f"{where}: {need} must be a frame list like \"0-9,40\" or a non-empty list of "
-                                 f"integers, got {quote(json.dumps(v))}")
-        if len(set(frames)) != len(frames):
-            raise KinetweenError(f"{where}: {need}: a frame is given twice")
-        if not job.get("out"):
-            raise KinetweenError(f"{where}: out is required")
-        try:
-            check_motion_path(job["out"], "out")
-        except KinetweenError as err:
-            raise KinetweenError(f"{where}: {err}") from None
-    inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from") if j.get(k)]
-    check_outputs([j["out"] for j in jobs], inputs + [path], "out")
-    return jobs
+def check_outputs_of(requests, previews=(), inputs=()) -> None:
+    """What ``run_inbetween`` would write, checked before the model is loaded: motion files kinetween writes,
+    no output twice, none an input (KinetweenError naming the file)."""
+    for r in requests:
+        if r.out is not None:
+            check_motion_path(r.out, "out")
+    outs = [p for r in requests if r.out is not None for p in r.outputs(previews)]
+    check_outputs(outs, [i for r in requests for i in r.inputs()] + [i for i in inputs if i])
 
 
-def job_joints(job: dict) -> dict[int, str] | None:
-    """A job's ``joints``: "40:legs,root;45:arms" or {"40": "legs,root" | ["legs", "root"]} -> {frame: groups}.
-    Group names are checked against the skeleton when the job runs."""
-    from kinetween.sampling.constraints import parse_joints_spec
-
-    v = job.get("joints")
-    if v is None:
-        return None
-    if isinstance(v, str):
-        return parse_joints_spec(v, "joints")
-    if not isinstance(v, dict) or not v:
-        raise KeyframeError("joints: expected \"FRAME:GROUPS;...\" or an object {\"FRAME\": \"GROUPS\" or [GROUPS]}")
-    out = {}
-    for k, g in v.items():
-        if not re.fullmatch(r"\d{1,7}", str(k)):
-            raise KeyframeError(f"joints: {quote(k)} is not a frame number")
-        if isinstance(g, list) and g and all(isinstance(x, str) for x in g):
-            g = ",".join(g)
-        if not isinstance(g, str) or not g.strip():
-            raise KeyframeError(f"joints: frame {k}: expected group names, got {quote(json.dumps(g))}")
-        out[int(k)] = g
-    return out
-
-
-def job_frames(job: dict) -> list[int]:
-    """The output frames of a job's key poses (its keyframes or at)."""
-    v = job["at"] if job.get("poses") is not None else job["keyframes"]
-    return parse_frames(v, "at" if job.get("poses") is not None else "keyframes") if isinstance(v, str) else list(v)
+def run_inbetween(model, requests, *, previews=(), device: str = "cpu", inputs=()) -> list[InbetweenResult]:
+    """Every entry point's in-betweening: each request generated (on ``device``) and, with ``out``, written with
+    its ``previews`` (".gif", ".mp4"). When anything is written, every request is checked first by a dry run with
+    the interpolation baseline, which goes through every check the model does (inputs, key frames, skeleton,
+    window limits) in milliseconds, as is the size of what it writes; then all the files appear or none do
+    (``fileio.StagedFiles``). An error names the request's ``label``."""
+    requests = list(requests)
+    writes = any(r.out is not None for r in requests)
+    if writes:
+        check_outputs_of(requests, previews, inputs)
+        for r in requests:
+            with _labelled(r):
+                check_request(r.frames(), r.length, r.num_samples)
+                dry = _generate(model, dataclasses.replace(r, num_samples=1, method="interpolation"), "cpu")
+                _check_written(dry[0], r.outputs(previews)[0], r.fps, previews)
+    results = []
+    with StagedFiles() as staged:
+        for r in requests:
+            with _labelled(r):
+                motions = _generate(model, r, device)
+                keys = r.frames()
+                if r.fps is not None:  # quintic splines through the model's frames (keys kept exactly)
+                    motions = [resample(m, r.fps, "fps") for m in motions]
+                paths = _stage(staged, motions, r, previews, keys) if r.out is not None else []
+                results.append(InbetweenResult(motions, keys, paths))
+    return results
 
 
-def run_inbetween_job(model, job: dict, *, defaults: dict | None = None, **kwargs) -> tuple[list[Motion], list[int]]:
-    """One job ({clip, keyframes[, start_frame]} or {poses, at}, plus optional length and seed over ``defaults``)
-    -> (motions, the output frames of the key poses). ``kwargs`` go to ``inbetween``."""
-    defaults = defaults or {}
-    length = job.get("length")
-    kw = dict(kwargs, length=length if length is not None else defaults.get("length"),
-              seed=job["seed"] if job.get("seed") is not None else defaults.get("seed", 0))
-    for key in ("path", "path_from", "fix_feet"):
-        if job.get(key) is not None:
-            kw[key] = job[key]
-    if job.get("joints") is not None:
-        kw["joints"] = job_joints(job)
-    if job.get("poses"):
-        if job.get("at") is None:
-            raise KinetweenError(f"{job['poses']}: poses need at (the output frame of each pose)")
-        at = job_frames(job)
-        return inbetween_poses(model, job["poses"], at, **kw), at
-    if job.get("clip") is None or job.get("keyframes") is None:
-        raise KinetweenError("inbetween: give clip with keyframes, or poses with at")
-    at = job_frames(job)
-    start = job.get("start_frame") or 0
-    return inbetween_clip(model, job["clip"], at, start_frame=start, **kw), at
+class _labelled:
+    """Errors inside prefixed with the request's label ("job 2: ..."), or passed on as they are."""
+
+    def __init__(self, request):
+        self.label = request.label
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if self.label and isinstance(err, KinetweenError):
+            raise KinetweenError(f"{self.label}: {err}") from None
+        return False
+
+
+def _generate(model, r: InbetweenRequest, device: str) -> list[Motion]:
+    check_seed(r.seed)
+    if r.fps is not None:
+        check_fps(r.fps, "fps")
+    kw = dict(length=r.length, num_samples=r.num_samples, seed=r.seed, config=r.config, method=r.method,
+              device=device, fix_feet=r.fix_feet)
+    if r.joints is not None:
+        kw["joints"] = r.joints
+    if r.path is not None:
+        kw["path"] = r.path
+    if r.path_from is not None:
+        kw["path_from"], kw["path_facing"] = r.path_from, r.path_facing
+    keys = r.frames()
+    if r.poses is None:
+        return inbetween_clip(model, r.clip, keys, start_frame=r.start_frame, **kw)
+    poses = r.poses
+    if r.pose_frames is not None:
+        check_request(keys, r.length, r.num_samples)
+        frames = frame_list(r.pose_frames, "pose_frames")
+        if len(frames) != len(keys):
+            raise KeyframeError(f"pose_frames: {len(frames)} frames given for the {len(keys)} in at",
+                                param="pose_frames")
+        poses = _retimed_poses(model, _as_motion(poses), frames, r.start_frame, r.name or "poses")
+    return inbetween_poses(model, poses, keys, **kw)
+
+
+def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: str) -> Motion:
+    """The poses of ``motion`` (resampled to the model's fps from ``start_frame``) at ``pose_frames``."""
+    if not 0 <= start_frame < motion.num_frames:
+        raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{motion.num_frames - 1}",
+                            param="start_frame")
+    check_values(motion, label, slice(start_frame, None))
+    source = resample(motion.slice(start_frame), model.fps, "fps", source=label)
+    late = [f for f in pose_frames if f >= source.num_frames]
+    if late:
+        raise KeyframeError(f"pose_frames: frame {late[0]} is past the end of the clip ({source.num_frames} frames "
+                            f"at {model.fps:g} fps from source frame {start_frame})", param="pose_frames")
+    return Motion(source.skeleton, model.fps, source.local_rotations[pose_frames], source.local_positions[pose_frames])
+
+
+def _check_written(motion: Motion, path, fps, previews) -> None:
+    """What writing ``motion`` to ``path`` (resampled to ``fps``, with previews) would make: the frame count
+    after resampling, a preview's length."""
+    n = check_resample(motion, fps, "fps") if fps is not None else motion.num_frames
+    for ext in previews:
+        if n > MAX_RENDER_FRAMES:
+            raise KinetweenError(f"{Path(path).with_suffix(ext)}: a preview of {n} frames is longer than kinetween "
+                                 f"renders ({MAX_RENDER_FRAMES} frames); drop --gif/--mp4 or use a lower --fps")
+
+
+def _stage(staged: StagedFiles, motions, r: InbetweenRequest, previews, highlight) -> list[Path]:
+    """Each motion and its previews written to ``staged`` (nothing appears until every file is written); the
+    motion files' paths."""
+    paths = r.outputs()
+    for m, p in zip(motions, paths):
+        staged.write(p, lambda tmp, m=m: save_motion(m, tmp))
+        for ext in previews:
+            from kinetween.render import render_motion  # matplotlib, only for a preview
+
+            scale = (r.fps or m.fps) / m.fps
+            staged.write(p.with_suffix(ext), lambda tmp, m=m: render_motion(
+                m, tmp, highlight=[min(int(round(h * scale)), m.num_frames - 1) for h in highlight]))
+    return paths
+

@@ -1,17 +1,214 @@
-"""Run configuration: frozen dataclasses, named presets, and ``--set section.key=value`` overrides.
+"""Every default and limit of kinetween, without torch: the run configuration (frozen dataclasses, named presets,
+``--set section.key=value`` overrides), the sampling defaults (``SampleConfig``), the stitching context, and the
+limits on what one request makes. The CLI, the server, the demo and ``evaluate`` read them here; importing this
+module (or ``kinetween``) does not import torch.
 
-The resolved config is written beside every checkpoint as JSON, so a checkpoint describes itself.
+The resolved run config is written beside every checkpoint as JSON, so a checkpoint describes itself.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 
-from kinetween.diffusion.schedule import DiffusionConfig
 from kinetween.errors import ConfigError
-from kinetween.model.denoiser import MODEL_PRESETS, ModelConfig
+
+# --- limits on one request (files have their own, in fileio.py) -------------------------------------------------
+MAX_OUTPUT_FRAMES = 10_000   # frames of one generated motion (in-betweening, at the model's rate)
+MAX_SAMPLES = 100            # --samples
+MAX_GENERATED_FRAMES = 50_000  # samples x output frames of one request (time: about a minute on a laptop CPU)
+MAX_RENDER_FRAMES = 3_000    # frames of a GIF / MP4 preview (each ~0.3 MB of pixels while encoding)
+MAX_STEPS = 10_000           # sampling steps of one request
+MAX_SEED = 2**63 - 1
+MAX_JOBS = 1000              # jobs of one `kinetween inbetween --jobs` list
+MAX_CONTEXT = 1000           # --context of stitch
+
+# --- sampling and stitching ------------------------------------------------------------------------------------
+SAMPLER_NAMES = ("ddpm", "paper", "ddim", "dpmsolver")  # diffusion/samplers.py SAMPLERS, in this order
+METHODS = ("model", "interpolation", "zero-velocity")  # in-betweening: the model or a baseline (sampling/baselines.py)
+# --- training -------------------------------------------------------------------------------------------------
+KEYFRAME_PATTERNS = ("random", "transition", "ends", "sparse", "single")  # drawn by diffusion/keyframes.py
+
+STITCH_CONTEXT = 10  # key frames taken from each side of a stitched transition (model frames), as LaFAN1's 10
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """Every sampling default, in one place: the CLI, the server, ``evaluate``, the demo and the benchmarks read
+    them here (the Blender add-on, which runs without kinetween, has the same defaults, pinned by its tests)."""
+
+    # DDIM, 5 trailing steps, chosen on the validation split (benchmarks/steps_sweep.py, README "Sampling steps"):
+    # as varied as DDIM 10 (Multimodality 0.48; few-step DDPM loses 20% of it), L2P within 1.5% of the best
+    # few-step setting, the lowest FID of them, less seam jerk, half the time. On the test split: FID within 1%
+    # of the 300-step DDPM sampler's and L2P 4-14% lower.
+    sampler: str = "ddim"
+    num_inference_steps: int | None = 5  # sampling steps; None = all T of the schedule (diffusion.num_steps)
+    eta: float = 0.0  # stochasticity of the DDIM update (0 = deterministic); only DDIM has this knob
+    # the starting noise x_T is drawn as N(0, noise_scale²): below 1 trades variety for closeness to the keys'
+    # likeliest motion (a sampling temperature, not in the paper; 1 = the paper). 0.4, chosen on the validation split
+    # (README "Sampling temperature") as the lowest FID that keeps at least half of 1's Multimodality: against 1,
+    # FID 1456 / 1362 instead of 2198 / 1658, L2P 3-4% lower, Multimodality 5.75 instead of 10.04.
+    noise_scale: float = 0.4
+    impute: bool = False  # also impose the (noised) key poses on x_t at every step
+    blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
+    # makes the correction vanish at key poses by construction, so no blend is needed: README "Key poses")
+    overlap: int = 15  # frames shared by consecutive windows of a long output
+    bf16: bool = False
+
+    def __post_init__(self):
+        if self.sampler not in SAMPLER_NAMES:
+            raise ConfigError(f"sampler: unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLER_NAMES)}", param="sampler")
+        if self.num_inference_steps is not None and self.num_inference_steps < 1:
+            raise ConfigError(f"num_inference_steps: must be >= 1 (or None for all), got {self.num_inference_steps}", param="num_inference_steps")
+        if not 0.0 <= self.eta <= 1.0:
+            raise ConfigError(f"eta: must be in [0, 1], got {self.eta}", param="eta")
+        if not 0.0 <= self.noise_scale <= 2.0:
+            raise ConfigError(f"noise_scale: must be in [0, 2], got {self.noise_scale}", param="noise_scale")
+        if self.eta and self.sampler != "ddim":
+            raise ConfigError(f"eta: {self.eta} has no meaning for the {self.sampler!r} sampler (only ddim has eta)", param="eta")
+        if self.blend_frames < 0 or self.overlap < 0:
+            raise ConfigError(f"blend_frames and overlap must be >= 0, got {self.blend_frames}, {self.overlap}", param="blend_frames")
+
+    @classmethod
+    def from_options(cls, *, sampler: str | None = None, num_inference_steps: int | None = None,
+                     eta: float | None = None, noise_scale: float | None = None, blend_frames: int | None = None,
+                     impute: bool = False, bf16: bool = False) -> SampleConfig:
+        """The config of a request as the CLI and the server take it: an option left None is the default, and
+        ``num_inference_steps=0`` is all of the model's diffusion steps. Raises ConfigError naming the option."""
+        d = cls()
+        steps = num_inference_steps
+        if steps is not None and not 0 <= steps <= MAX_STEPS:
+            raise ConfigError(f"num_inference_steps: must be from 0 to {MAX_STEPS} (0 = all), got {steps}",
+                              param="num_inference_steps")
+        if blend_frames is not None and not 0 <= blend_frames <= MAX_OUTPUT_FRAMES:
+            raise ConfigError(f"blend_frames: must be from 0 to {MAX_OUTPUT_FRAMES}, got {blend_frames}",
+                              param="blend_frames")
+        return cls(sampler=d.sampler if sampler is None else sampler,
+                   num_inference_steps=d.num_inference_steps if steps is None else (steps or None),
+                   eta=d.eta if eta is None else float(eta),
+                   noise_scale=d.noise_scale if noise_scale is None else float(noise_scale),
+                   blend_frames=d.blend_frames if blend_frames is None else blend_frames, impute=impute, bf16=bf16)
+
+
+def check_seed(seed, what: str = "seed") -> int:
+    """A seed every entry point accepts: an integer from 0 to MAX_SEED (ConfigError naming ``what``)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
+        raise ConfigError(f"{what}: must be an integer from 0 to {MAX_SEED}, got {seed}", param=what)
+    return seed
+
+
+
+PARAMETERIZATIONS = ("direct", "residual")
+
+
+BASELINE_CURVES = ("linear", "hermite")
+ENVELOPE_SHAPES = ("exp", "gauss")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    feature_dim: int = 0  # D; 0 = not yet known, filled from the dataset before building a model
+    window: int = 75  # frames per sample (5 s at 15 fps in the paper); longer inputs still work (sinusoidal PE)
+    d_model: int = 512
+    ff_dim: int = 2048
+    num_heads: int = 8
+    context_layers: int = 6
+    denoiser_layers: int = 6
+    dropout: float = 0.1
+    parameterization: str = "direct"  # "direct" (paper) or "residual" (diffuse the difference from interpolation)
+    context_baseline: bool = False  # also feed the baseline to the context encoder (not in the paper)
+    norm_first: bool = True  # pre-LN: trains stably without warm-up; the paper does not say which it used
+    step_in_context: bool = True  # paper: the step enters stack 1 too; False makes the context cacheable per request
+    # residual only: frames over which the correction fades in from each key frame, 1 - exp(-d / key_envelope);
+    # 0 = off (the paper has no such factor). See diffusion/conditioning.py.
+    key_envelope: float = 0.0
+    # its shape: "exp" 1 - exp(-d / tau), or "gauss" 1 - exp(-(d / tau)²), whose slope is 0 at the key, so the
+    # correction adds no velocity jump there to first order (not in the paper).
+    key_envelope_shape: str = "exp"
+    # residual / context_baseline: the curve the correction is added to. "linear" (LERP / SLERP, the field's
+    # interpolation baseline) or "hermite" (Catmull-Rom curves, velocity continuous through every key pose; not in
+    # the paper). See data/interpolation.py.
+    baseline: str = "linear"
+
+    def __post_init__(self):
+        if self.parameterization not in PARAMETERIZATIONS:
+            raise ConfigError(f"model.parameterization: expected one of {PARAMETERIZATIONS}, "
+                              f"got {self.parameterization!r}")
+        for name in ("window", "d_model", "ff_dim", "num_heads", "context_layers", "denoiser_layers"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"model.{name}: must be >= 1, got {getattr(self, name)}")
+        if self.feature_dim < 0:
+            raise ConfigError(f"model.feature_dim: must be >= 0, got {self.feature_dim}")
+        if self.d_model % self.num_heads or self.d_model % 2:
+            raise ConfigError(f"model.d_model: {self.d_model} must be even and divisible by "
+                              f"model.num_heads={self.num_heads}")
+        if self.baseline not in BASELINE_CURVES:
+            raise ConfigError(f"model.baseline: expected one of {BASELINE_CURVES}, got {self.baseline!r}")
+        if not self.key_envelope >= 0.0:
+            raise ConfigError(f"model.key_envelope: must be >= 0, got {self.key_envelope}")
+        if self.key_envelope_shape not in ENVELOPE_SHAPES:
+            raise ConfigError(f"model.key_envelope_shape: expected one of {ENVELOPE_SHAPES}, "
+                              f"got {self.key_envelope_shape!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f"model.dropout: must be in [0, 1), got {self.dropout}")
+
+
+MODEL_PRESETS: dict[str, ModelConfig] = {
+    # every choice the paper states: 2 x 6 layers, d 512, ff 2048, 8 heads, dropout 0.1, x0 of the motion
+    "paper": ModelConfig(),
+    # CPU-sized; residual over interpolation learns far faster at small budgets (reference.md section 5)
+    "small": ModelConfig(d_model=128, ff_dim=512, num_heads=4, context_layers=3, denoiser_layers=3,
+                         dropout=0.1, parameterization="residual", context_baseline=True, key_envelope=2.0,
+                         baseline="hermite"),
+    "tiny": ModelConfig(d_model=32, ff_dim=64, num_heads=2, context_layers=1, denoiser_layers=1,
+                        dropout=0.0, parameterization="residual", key_envelope=2.0),
+}
+
+
+BETA_SCHEDULES = ("linear", "cosine", "sigmoid")
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """Settings of the forward process. Defaults are the paper's (T = 300, linear β)."""
+
+    num_steps: int = 300
+    beta_schedule: str = "linear"  # "linear" (paper) | "cosine" (squaredcos_cap_v2) | "sigmoid" (GeoDiff)
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+    # 1e-4…0.02 was tuned for T=1000; at T=300 it leaves ᾱ_T ≈ 0.05 (x_T not pure noise), so scale by 1000/T.
+    scale_linear_to_steps: bool = True
+
+    def __post_init__(self) -> None:
+        n = self.num_steps
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ConfigError(f"diffusion.num_steps must be a positive integer, got {n!r}")
+        if self.beta_schedule not in BETA_SCHEDULES:
+            raise ConfigError(
+                f"diffusion.beta_schedule: unknown schedule {self.beta_schedule!r}; "
+                f"choose one of {', '.join(BETA_SCHEDULES)}"
+            )
+        if self.beta_schedule == "cosine":
+            return  # beta_start / beta_end are unused
+        if not 0.0 < self.beta_start < self.beta_end:
+            raise ConfigError(
+                f"diffusion.beta_start/beta_end must satisfy 0 < beta_start < beta_end, "
+                f"got {self.beta_start!r}, {self.beta_end!r}"
+            )
+        start, end = self.scaled_beta_range()
+        if end >= 1.0:
+            why = f" (scaled by 1000/{n} = {1000 / n:g})" if self.scale_linear_to_steps else ""
+            raise ConfigError(
+                f"diffusion.beta_end: β_end = {end:g}{why} must be < 1; raise diffusion.num_steps, lower "
+                f"diffusion.beta_end, set diffusion.scale_linear_to_steps=false or use beta_schedule='cosine'"
+            )
+
+    def scaled_beta_range(self) -> tuple[float, float]:
+        """(β_start, β_end) after the optional 1000/T scaling (improved DDPM, Nichol & Dhariwal 2021)."""
+        scale = 1000.0 / self.num_steps if self.scale_linear_to_steps else 1.0
+        return self.beta_start * scale, self.beta_end * scale
 
 
 @dataclass(frozen=True)
@@ -77,9 +274,6 @@ class TrainConfig:
     def __post_init__(self):
         """Every value checked when the config is made (a preset, ``--set``, a flag or a checkpoint's JSON), so a
         bad one is a ConfigError naming it rather than a crash, a silent no-op or a run that never ends."""
-        import math
-
-        from kinetween.diffusion.keyframes import KEYFRAME_PATTERNS
 
         def bad(name, want):
             raise ConfigError(f"train.{name}: must be {want}, got {getattr(self, name)!r}")
@@ -152,7 +346,7 @@ PRESETS: dict[str, Config] = {
 
 def get_preset(name: str) -> Config:
     if name not in PRESETS:
-        raise ConfigError(f"config: unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
+        raise ConfigError(f"config: unknown preset {name!r}; expected one of {', '.join(PRESETS)}", param="config")
     return PRESETS[name]
 
 
@@ -176,7 +370,7 @@ def _convert(text: str, current, key: str):
         return text
     except ValueError:
         kind = type(current).__name__
-        raise ConfigError(f"override {key}={text}: expected a {kind}") from None
+        raise ConfigError(f"override {key}={text}: expected a {kind}", param="override") from None
 
 
 def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
@@ -184,7 +378,7 @@ def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
     for item in overrides or []:
         key, sep, text = item.partition("=")
         if not sep:
-            raise ConfigError(f"override {item!r}: expected section.key=value")
+            raise ConfigError(f"override {item!r}: expected section.key=value", param="override")
         cfg = _replace_path(cfg, key.strip().split("."), text.strip(), key)
     return cfg
 
@@ -192,15 +386,15 @@ def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
 def _replace_path(obj, path, text, full_key):
     names = {f.name for f in dataclasses.fields(obj)}
     if path[0] not in names:
-        raise ConfigError(f"override {full_key}: unknown key {path[0]!r}; expected one of {', '.join(sorted(names))}")
+        raise ConfigError(f"override {full_key}: unknown key {path[0]!r}; expected one of {', '.join(sorted(names))}", param="override")
     current = getattr(obj, path[0])
     if len(path) == 1:
         if dataclasses.is_dataclass(current):
-            raise ConfigError(f"override {full_key}: {path[0]!r} is a section; name a key inside it")
+            raise ConfigError(f"override {full_key}: {path[0]!r} is a section; name a key inside it", param="override")
         value = _convert(text, current, full_key)
     else:
         if not dataclasses.is_dataclass(current):
-            raise ConfigError(f"override {full_key}: {path[0]!r} has no keys")
+            raise ConfigError(f"override {full_key}: {path[0]!r} has no keys", param="override")
         value = _replace_path(current, path[1:], text, full_key)
     return dataclasses.replace(obj, **{path[0]: value})
 
@@ -215,4 +409,4 @@ def config_from_json(d: dict) -> Config:
         train["losses"] = LossWeights(**train.get("losses", {}))  # fields added since default to the old behaviour
         return Config(ModelConfig(**d["model"]), DiffusionConfig(**d["diffusion"]), TrainConfig(**train))
     except (KeyError, TypeError) as err:
-        raise ConfigError(f"config: cannot read ({err})") from None
+        raise ConfigError(f"config: cannot read ({err})", param="config") from None

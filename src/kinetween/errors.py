@@ -4,7 +4,30 @@ from __future__ import annotations
 
 
 class KinetweenError(Exception):
-    """Base class: a problem with the user's input, reported as one line by the CLI."""
+    """Base class: a problem with the user's input, reported as one line by the CLI.
+
+    ``param``: the parameter at fault, by its library keyword name (``keyframes``, ``num_samples``), when there is
+    one; the message starts with it (``"keyframes: frame 80 is ..."``), or with it and the place within it or the
+    file it concerns (``param="joints: frame 40"``, ``"walk.bvh: path_from"``). ``named`` renames it, so that the
+    CLI says ``--samples`` where the library says ``num_samples``; the server's JSON fields are the library's names."""
+
+    param: str | None = None
+
+    def __init__(self, message="", *, param: str | None = None):
+        super().__init__(message)
+        self.param = param
+
+    def named(self, names: dict[str, str]) -> str:
+        """The message with its parameter renamed by ``names`` (library name -> the caller's name for it)."""
+        text, p = str(self), self.param
+        if not p or not text.startswith(p):
+            return text
+        parts = p.split(": ")
+        for i, part in enumerate(parts):
+            if part in names:
+                parts[i] = names[part]
+                return ": ".join(parts) + text[len(p):]
+        return text
 
 
 class BVHError(KinetweenError):

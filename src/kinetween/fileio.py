@@ -25,9 +25,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
+from kinetween.config import MAX_GENERATED_FRAMES, MAX_OUTPUT_FRAMES, MAX_RENDER_FRAMES, MAX_SAMPLES  # noqa: F401
 from kinetween.errors import KinetweenError
 
-# --- limits ------------------------------------------------------------------------------------------------
+# --- limits (those on one request are config's, imported above for the readers and writers that use them) ---
 # Frames x joints of any motion kinetween reads, resamples or generates: 4 M joint-frames is ~220 MB of
 # rotations and translations (100 minutes of a 22-joint clip at 30 fps); every step's temporaries stay in
 # proportion, so a command on any input stays under 1 GB.
@@ -36,10 +37,6 @@ MAX_JOINTS = 10_000          # joints of a skeleton
 MAX_DEPTH = 4_096            # nesting depth of a BVH hierarchy
 MAX_FPS = 10_000.0           # frame rates (a BVH Frame Time, --fps) ...
 MIN_FPS = 1e-4               # ... and the slowest
-MAX_OUTPUT_FRAMES = 10_000   # frames of one generated motion (in-betweening, at the model's rate)
-MAX_SAMPLES = 100            # --samples
-MAX_GENERATED_FRAMES = 50_000  # samples x output frames of one request (time: about a minute on a laptop CPU)
-MAX_RENDER_FRAMES = 3_000    # frames of a GIF / MP4 preview (each ~0.3 MB of pixels while encoding)
 MAX_JSON_BYTES = 64 << 20    # job lists, checkpoint and dataset JSON
 MAX_JSON_DEPTH = 64          # nesting of those JSON files
 

@@ -14,32 +14,58 @@ from __future__ import annotations
 
 import numpy as np
 
-from kinetween.errors import KeyframeError
+from kinetween.config import KEYFRAME_PATTERNS, MAX_OUTPUT_FRAMES  # noqa: F401 (KEYFRAME_PATTERNS: names drawn here)
+from kinetween.errors import KeyframeError, quote
 
-KEYFRAME_PATTERNS = ("random", "transition", "ends", "sparse", "single")
 # Patterns whose users also want the frames outside the key frames (before the first / after the last) generated;
 # in the others those frames are only scored by the paper's all-frame loss.
 EXTRAPOLATING_PATTERNS = ("random", "ends", "sparse", "single")
 
 
-def parse_frame_spec(text: str) -> list[int]:
-    """"0-9,40" -> [0, 1, ..., 9, 40]; raises KeyframeError naming the bad part."""
-    frames: list[int] = []
-    for part in filter(None, (p.strip() for p in str(text).split(","))):
+def parse_frame_spec(text, what: str = "keyframes", limit: int = MAX_OUTPUT_FRAMES) -> list[int]:
+    """"0-9,40" -> [0, 1, ..., 9, 40], every frame in 0..limit-1, checked before the list is made (so "0-99999999"
+    is an error, not 100 million integers). Raises KeyframeError naming ``what`` and the bad part."""
+    text = str(text)
+    if len(text) > 100_000:
+        raise KeyframeError(f"{what}: frame list of {len(text):,} characters is too long", param=what)
+    ranges, total = [], 0
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        sign, body = ("-", part[1:]) if part.startswith("-") else ("", part)
+        lo, dash, hi = body.partition("-")
         try:
-            if "-" in part[1:]:
-                lo, hi = part.split("-", 1)
-                a, b = int(lo), int(hi)
-                if b < a:
-                    raise ValueError
-                frames.extend(range(a, b + 1))
-            else:
-                frames.append(int(part))
+            a, b = int(sign + lo), int(hi if dash else sign + lo)
         except ValueError:
-            raise KeyframeError(f"frame list {text!r}: cannot read {part!r} (use e.g. 0-9,40)") from None
-    if not frames:
-        raise KeyframeError(f"frame list {text!r} is empty")
-    return frames
+            raise KeyframeError(f"{what}: cannot read {quote(part)} in the frame list (use e.g. 0-9,40)",
+                                param=what) from None
+        for v in (a, b):
+            if not 0 <= v < limit:
+                raise KeyframeError(f"{what}: frame {v} is outside 0..{limit - 1} (the longest output kinetween "
+                                    f"makes is {limit} frames)", param=what)
+        if b < a:
+            raise KeyframeError(f"{what}: frame list {quote(text)}: cannot read {quote(part)} (use e.g. 0-9,40)",
+                                param=what)
+        total += b - a + 1
+        if total > limit:
+            raise KeyframeError(f"{what}: more than {limit} frames in the list", param=what)
+        ranges.append(range(a, b + 1))
+    if not ranges:
+        raise KeyframeError(f"{what}: frame list {quote(text)} is empty", param=what)
+    return [f for r in ranges for f in r]
+
+
+def frame_list(value, what: str = "keyframes", limit: int = MAX_OUTPUT_FRAMES) -> list[int]:
+    """A frame list as a request gives it: the text ``parse_frame_spec`` reads, or a non-empty list of integers in
+    0..limit-1 (a JSON job or request body). Raises KeyframeError naming ``what``."""
+    if isinstance(value, str):
+        return parse_frame_spec(value, what, limit)
+    if not isinstance(value, (list, tuple)) or not all(isinstance(f, int) and not isinstance(f, bool) for f in value):
+        raise KeyframeError(f"{what}: expected a frame list like \"0-9,40\" or a list of integers", param=what)
+    if not value:
+        raise KeyframeError(f"{what}: no key frame given", param=what)
+    bad = [f for f in value if not 0 <= f < limit]
+    if bad:
+        raise KeyframeError(f"{what}: frame {bad[0]} is outside 0..{limit - 1}", param=what)
+    return list(value)
 
 
 def output_length(keyframes, length: int | None = None) -> int:
@@ -48,7 +74,7 @@ def output_length(keyframes, length: int | None = None) -> int:
     if length is None:
         length = max(int(f) for f in keyframes) + 1
     if length < 1:
-        raise KeyframeError(f"length: must be >= 1, got {length}")
+        raise KeyframeError(f"length: must be >= 1, got {length}", param="length")
     return int(length)
 
 
@@ -57,12 +83,12 @@ def check_keyframes(frames, length: int, max_keyframes: int | None = None, what:
     seen = set()
     for f in frames:
         if f < 0 or f >= length:
-            raise KeyframeError(f"{what}: frame {f} is outside the output's 0..{length - 1}")
+            raise KeyframeError(f"{what}: frame {f} is outside the output's 0..{length - 1}", param=what)
         if f in seen:
-            raise KeyframeError(f"{what}: frame {f} is given twice")
+            raise KeyframeError(f"{what}: frame {f} is given twice", param=what)
         seen.add(f)
     if max_keyframes is not None and len(frames) > max_keyframes:
-        raise KeyframeError(f"{what}: {len(frames)} key frames, more than the {max_keyframes} the model was trained for")
+        raise KeyframeError(f"{what}: {len(frames)} key frames, more than the {max_keyframes} the model was trained for", param=what)
     return sorted(frames)
 
 
@@ -118,7 +144,7 @@ def draw_keyframe_mask(lengths, window: int, mixture: dict[str, float], rng: np.
         pattern = names[rng.choice(len(names), p=weights / weights.sum())]
         drawn.append(pattern)
         out[b, :int(n)] = _draw_one(pattern, int(n), rng, max_keys)
-    import torch  # here, not at the top: the frame-list parser above serves torch-free commands (render)
+    import torch  # here, not at the top: the frame-list parser serves torch-free commands (render --highlight)
 
     return (torch.from_numpy(out), drawn) if return_patterns else torch.from_numpy(out)
 

@@ -29,6 +29,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 import torch
 
+from kinetween.config import SAMPLER_NAMES
 from kinetween.diffusion.schedule import NoiseSchedule
 from kinetween.errors import ConfigError
 
@@ -44,7 +45,7 @@ def check_num_inference_steps(n, num_train: int) -> int:
     """The one validator of a sampling step count: an integer in 1..T (T = the schedule's ``num_steps``)."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= num_train:
         raise ConfigError(f"num_inference_steps: must be an integer in 1..{num_train} (the model's diffusion steps), "
-                          f"got {n!r}")
+                          f"got {n!r}", param="num_inference_steps")
     return int(n)
 
 
@@ -163,7 +164,7 @@ class DDIMSampler(_StridedSampler):
 
     def __init__(self, schedule, num_inference_steps=None, spacing="trailing", eta: float = 0.0):
         if not eta >= 0.0:
-            raise ConfigError(f"eta must be >= 0, got {eta!r}")
+            raise ConfigError(f"eta must be >= 0, got {eta!r}", param="eta")
         self.eta = float(eta)
         super().__init__(schedule, num_inference_steps, spacing)
 
@@ -229,6 +230,7 @@ class DPMSolverSampler:
 
 
 SAMPLERS = {"ddpm": DDPMSampler, "paper": PaperSampler, "ddim": DDIMSampler, "dpmsolver": DPMSolverSampler}
+assert tuple(SAMPLERS) == SAMPLER_NAMES  # config.SAMPLER_NAMES names them without importing torch
 
 
 def make_sampler(name: str, schedule: NoiseSchedule, **kwargs):
@@ -238,11 +240,11 @@ def make_sampler(name: str, schedule: NoiseSchedule, **kwargs):
     try:
         cls = SAMPLERS[name]
     except KeyError:
-        raise ConfigError(f"sampler: unknown sampler {name!r}; choose one of {', '.join(SAMPLERS)}") from None
+        raise ConfigError(f"sampler: unknown sampler {name!r}; choose one of {', '.join(SAMPLERS)}", param="sampler") from None
     try:
         inspect.signature(cls).bind(schedule, **kwargs)
     except TypeError as err:
-        raise ConfigError(f"sampler {name!r}: {err}") from None
+        raise ConfigError(f"sampler {name!r}: {err}", param="sampler") from None
     return cls(schedule, **kwargs)
 
 

@@ -20,79 +20,13 @@ Shapes: B batch, T frames, D features, d = d_model.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 
+from kinetween.config import (BASELINE_CURVES, ENVELOPE_SHAPES, MODEL_PRESETS, PARAMETERIZATIONS,  # noqa: F401
+                              ModelConfig)
 from kinetween.errors import ConfigError
-
-PARAMETERIZATIONS = ("direct", "residual")
-
-
-BASELINE_CURVES = ("linear", "hermite")
-ENVELOPE_SHAPES = ("exp", "gauss")
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    feature_dim: int = 0  # D; 0 = not yet known, filled from the dataset before building a model
-    window: int = 75  # frames per sample (5 s at 15 fps in the paper); longer inputs still work (sinusoidal PE)
-    d_model: int = 512
-    ff_dim: int = 2048
-    num_heads: int = 8
-    context_layers: int = 6
-    denoiser_layers: int = 6
-    dropout: float = 0.1
-    parameterization: str = "direct"  # "direct" (paper) or "residual" (diffuse the difference from interpolation)
-    context_baseline: bool = False  # also feed the baseline to the context encoder (not in the paper)
-    norm_first: bool = True  # pre-LN: trains stably without warm-up; the paper does not say which it used
-    step_in_context: bool = True  # paper: the step enters stack 1 too; False makes the context cacheable per request
-    # residual only: frames over which the correction fades in from each key frame, 1 - exp(-d / key_envelope);
-    # 0 = off (the paper has no such factor). See diffusion/conditioning.py.
-    key_envelope: float = 0.0
-    # its shape: "exp" 1 - exp(-d / tau), or "gauss" 1 - exp(-(d / tau)²), whose slope is 0 at the key, so the
-    # correction adds no velocity jump there to first order (not in the paper).
-    key_envelope_shape: str = "exp"
-    # residual / context_baseline: the curve the correction is added to. "linear" (LERP / SLERP, the field's
-    # interpolation baseline) or "hermite" (Catmull-Rom curves, velocity continuous through every key pose; not in
-    # the paper). See data/interpolation.py.
-    baseline: str = "linear"
-
-    def __post_init__(self):
-        if self.parameterization not in PARAMETERIZATIONS:
-            raise ConfigError(f"model.parameterization: expected one of {PARAMETERIZATIONS}, "
-                              f"got {self.parameterization!r}")
-        for name in ("window", "d_model", "ff_dim", "num_heads", "context_layers", "denoiser_layers"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"model.{name}: must be >= 1, got {getattr(self, name)}")
-        if self.feature_dim < 0:
-            raise ConfigError(f"model.feature_dim: must be >= 0, got {self.feature_dim}")
-        if self.d_model % self.num_heads or self.d_model % 2:
-            raise ConfigError(f"model.d_model: {self.d_model} must be even and divisible by "
-                              f"model.num_heads={self.num_heads}")
-        if self.baseline not in BASELINE_CURVES:
-            raise ConfigError(f"model.baseline: expected one of {BASELINE_CURVES}, got {self.baseline!r}")
-        if not self.key_envelope >= 0.0:
-            raise ConfigError(f"model.key_envelope: must be >= 0, got {self.key_envelope}")
-        if self.key_envelope_shape not in ENVELOPE_SHAPES:
-            raise ConfigError(f"model.key_envelope_shape: expected one of {ENVELOPE_SHAPES}, "
-                              f"got {self.key_envelope_shape!r}")
-        if not 0.0 <= self.dropout < 1.0:
-            raise ConfigError(f"model.dropout: must be in [0, 1), got {self.dropout}")
-
-
-MODEL_PRESETS: dict[str, ModelConfig] = {
-    # every choice the paper states: 2 x 6 layers, d 512, ff 2048, 8 heads, dropout 0.1, x0 of the motion
-    "paper": ModelConfig(),
-    # CPU-sized; residual over interpolation learns far faster at small budgets (reference.md section 5)
-    "small": ModelConfig(d_model=128, ff_dim=512, num_heads=4, context_layers=3, denoiser_layers=3,
-                         dropout=0.1, parameterization="residual", context_baseline=True, key_envelope=2.0,
-                         baseline="hermite"),
-    "tiny": ModelConfig(d_model=32, ff_dim=64, num_heads=2, context_layers=1, denoiser_layers=1,
-                        dropout=0.0, parameterization="residual", key_envelope=2.0),
-}
-
 
 def sinusoidal_embedding(positions: torch.Tensor, dim: int) -> torch.Tensor:
     """(N,) -> (N, dim) fixed sin/cos features (Vaswani et al. 2017), computed in float32."""

@@ -131,7 +131,7 @@ def resolve_joints(spec, skeleton, layout: FeatureLayout, what: str = "joints") 
     slot = {j: k for k, j in enumerate(layout.feature_joints)}
     mask = np.zeros(layout.feature_dim, dtype=bool)
     if not [i for i in items if str(i).strip()]:
-        raise KeyframeError(f"{what}: no joint group given")
+        raise KeyframeError(f"{what}: no joint group given", param=what)
     for item in items:
         key = _norm(item)
         if not key:
@@ -145,11 +145,11 @@ def resolve_joints(spec, skeleton, layout: FeatureLayout, what: str = "joints") 
             j = by_name[key]
             if j not in slot:
                 raise KeyframeError(f"{what}: joint {quote(skeleton.names[j])} does not move in this model's data, "
-                                    "so it cannot be keyed")
+                                    "so it cannot be keyed", param=what)
             joints = (j,)
         else:
             raise KeyframeError(f"{what}: unknown joint group {quote(item)}; groups: {', '.join(groups)} "
-                                "(or a joint name)")
+                                "(or a joint name)", param=what)
         for j in joints:
             k = slot[j]
             mask[3 + 6 * k:9 + 6 * k] = True
@@ -168,14 +168,14 @@ def parse_joints_spec(text, what: str = "--joints") -> dict[int, str]:
             frames, sep, groups = part.partition(":")
             m = re.fullmatch(r"\s*(\d{1,7})\s*(?:-\s*(\d{1,7})\s*)?", frames)
             if not sep or not m or not groups.strip():
-                raise KeyframeError(f"{what}: cannot read {quote(part)}; expected FRAMES:GROUPS, e.g. 40:legs,root")
+                raise KeyframeError(f"{what}: cannot read {quote(part)}; expected FRAMES:GROUPS, e.g. 40:legs,root", param=what)
             lo = int(m.group(1))
             hi = int(m.group(2)) if m.group(2) else lo
             if hi < lo or hi - lo > 100_000:
-                raise KeyframeError(f"{what}: bad frame range {quote(frames.strip())}")
+                raise KeyframeError(f"{what}: bad frame range {quote(frames.strip())}", param=what)
             for f in range(lo, hi + 1):
                 if f in out:
-                    raise KeyframeError(f"{what}: frame {f} is given twice")
+                    raise KeyframeError(f"{what}: frame {f} is given twice", param=what)
                 out[f] = groups.strip()
     return out
 
@@ -196,16 +196,16 @@ def key_feature_mask(skeleton, layout: FeatureLayout, at, joints, what: str = "j
             try:
                 f = int(frame)
             except (TypeError, ValueError):
-                raise KeyframeError(f"{what}: {quote(frame)} is not a frame number") from None
+                raise KeyframeError(f"{what}: {quote(frame)} is not a frame number", param=what) from None
             if f not in row:
                 raise KeyframeError(f"{what}: frame {f} is not a key frame (key frames: "
-                                    f"{_frames_text(sorted(at))})")
+                                    f"{_frames_text(sorted(at))})", param=what)
             out[row[f]] = resolve_joints(spec, skeleton, layout, f"{what}: frame {f}")
         return out
     mask = np.asarray(joints)
     if mask.dtype != bool or mask.shape != (K, J):
         raise KeyframeError(f"{what}: expected a ({K}, {J}) boolean mask (key poses x joints), got "
-                            f"{mask.dtype} {tuple(mask.shape)}")
+                            f"{mask.dtype} {tuple(mask.shape)}", param=what)
     slot = {j: k for k, j in enumerate(layout.feature_joints)}
     out = np.zeros((K, F), dtype=bool)
     for j in range(J):
@@ -249,16 +249,16 @@ class RootPath:
         if f.ndim != 1 or np.asarray(self.xz).shape != (len(f), 2) or (
                 self.yaw is not None and np.asarray(self.yaw).shape != (len(f),)):
             raise KeyframeError(f"path: frames (K,), xz (K, 2) and yaw (K,) must agree, got {f.shape}, "
-                                f"{np.asarray(self.xz).shape}, {None if self.yaw is None else np.asarray(self.yaw).shape}")
+                                f"{np.asarray(self.xz).shape}, {None if self.yaw is None else np.asarray(self.yaw).shape}", param="path")
         if len(f) == 0:
-            raise KeyframeError("path: no frame given")
+            raise KeyframeError("path: no frame given", param="path")
         if (f < 0).any():
-            raise KeyframeError(f"path: frame {int(f.min())} is negative")
+            raise KeyframeError(f"path: frame {int(f.min())} is negative", param="path")
         values, counts = np.unique(f, return_counts=True)
         if (counts > 1).any():
-            raise KeyframeError(f"path: frame {int(values[np.argmax(counts > 1)])} is given twice")
+            raise KeyframeError(f"path: frame {int(values[np.argmax(counts > 1)])} is given twice", param="path")
         if not np.isfinite(self.xz).all() or np.abs(self.xz).max() > 1e7:
-            raise KeyframeError("path: x and z must be finite and within 1e7")
+            raise KeyframeError("path: x and z must be finite and within 1e7", param="path")
 
 
 MAX_PATH_BYTES = 16 * 1024 * 1024

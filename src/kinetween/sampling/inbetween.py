@@ -11,61 +11,24 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from kinetween.config import METHODS, SampleConfig
 from kinetween.data.features import (CanonicalFrame, canonical_frame, features_to_motion, from_frame,
                                      motion_to_features, reference_frame, to_frame)
 from kinetween.data.motion import Motion
 from kinetween.diffusion.conditioning import (encode_context, known_target, make_condition, predict_target,
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import check_keyframes, output_length
-from kinetween.diffusion.samplers import SAMPLERS, make_sampler, sample_loop
+from kinetween.diffusion.samplers import make_sampler, sample_loop
 from kinetween.errors import CheckpointError, ConfigError, KeyframeError
 from kinetween.sampling.baselines import BASELINES
 from kinetween.sampling.constraints import (FeatureConstraints, RootPath, constrained_condition, impose_yaw,
                                             key_feature_mask, masked_interpolation, path_in_frame)
 
-METHODS = ("model", *BASELINES)
-
-
-@dataclass(frozen=True)
-class SampleConfig:
-    """Every sampling default, in one place: the CLI, ``evaluate``, the demo and the benchmarks read them here."""
-
-    # DDIM, 5 trailing steps, chosen on the validation split (benchmarks/steps_sweep.py, README "Sampling steps"):
-    # as varied as DDIM 10 (Multimodality 0.48; few-step DDPM loses 20% of it), L2P within 1.5% of the best
-    # few-step setting, the lowest FID of them, less seam jerk, half the time. On the test split: FID within 1%
-    # of the 300-step DDPM sampler's and L2P 4-14% lower.
-    sampler: str = "ddim"
-    num_inference_steps: int | None = 5  # sampling steps; None = all T of the schedule (diffusion.num_steps)
-    eta: float = 0.0  # stochasticity of the DDIM update (0 = deterministic); only DDIM has this knob
-    # the starting noise x_T is drawn as N(0, noise_scale²): below 1 trades variety for closeness to the keys'
-    # likeliest motion (a sampling temperature, not in the paper; 1 = the paper). 0.4, chosen on the validation split
-    # (README "Sampling temperature") as the lowest FID that keeps at least half of 1's Multimodality: against 1,
-    # FID 1456 / 1362 instead of 2198 / 1658, L2P 3-4% lower, Multimodality 5.75 instead of 10.04.
-    noise_scale: float = 0.4
-    impute: bool = False  # also impose the (noised) key poses on x_t at every step
-    blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
-    # makes the correction vanish at key poses by construction, so no blend is needed: README "Key poses")
-    overlap: int = 15  # frames shared by consecutive windows of a long output
-    bf16: bool = False
-
-    def __post_init__(self):
-        if self.sampler not in SAMPLERS:
-            raise ConfigError(f"sampler: unknown sampler {self.sampler!r}; choose one of {', '.join(SAMPLERS)}")
-        if self.num_inference_steps is not None and self.num_inference_steps < 1:
-            raise ConfigError(f"num_inference_steps: must be >= 1 (or None for all), got {self.num_inference_steps}")
-        if not 0.0 <= self.eta <= 1.0:
-            raise ConfigError(f"eta: must be in [0, 1], got {self.eta}")
-        if not 0.0 <= self.noise_scale <= 2.0:
-            raise ConfigError(f"noise_scale: must be in [0, 2], got {self.noise_scale}")
-        if self.eta and self.sampler != "ddim":
-            raise ConfigError(f"eta: {self.eta} has no meaning for the {self.sampler!r} sampler (only ddim has eta)")
-        if self.blend_frames < 0 or self.overlap < 0:
-            raise ConfigError(f"blend_frames and overlap must be >= 0, got {self.blend_frames}, {self.overlap}")
+assert METHODS == ("model", *BASELINES)  # config.METHODS names them without importing torch
 
 
 def check_skeleton_layout(model, motion: Motion, what: str):
@@ -74,7 +37,7 @@ def check_skeleton_layout(model, motion: Motion, what: str):
     if sk.names != model.skeleton.names or sk.parents != model.skeleton.parents:
         diffs = model.skeleton.same_layout(sk)
         raise CheckpointError(f"{what}: skeleton does not match the checkpoint's "
-                              f"({'; '.join(d for d in diffs if d) or 'hierarchy differs'})")
+                              f"({'; '.join(d for d in diffs if d) or 'hierarchy differs'})", param=what)
 
 
 def check_skeleton(model, motion: Motion, what: str):
@@ -211,7 +174,7 @@ def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: 
     if method in BASELINES:
         return BASELINES[method](known, mask)
     if method != "model":
-        raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
+        raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}", param="method")
     if not mask.any(dim=1).all():
         raise KeyframeError("key frames: a window without any key frame cannot be generated")
     pad = None if pad_mask is None or not pad_mask.any() else pad_mask.expand(N, W)
@@ -290,10 +253,10 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     with two-bone IK (``sampling/feet.py``), key poses untouched.
     """
     if method not in METHODS:
-        raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
+        raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}", param="method")
     at = [int(a) for a in at]
     if len(at) != poses.num_frames:
-        raise KeyframeError(f"at: {len(at)} frame indices for {poses.num_frames} key poses")
+        raise KeyframeError(f"at: {len(at)} frame indices for {poses.num_frames} key poses", param="at")
     # Non-finite or absurd key poses are named here, before they turn into overflow warnings and NaN output.
     with np.errstate(invalid="ignore"):
         bad = ~(np.abs(poses.local_positions) <= 1e7).all(axis=(1, 2)) | ~np.isfinite(poses.local_rotations).all(axis=(1, 2))
@@ -309,15 +272,15 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     key_dims = key_feature_mask(poses.skeleton, layout, at, joints)[order]  # (K, F) in frame order
     whole = key_dims.all(axis=1)
     if not key_dims.any(axis=1).all():
-        raise KeyframeError(f"joints: key frame {at_sorted[int(np.argmin(key_dims.any(axis=1)))]} constrains no joint")
+        raise KeyframeError(f"joints: key frame {at_sorted[int(np.argmin(key_dims.any(axis=1)))]} constrains no joint", param="joints")
     if not whole.any():
-        raise KeyframeError("joints: at least one key frame must be a whole pose (the model places the motion from it)")
+        raise KeyframeError("joints: at least one key frame must be a whole pose (the model places the motion from it)", param="joints")
     first_whole = int(np.argmax(whole))
     frame = canonical_frame(poses, layout, int(order[first_whole]))  # outputs come back in the input's world frame
     key_feats = torch.as_tensor(motion_to_features(poses, layout, frame)[order], dtype=torch.float32)
     W, F, S = model.window, layout.feature_dim, num_samples
     if S < 1:
-        raise KeyframeError(f"num_samples: must be >= 1, got {S}")
+        raise KeyframeError(f"num_samples: must be >= 1, got {S}", param="num_samples")
     generator = torch.Generator(device=device).manual_seed(seed)
     out = torch.zeros(S, length, F)
     done = torch.zeros(length, dtype=torch.bool)
@@ -385,11 +348,11 @@ def _place_path(path: RootPath | None, frame: CanonicalFrame, length: int, user_
         return None
     if not isinstance(path, RootPath):
         raise KeyframeError(f"path: expected a RootPath (constraints.read_path_csv / path_from_motion), got "
-                            f"{type(path).__name__}")
+                            f"{type(path).__name__}", param="path")
     frames = np.asarray(path.frames, dtype=np.int64)
     if frames.max() >= length:
         raise KeyframeError(f"path: frame {int(frames.max())} is past the output's last frame {length - 1} "
-                            "(give a longer length)")
+                            "(give a longer length)", param="path")
     xz, yaw = path_in_frame(path, frame)
     on_key = user_mask[frames].numpy()
     if on_key.any():

@@ -35,13 +35,14 @@ import dataclasses
 
 import numpy as np
 
+from kinetween.config import STITCH_CONTEXT, SampleConfig
 from kinetween.data.features import (CanonicalFrame, facing_yaw, features_to_motion,
                                      motion_to_features, to_frame)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, _continuous_quats, interpolate_poses
 from kinetween.data.rotations import quat_slerp
 from kinetween.errors import KeyframeError
-from kinetween.sampling.inbetween import SampleConfig, check_skeleton, inbetween
+from kinetween.sampling.inbetween import check_skeleton, inbetween
 
 WORLD = CanonicalFrame(0.0, np.zeros(3))
 VELOCITY_SECONDS = 0.3  # exit / entry velocities: the mean over this long at the end of A / start of B
@@ -121,11 +122,11 @@ def _check(model, clips, transition, context, method, layout=None):
     if len(clips) < 2:
         raise KeyframeError("stitch: give at least two clips")
     if transition < 1:
-        raise KeyframeError(f"transition: must be >= 1, got {transition}")
+        raise KeyframeError(f"transition: must be >= 1, got {transition}", param="transition")
     if method not in STITCH_METHODS:
-        raise KeyframeError(f"method: unknown stitching method {method!r}; expected one of {', '.join(STITCH_METHODS)}")
+        raise KeyframeError(f"method: unknown stitching method {method!r}; expected one of {', '.join(STITCH_METHODS)}", param="method")
     if model is None and method not in CLIP_RATE_METHODS:
-        raise KeyframeError(f"method: {method!r} needs a model")
+        raise KeyframeError(f"method: {method!r} needs a model", param="method")
     if model is None and layout is None:
         raise KeyframeError("stitch: without a model, give the layout (a FeatureLayout) for the conventions")
     fps = clips[0].fps
@@ -137,10 +138,10 @@ def _check(model, clips, transition, context, method, layout=None):
     if model is not None and method not in CLIP_RATE_METHODS:
         if 2 * context > model.max_keyframes:
             raise KeyframeError(f"context: {context} frames on each side is more than the model's "
-                                f"{model.max_keyframes} key frames allow")
+                                f"{model.max_keyframes} key frames allow", param="context")
         if _model_gap(transition, fps, model.fps) < 2:
             raise KeyframeError(f"transition: {transition} frames at {fps:g} fps is shorter than one frame at the "
-                                f"model's {model.fps:g} fps")
+                                f"model's {model.fps:g} fps", param="transition")
 
 
 def _model_gap(transition: int, fps: float, model_fps: float) -> int:
@@ -148,8 +149,8 @@ def _model_gap(transition: int, fps: float, model_fps: float) -> int:
     return int(np.ceil((transition + 1) * model_fps / fps - 1e-6))
 
 
-def stitch(model, clips: list[Motion], *, transition: int, context: int = 10, keep_placement: bool = False,
-           seed: int = 0, config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
+def stitch(model, clips: list[Motion], *, transition: int, context: int = STITCH_CONTEXT,
+           keep_placement: bool = False, seed: int = 0, config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
            layout=None) -> Motion:
     """Join ``clips`` (same skeleton and fps) with ``transition`` new frames between each pair (module docstring).
 
@@ -172,7 +173,7 @@ def stitch(model, clips: list[Motion], *, transition: int, context: int = 10, ke
     return out
 
 
-def transition_between(model, a: Motion, b: Motion, *, transition: int, context: int = 10, seed: int = 0,
+def transition_between(model, a: Motion, b: Motion, *, transition: int, context: int = STITCH_CONTEXT, seed: int = 0,
                        config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
                        layout=None, smooth_hz: float | None = SMOOTH_HZ, blend_s: float = BLEND_S,
                        order: int = 2) -> Motion:

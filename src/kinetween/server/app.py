@@ -31,14 +31,14 @@ from kinetween import __version__
 from kinetween.data.bvh import bvh_text, read_bvh_text
 from kinetween.data.motion import Motion
 from kinetween.errors import KeyframeError, KinetweenError
-from kinetween.fileio import MAX_OUTPUT_FRAMES, MAX_SAMPLES
+from kinetween.config import MAX_OUTPUT_FRAMES, MAX_SAMPLES, SAMPLER_NAMES, STITCH_CONTEXT, SampleConfig, check_seed
 from kinetween.server import schemas as S
 from kinetween.server.clips import ClipNotFound, ClipStore, ClipStoreFull, clean_label
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_UPLOAD_BYTES = 16 << 20  # a request body (BVH text inside JSON): about 25 minutes of a 22-joint clip at 30 fps
-MAX_SEED = 2**63 - 1
-MAX_STEPS = 10_000
+# The library's parameter names (KinetweenError.param) are the JSON fields (schemas.py), but for these.
+FIELDS = {"path_from": "path_clip"}
 _ERRORS = {"400": {"model": S.Error, "description": "bad input (the message names it)"},
            "404": {"model": S.Error, "description": "no such clip"},
            "413": {"model": S.Error, "description": "request body over the upload limit"},
@@ -136,44 +136,19 @@ def _source(server: Server, clip_id, text, what: str) -> tuple[Motion, str]:
     return read_bvh_text(text, what), what
 
 
-def _frames(value, what: str) -> list[int]:
-    from kinetween.api import parse_frames
-
-    if isinstance(value, str):
-        return parse_frames(value, what)
-    bad = [f for f in value if not 0 <= f < MAX_OUTPUT_FRAMES]
-    if bad:
-        raise KeyframeError(f"{what}: frame {bad[0]} is outside 0..{MAX_OUTPUT_FRAMES - 1}")
-    if not value:
-        raise KeyframeError(f"{what}: no key frame given")
-    return list(value)
-
-
-def _sample_config(req):
-    from kinetween.api import SampleConfig
-
-    default = SampleConfig()
-    steps = req.num_inference_steps
-    if steps is not None and not 0 <= steps <= MAX_STEPS:
-        raise KinetweenError(f"num_inference_steps: must be from 0 to {MAX_STEPS} (0 = all), got {steps}")
-    if not 0 <= req.seed <= MAX_SEED:
-        raise KinetweenError(f"seed: must be an integer from 0 to {MAX_SEED}, got {req.seed}")
-    blend = getattr(req, "blend_frames", None)
-    if blend is not None and not 0 <= blend <= MAX_OUTPUT_FRAMES:
-        raise KinetweenError(f"blend_frames: must be from 0 to {MAX_OUTPUT_FRAMES}, got {blend}")
-    eta = float(req.eta) if req.eta is not None else default.eta
-    scale = getattr(req, "noise_scale", None)
-    return SampleConfig(sampler=req.sampler if req.sampler is not None else default.sampler,
-                        num_inference_steps=default.num_inference_steps if steps is None else (steps or None),
-                        eta=eta, noise_scale=default.noise_scale if scale is None else float(scale),
-                        blend_frames=default.blend_frames if blend is None else blend)
+def _sample_config(req) -> SampleConfig:
+    check_seed(req.seed)
+    return SampleConfig.from_options(sampler=req.sampler, num_inference_steps=req.num_inference_steps, eta=req.eta,
+                                     noise_scale=getattr(req, "noise_scale", None),
+                                     blend_frames=getattr(req, "blend_frames", None))
 
 
 def _constraints(server: Server, req) -> dict:
     """The request's constraints as keyword arguments of ``inbetween_clip`` / ``inbetween_poses``: ``joints``
     (api.job_joints: the job files' forms), ``path`` rows (checked by the library), ``path_clip`` -> ``path_from``
     (the clip's motion) and ``path_facing``, ``fix_feet``. Group names and frames are checked by the library."""
-    from kinetween.api import job_joints, path_from_rows
+    from kinetween.api import path_from_rows
+    from kinetween.jobs import job_joints
 
     kw = {}
     if req.joints is not None:
@@ -221,21 +196,6 @@ def skeleton_json(skeleton, trajectory_joint: int = 0) -> dict:
             "trajectory_joint": int(trajectory_joint)}
 
 
-def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: str) -> Motion:
-    """The poses of ``motion`` (resampled to the model's fps from ``start_frame``) at ``pose_frames``."""
-    from kinetween.api import check_values, resample
-
-    if not 0 <= start_frame < motion.num_frames:
-        raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{motion.num_frames - 1}")
-    check_values(motion, label, slice(start_frame, None))
-    source = resample(motion.slice(start_frame), model.fps, "fps", source=label)
-    late = [f for f in pose_frames if f >= source.num_frames]
-    if late:
-        raise KeyframeError(f"pose_frames: frame {late[0]} is past the end of the clip ({source.num_frames} frames "
-                            f"at {model.fps:g} fps from source frame {start_frame})")
-    return Motion(source.skeleton, model.fps, source.local_rotations[pose_frames], source.local_positions[pose_frames])
-
-
 # --- the application ----------------------------------------------------------------------------------------
 
 def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
@@ -251,11 +211,21 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
                   "API of `kinetween serve` and its browser editor. Errors are {\"error\": \"one line\"}.")
     app.state.server = server
     app.add_middleware(BodyLimit, limit=upload_bytes)
+    _add_error_handlers(app)
+    _add_info_routes(app, server)
+    _add_clip_routes(app, server)
+    _add_generation_routes(app, server)
+    _add_file_routes(app, server)
+    return app
 
+
+def _add_error_handlers(app: FastAPI) -> None:
+    """Every error is {"error": one line}: the library's (400, or 404 / 507 for the clip store), HTTP's, the
+    schema's (422, naming the field)."""
     @app.exception_handler(KinetweenError)
     async def _library_error(request: Request, err: KinetweenError):
         status = 404 if isinstance(err, ClipNotFound) else 507 if isinstance(err, ClipStoreFull) else 400
-        return error(status, str(err))
+        return error(status, err.named(FIELDS))
 
     @app.exception_handler(HTTPException)
     async def _http_error(request: Request, err: HTTPException):
@@ -269,6 +239,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         loc = ".".join(str(p) for p in first.get("loc", ()) if p != "body") or "body"
         return error(422, f"{loc}: {first.get('msg', 'invalid value')}")
 
+
+
+def _add_info_routes(app: FastAPI, server: Server) -> None:
+    """Health, version (defaults, limits, the model), the model's joint groups."""
     @app.get("/api/health", response_model=S.Health)
     def health():
         return {"status": "ok", "version": __version__, "uptime_s": round(time.time() - server.started, 3),
@@ -276,15 +250,12 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
 
     @app.get("/api/version", response_model=S.Version)
     def version():
-        from kinetween.api import SampleConfig
-        from kinetween.diffusion.samplers import SAMPLERS
-
         m = server.model
         d = SampleConfig()
-        return {"kinetween": __version__, "samplers": list(SAMPLERS),
+        return {"kinetween": __version__, "samplers": list(SAMPLER_NAMES),
                 "defaults": {"sampler": d.sampler, "num_inference_steps": d.num_inference_steps, "eta": d.eta,
                              "noise_scale": d.noise_scale, "blend_frames": d.blend_frames, "seed": 0, "num_samples": 1,
-                             "context": 10},
+                             "context": STITCH_CONTEXT},
                 "limits": {"upload_bytes": server.upload_bytes, "max_clips": server.clips.max_clips,
                            "max_samples": MAX_SAMPLES, "max_output_frames": MAX_OUTPUT_FRAMES},
                 "model": {"checkpoint": server.checkpoint_label, "parameters": m.denoiser.num_parameters(),
@@ -299,6 +270,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
 
         return {"groups": [{"name": g, "joints": js} for g, js in groups(server.model).items()]}
 
+
+
+def _add_clip_routes(app: FastAPI, server: Server) -> None:
+    """The clip store: list, upload, get (as JSON or BVH), delete."""
     @app.get("/api/clips", response_model=S.ClipList)
     def list_clips():
         return {"clips": [c.info(server.model) for c in server.clips.list()]}
@@ -331,43 +306,38 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         server.clips.delete(clip_id)
         return Response(status_code=204)
 
+
+
+def _add_generation_routes(app: FastAPI, server: Server) -> None:
+    """In-betweening and stitching: the request built as the CLI builds it, run by the same library call."""
     @app.post("/api/inbetween", response_model=S.InbetweenResponse, responses=_ERRORS)
     def inbetween(req: S.InbetweenRequest):
         """Key poses from a motion (clip id or BVH text) in, ``num_samples`` generated motions out. Forms:
         ``keyframes`` (poses at those output frames of the motion from ``start_frame``), ``at`` alone (every
         frame of the motion is a key pose, placed at ``at``), ``pose_frames`` + ``at`` (retimed key poses).
         Constraints, as the CLI's: ``joints`` (partial-body keys), ``path`` or ``path_clip``, ``fix_feet``."""
-        from kinetween.api import check_fps, check_request, inbetween_clip, inbetween_poses, resample
+        from kinetween.api import InbetweenRequest, check_fps, run_inbetween
 
         if (req.keyframes is None) == (req.at is None):
             raise KeyframeError("keyframes: give exactly one of keyframes (poses taken at those frames) or at (the "
-                                "output frame of each key pose)")
+                                "output frame of each key pose)", param="keyframes")
         if req.pose_frames is not None and req.at is None:
-            raise KeyframeError("pose_frames: needs at (the output frame of each of those poses)")
+            raise KeyframeError("pose_frames: needs at (the output frame of each of those poses)", param="pose_frames")
         if req.at is not None and req.pose_frames is None and req.start_frame:
-            raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)")
+            raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)",
+                                param="start_frame")
         fps = check_fps(req.fps, "fps") if req.fps is not None else None
         motion, label = _source(server, req.clip, req.motion, "motion")
         cfg = _sample_config(req)
-        kw = dict(length=req.length, num_samples=req.num_samples, seed=req.seed, config=cfg, method=req.method,
-                  **_constraints(server, req))
-        if req.keyframes is not None:
-            keys = _frames(req.keyframes, "keyframes")
-            run = lambda: inbetween_clip(server.model, motion, keys, start_frame=req.start_frame, **kw)  # noqa: E731
-        else:
-            keys = _frames(req.at, "at")
-            check_request(keys, req.length, req.num_samples)
-            poses = motion
-            if req.pose_frames is not None:
-                frames = _frames(req.pose_frames, "pose_frames")
-                if len(frames) != len(keys):
-                    raise KeyframeError(f"pose_frames: {len(frames)} frames given for the {len(keys)} in at")
-                poses = _retimed_poses(server.model, motion, frames, req.start_frame, label)
-            run = lambda: inbetween_poses(server.model, poses, keys, **kw)  # noqa: E731
+        clip_form = req.keyframes is not None
+        request = InbetweenRequest(
+            clip=motion if clip_form else None, keyframes=req.keyframes, start_frame=req.start_frame,
+            poses=None if clip_form else motion, at=req.at, pose_frames=req.pose_frames, length=req.length,
+            num_samples=req.num_samples, seed=req.seed, config=cfg, method=req.method, fps=fps, name=label,
+            **_constraints(server, req))
         warned: list[str] = []
-        motions, seconds = server.generate(run, warned)
-        if fps is not None:  # as the CLI's --fps: quintic splines through the model's frames (keys kept exactly)
-            motions = [resample(m, fps, "fps") for m in motions]
+        result, seconds = server.generate(lambda: run_inbetween(server.model, [request])[0], warned)
+        motions, keys = result.motions, result.keyframes
         return JSONResponse({
             "fps": motions[0].fps, "frames": motions[0].num_frames, "keyframes": sorted(keys), "seed": req.seed,
             "method": req.method, "sampler": cfg.sampler, "num_inference_steps": cfg.num_inference_steps,
@@ -397,6 +367,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
                              "skeleton": skeleton_json(out.skeleton, out.trajectory_joint()),
                              "motion": motion_json(out, bvh=req.include_bvh, positions=req.include_positions)})
 
+
+
+def _add_file_routes(app: FastAPI, server: Server) -> None:
+    """Downloads in motion formats, the editor's page and static files."""
     @app.post("/api/convert", response_class=Response, responses=_ERRORS)
     def convert(req: S.ConvertRequest):
         """A motion (clip id or BVH text) as a file to download: ``bvh``, ``glb`` (binary glTF 2.0) or ``gltf``."""
@@ -419,4 +393,3 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
-    return app

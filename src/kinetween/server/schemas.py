@@ -11,8 +11,10 @@ from typing import Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, SkipValidation, StrictBool, StrictFloat, StrictInt, StrictStr
 
+from kinetween.config import STITCH_CONTEXT
+
 Frames = Union[list[StrictInt], StrictStr]  # [0, 1, 40] or "0-9,40"
-# Constraints are typed here for the schema and checked by the library (api.job_joints, api.path_from_rows), whose
+# Constraints are typed here for the schema and checked by the library (jobs.job_joints, api.path_from_rows), whose
 # one-line messages name the key, the frame and the row ("joints: frame 40: unknown joint group 'lgs'; ...").
 Joints = SkipValidation[Union[dict[str, Union[list[str], str]], str]]  # {"40": ["legs", "root"]} or "40:legs,root"
 PathRows = SkipValidation[list[list[float]]]  # [[frame, x, z], ...] or [[frame, x, z, yaw_deg], ...]
@@ -129,7 +131,7 @@ class ClipRef(_Body):
 class StitchRequest(_Sampling):
     clips: list[ClipRef] = Field(description="two or more clips, joined in this order")
     transition: StrictInt = Field(description="new frames between consecutive clips, at the clips' frame rate")
-    context: StrictInt = 10
+    context: StrictInt = STITCH_CONTEXT
     keep_placement: StrictBool = False
     method: Literal["model", "interpolation", "crossfade", "zero-velocity"] = "model"
 

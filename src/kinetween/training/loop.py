@@ -236,9 +236,9 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     rank, world = _distributed()
     if not resume and (out_dir / "last").exists():
         raise ConfigError(f"out_dir {out_dir}: a run is already there; pass resume=True (--resume) to continue it or choose "
-                          f"another folder")
+                          f"another folder", param="out_dir")
     if resume and not (out_dir / "last").exists():
-        raise ConfigError(f"resume: no run to resume in {out_dir} (no {out_dir / 'last'})")
+        raise ConfigError(f"resume: no run to resume in {out_dir} (no {out_dir / 'last'})", param="resume")
     tcfg = config.train
     if tcfg.select_on not in ("loss", "benchmark"):
         raise ConfigError(f"train.select_on: expected 'loss' or 'benchmark', got {tcfg.select_on!r}")
@@ -279,7 +279,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     weights = content_balanced_weights(dataset, "train", tcfg.balance_contents)
     arm_cols = arm_columns(dataset) if tcfg.arm_mix_prob > 0 else None
     if tcfg.batch_size % world:
-        raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes")
+        raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes", param="batch_size")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
     if not resume:  # the same on every rank: drawn from its own seeded stream (a fine-tuning run's baseline or
         residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))  # mixture may differ)

@@ -1,0 +1,3 @@
+from kinetween.cli import main
+
+raise SystemExit(main())
