@@ -14,7 +14,6 @@ pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from conftest import FIXTURES, REAL, run_cli  # noqa: E402
-from kinetween.cli import _as_flags  # noqa: E402
 from kinetween.data.bvh import bvh_text, load_bvh, read_bvh_text  # noqa: E402
 from kinetween.data.kinematics import global_positions  # noqa: E402
 from kinetween.server.app import create_app  # noqa: E402
@@ -236,12 +235,12 @@ def test_inbetween_errors_are_the_cli_messages(client, capsys, tmp_path):
     assert rc == 1
     message = refused(client, "POST", "/api/inbetween", 400, json={"clip": RUN, "keyframes": "0-9,40"})
     assert message == "keyframes: frame 40 is past the end of the clip (34 frames at 15 fps from source frame 0)"
-    assert err.strip() == f"kinetween: error: {_as_flags(message)}"
+    assert err.strip() == f"kinetween: error: --{message}"  # the parameter named as the flag
     rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0,5", "--samples", 3, "--sampler",
                          "ddpm", "--eta", 0.5, "--out", tmp_path / "o.bvh")
     message = refused(client, "POST", "/api/inbetween", 400, json={"clip": RUN, "keyframes": "0,5", "num_samples": 3,
                                                                    "sampler": "ddpm", "eta": 0.5})
-    assert rc == 1 and err.strip() == f"kinetween: error: {_as_flags(message)}"
+    assert message.startswith("eta: ") and rc == 1 and err.strip() == f"kinetween: error: --{message}"
 
 
 OTHER_SKELETON = (FIXTURES / "synthetic_root_positions.bvh").read_text()

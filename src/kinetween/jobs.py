@@ -11,7 +11,7 @@ from kinetween.config import MAX_JOBS, MAX_OUTPUT_FRAMES, MAX_SEED, SampleConfig
 from kinetween.diffusion.keyframes import frame_list
 from kinetween.errors import KeyframeError, KinetweenError, quote
 from kinetween.fileio import MAX_JSON_BYTES, check_outputs, json_depth_ok, read_bytes_limited
-from kinetween.api import InbetweenRequest
+from kinetween.request import InbetweenRequest
 
 JOB_KEYS = ("clip", "start_frame", "keyframes", "poses", "at", "out", "length", "seed", "joints", "path", "path_from",
             "fix_feet")
