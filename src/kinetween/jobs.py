@@ -40,64 +40,68 @@ def read_jobs(path) -> list[dict]:
         raise KinetweenError(f"{path}: the job list is empty")
     if len(jobs) > MAX_JOBS:
         raise KinetweenError(f"{path}: {len(jobs)} jobs, more than {MAX_JOBS} in one list")
-
-    def is_int(v):
-        return isinstance(v, int) and not isinstance(v, bool)
-
     for i, job in enumerate(jobs, start=1):
-        where = f"{path}: job {i}"
-        unknown = sorted(set(job) - set(JOB_KEYS))
-        if unknown:
-            raise KinetweenError(f"{where}: unknown key(s) {', '.join(quote(u) for u in unknown[:5])}; expected "
-                                 f"{', '.join(JOB_KEYS)}")
-        for key in ("clip", "poses", "out", "path", "path_from"):
-            if job.get(key) is not None and (not isinstance(job[key], str) or not job[key].strip()
-                                             or "\0" in job[key]):
-                raise KinetweenError(f"{where}: {key} must be a path, got {quote(job[key])}")
-        if job.get("path") is not None and job.get("path_from") is not None:
-            raise KinetweenError(f"{where}: give path or path_from, not both")
-        if job.get("fix_feet") is not None and not isinstance(job["fix_feet"], bool):
-            raise KinetweenError(f"{where}: fix_feet must be true or false, got {quote(json.dumps(job['fix_feet']))}")
-        if job.get("joints") is not None:
-            try:
-                job_joints(job)
-            except KeyframeError as err:
-                raise KinetweenError(f"{where}: {err}") from None
-        if (job.get("clip") is None) == (job.get("poses") is None):
-            raise KinetweenError(f"{where}: give exactly one of clip (with keyframes) or poses (with at)")
-        need, other = ("keyframes", "at") if job.get("clip") is not None else ("at", "keyframes")
-        if job.get(need) is None:
-            raise KinetweenError(f"{where}: {need} is required with {'clip' if need == 'keyframes' else 'poses'}")
-        if job.get(other) is not None or (need == "at" and job.get("start_frame") is not None):
-            extra = other if job.get(other) is not None else "start_frame"
-            raise KinetweenError(f"{where}: {extra} does not go with {'clip' if need == 'keyframes' else 'poses'}")
-        for key, lo, hi in (("start_frame", 0, None), ("length", 1, MAX_OUTPUT_FRAMES), ("seed", 0, MAX_SEED)):
-            v = job.get(key)
-            if v is None:
-                continue
-            if not is_int(v):
-                raise KinetweenError(f"{where}: {key} must be an integer, got {quote(json.dumps(v))}")
-            if v < lo or (hi is not None and v > hi):
-                raise KinetweenError(f"{where}: {key} must be {f'from {lo} to {hi}' if hi else f'>= {lo}'}, got {v}")
-        v = job[need]
-        if not isinstance(v, str) and not (isinstance(v, list) and v and all(is_int(f) for f in v)):
-            raise KinetweenError(f"{where}: {need} must be a frame list like \"0-9,40\" or a non-empty list of "
-                                 f"integers, got {quote(json.dumps(v))}")
-        try:
-            frames = frame_list(v, need)
-        except KeyframeError as err:
-            raise KinetweenError(f"{where}: {err}") from None
-        if len(set(frames)) != len(frames):
-            raise KinetweenError(f"{where}: {need}: a frame is given twice")
-        if not job.get("out"):
-            raise KinetweenError(f"{where}: out is required")
-        try:
-            check_motion_path(job["out"], "out")
-        except KinetweenError as err:
-            raise KinetweenError(f"{where}: {err}") from None
+        _check_job(job, f"{path}: job {i}")
     inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from") if j.get(k)]
     check_outputs([j["out"] for j in jobs], inputs + [path], "out")
     return jobs
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_job(job: dict, where: str) -> None:
+    """One job's keys, types, ranges, source and output (KinetweenError starting with ``where``)."""
+    unknown = sorted(set(job) - set(JOB_KEYS))
+    if unknown:
+        raise KinetweenError(f"{where}: unknown key(s) {', '.join(quote(u) for u in unknown[:5])}; expected "
+                             f"{', '.join(JOB_KEYS)}")
+    for key in ("clip", "poses", "out", "path", "path_from"):
+        if job.get(key) is not None and (not isinstance(job[key], str) or not job[key].strip()
+                                         or "\0" in job[key]):
+            raise KinetweenError(f"{where}: {key} must be a path, got {quote(job[key])}")
+    if job.get("path") is not None and job.get("path_from") is not None:
+        raise KinetweenError(f"{where}: give path or path_from, not both")
+    if job.get("fix_feet") is not None and not isinstance(job["fix_feet"], bool):
+        raise KinetweenError(f"{where}: fix_feet must be true or false, got {quote(json.dumps(job['fix_feet']))}")
+    if job.get("joints") is not None:
+        try:
+            job_joints(job)
+        except KeyframeError as err:
+            raise KinetweenError(f"{where}: {err}") from None
+    if (job.get("clip") is None) == (job.get("poses") is None):
+        raise KinetweenError(f"{where}: give exactly one of clip (with keyframes) or poses (with at)")
+    need, other = ("keyframes", "at") if job.get("clip") is not None else ("at", "keyframes")
+    if job.get(need) is None:
+        raise KinetweenError(f"{where}: {need} is required with {'clip' if need == 'keyframes' else 'poses'}")
+    if job.get(other) is not None or (need == "at" and job.get("start_frame") is not None):
+        extra = other if job.get(other) is not None else "start_frame"
+        raise KinetweenError(f"{where}: {extra} does not go with {'clip' if need == 'keyframes' else 'poses'}")
+    for key, lo, hi in (("start_frame", 0, None), ("length", 1, MAX_OUTPUT_FRAMES), ("seed", 0, MAX_SEED)):
+        v = job.get(key)
+        if v is None:
+            continue
+        if not _is_int(v):
+            raise KinetweenError(f"{where}: {key} must be an integer, got {quote(json.dumps(v))}")
+        if v < lo or (hi is not None and v > hi):
+            raise KinetweenError(f"{where}: {key} must be {f'from {lo} to {hi}' if hi else f'>= {lo}'}, got {v}")
+    v = job[need]
+    if not isinstance(v, str) and not (isinstance(v, list) and v and all(_is_int(f) for f in v)):
+        raise KinetweenError(f"{where}: {need} must be a frame list like \"0-9,40\" or a non-empty list of "
+                             f"integers, got {quote(json.dumps(v))}")
+    try:
+        frames = frame_list(v, need)
+    except KeyframeError as err:
+        raise KinetweenError(f"{where}: {err}") from None
+    if len(set(frames)) != len(frames):
+        raise KinetweenError(f"{where}: {need}: a frame is given twice")
+    if not job.get("out"):
+        raise KinetweenError(f"{where}: out is required")
+    try:
+        check_motion_path(job["out"], "out")
+    except KinetweenError as err:
+        raise KinetweenError(f"{where}: {err}") from None
 
 
 def job_joints(job: dict) -> dict[int, str] | None:
