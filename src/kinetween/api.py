@@ -5,6 +5,9 @@
     clip = kt.load_bvh("walk.bvh")
     [out] = kt.inbetween_clip(model, clip, [0, 1, 2, 40])   # key poses: output frames 0-2 and 40
     kt.save_bvh(out, "walk_inbetween.bvh")
+
+Every entry point (the CLI's ``inbetween``, its ``--jobs`` lists, the server's /api/inbetween) builds an
+``InbetweenRequest`` and calls ``run_inbetween``, which checks, generates and writes.
 """
 
 from __future__ import annotations

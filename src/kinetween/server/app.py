@@ -145,7 +145,7 @@ def _sample_config(req) -> SampleConfig:
 
 def _constraints(server: Server, req) -> dict:
     """The request's constraints as keyword arguments of ``inbetween_clip`` / ``inbetween_poses``: ``joints``
-    (api.job_joints: the job files' forms), ``path`` rows (checked by the library), ``path_clip`` -> ``path_from``
+    (jobs.job_joints: the job files' forms), ``path`` rows (checked by the library), ``path_clip`` -> ``path_from``
     (the clip's motion) and ``path_facing``, ``fix_feet``. Group names and frames are checked by the library."""
     from kinetween.api import path_from_rows
     from kinetween.jobs import job_joints
