@@ -107,3 +107,18 @@ def test_a_job_becomes_the_request_the_flags_make(tmp_path):
     assert [p.name for p in InbetweenRequest(out="o.glb", num_samples=2).outputs()] == ["o_0.glb", "o_1.glb"]
     with pytest.raises(KeyframeError, match="keyframes: a clip needs keyframes"):
         InbetweenRequest(clip=str(CLIP)).frames()
+
+
+def test_the_blender_addon_defaults_are_the_config_ones():
+    """The add-on runs in Blender without kinetween, so its property defaults are literals: they must be config's."""
+    import ast
+
+    source = Path(config.__file__).parent / "assets" / "blender" / "kinetween_addon" / "__init__.py"
+    defaults = {}
+    for node in ast.walk(ast.parse(source.read_text())):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.annotation, ast.Call):
+            for kw in node.annotation.keywords:
+                if kw.arg == "default" and isinstance(kw.value, ast.Constant):
+                    defaults[node.target.id] = kw.value.value
+    assert defaults["steps"] == SampleConfig().num_inference_steps
+    assert defaults["variety"] == SampleConfig().noise_scale
