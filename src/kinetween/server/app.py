@@ -320,12 +320,11 @@ def _add_generation_routes(app: FastAPI, server: Server) -> None:
 
         if (req.keyframes is None) == (req.at is None):
             raise KeyframeError("keyframes: give exactly one of keyframes (poses taken at those frames) or at (the "
-                                "output frame of each key pose)", param="keyframes")
+                                "output frame of each key pose)")
         if req.pose_frames is not None and req.at is None:
-            raise KeyframeError("pose_frames: needs at (the output frame of each of those poses)", param="pose_frames")
+            raise KeyframeError("pose_frames: needs at (the output frame of each of those poses)")
         if req.at is not None and req.pose_frames is None and req.start_frame:
-            raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)",
-                                param="start_frame")
+            raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)")
         fps = check_fps(req.fps, "fps") if req.fps is not None else None
         motion, label = _source(server, req.clip, req.motion, "motion")
         cfg = _sample_config(req)
