@@ -21,7 +21,7 @@ import numpy as np
 
 from kinetween.checks import (MOTION_EXTENSIONS, POSITION_LIMIT, check_fps, check_motion_path,  # noqa: F401
                               check_request, check_resample, check_values, output_frames, resample)
-from kinetween.config import MAX_OUTPUT_FRAMES, MAX_RENDER_FRAMES, STITCH_CONTEXT, SampleConfig, check_seed
+from kinetween.config import MAX_OUTPUT_FRAMES, MAX_RENDER_FRAMES, SampleConfig, check_seed
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.motion import Motion
 from kinetween.diffusion.keyframes import frame_list, parse_frame_spec  # noqa: F401

@@ -23,7 +23,7 @@ from kinetween.diffusion.conditioning import (encode_context, known_target, make
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import check_keyframes, output_length
 from kinetween.diffusion.samplers import make_sampler, sample_loop
-from kinetween.errors import CheckpointError, ConfigError, KeyframeError
+from kinetween.errors import CheckpointError, KeyframeError
 from kinetween.sampling.baselines import BASELINES
 from kinetween.sampling.constraints import (FeatureConstraints, RootPath, constrained_condition, impose_yaw,
                                             key_feature_mask, masked_interpolation, path_in_frame)
