@@ -210,3 +210,77 @@ def test_wrap_angle_into_minus_pi_pi_same_direction_numpy_and_torch():
     t = R.wrap_angle(torch.from_numpy(a))
     assert isinstance(t, torch.Tensor)
     np.testing.assert_allclose(t.numpy(), w, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------- against roma
+# roma (a test dependency only) is the reference the project's own conversions replaced: the same results to 1e-6
+# on random inputs, for every Euler order, numpy and torch, float64 and float32.
+
+roma = pytest.importorskip("roma")
+
+
+def _random_tensors(rng, n=256):
+    angles = torch.from_numpy(rng.uniform(-400, 400, size=(n, 3)))
+    quats = torch.from_numpy(random_quats(rng, n))
+    return angles, quats, roma.unitquat_to_rotmat(quats)
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_euler_conversions_match_roma(order, rng):
+    angles, quats, mats = _random_tensors(rng)
+    ref_q = roma.euler_to_unitquat(order, angles, degrees=True)
+    got_q = R.euler_to_quat(angles, order)
+    assert torch.allclose(got_q * torch.sign((got_q * ref_q).sum(-1, keepdim=True)), ref_q, atol=1e-6)
+    assert torch.allclose(R.euler_to_rotmat(angles, order), roma.euler_to_rotmat(order, angles, degrees=True),
+                          atol=1e-6)
+    assert torch.allclose(R.quat_to_euler(quats, order), roma.unitquat_to_euler(order, quats, degrees=True),
+                          atol=1e-6)
+    assert torch.allclose(R.rotmat_to_euler(mats, order), roma.rotmat_to_euler(order, mats, degrees=True),
+                          atol=1e-6)
+    np.testing.assert_allclose(R.quat_to_euler(quats.numpy(), order),
+                               roma.unitquat_to_euler(order, quats, degrees=True).numpy(), atol=1e-6)
+
+
+def test_quat_matrix_6d_and_axis_angle_conversions_match_roma(rng):
+    _, quats, mats = _random_tensors(rng)
+    pos = torch.where(quats[:, 3:] < 0, -quats, quats)
+    assert torch.allclose(R.quat_to_rotmat(quats), roma.unitquat_to_rotmat(quats), atol=1e-6)
+    assert torch.allclose(R.rotmat_to_quat(mats), pos, atol=1e-6)
+    ref = roma.rotmat_to_unitquat(mats)
+    assert torch.allclose(R.rotmat_to_quat(mats), torch.where(ref[:, 3:] < 0, -ref, ref), atol=1e-6)
+    six = torch.from_numpy(rng.normal(size=(256, 6)) * 3)
+    assert torch.allclose(R.rot6d_to_rotmat(six), roma.special_gramschmidt(six.reshape(-1, 3, 2)), atol=1e-6)
+    rotvec = torch.from_numpy(rng.normal(size=(256, 3)) * 2)
+    rotvec[:4] = torch.tensor([[0.0, 0, 0], [1e-9, 0, 0], [0, np.pi, 0], [0, 0, -1e-4]], dtype=torch.float64)
+    assert torch.allclose(R.axis_angle_to_quat(rotvec), roma.rotvec_to_unitquat(rotvec), atol=1e-6)
+    assert torch.allclose(R.axis_angle_to_rotmat(rotvec), roma.rotvec_to_rotmat(rotvec), atol=1e-6)
+    assert torch.allclose(R.quat_to_axis_angle(quats), roma.unitquat_to_rotvec(quats), atol=1e-6)
+    other = torch.from_numpy(random_quats(rng, 256))
+    assert torch.allclose(R.quat_multiply(quats, other), roma.quat_product(quats, other), atol=1e-6)
+    assert torch.allclose(R.quat_inverse(quats), roma.quat_conjugation(quats), atol=1e-6)
+    for w in (0.0, 0.3, 0.5, 0.9, 1.0):  # roma's steps make a leading axis: one weight at a time
+        ref = roma.unitquat_slerp(quats, other, torch.tensor([w], dtype=torch.float64), shortest_arc=True)[0]
+        got = R.quat_slerp(quats, other, torch.full((256,), w, dtype=torch.float64))
+        assert torch.allclose(got * torch.sign((got * ref).sum(-1, keepdim=True)), ref, atol=1e-6)
+
+
+def test_float32_tensors_stay_float32_and_match_roma(rng):
+    _, quats, _ = _random_tensors(rng)
+    q32 = quats.float()
+    m = R.quat_to_rotmat(q32)
+    assert m.dtype == torch.float32 and R.rotmat_to_quat(m).dtype == torch.float32
+    assert torch.allclose(R.rot6d_to_rotmat(R.rotmat_to_rot6d(m)), roma.special_gramschmidt(m[..., :2]), atol=1e-6)
+    assert torch.allclose(R.quat_to_euler(q32, "ZXY"), roma.unitquat_to_euler("ZXY", q32, degrees=True), atol=1e-3)
+
+
+def test_numpy_callers_never_import_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\nfrom kinetween.data import rotations as R\n"
+            "q = R.euler_to_quat(np.ones((4, 3)), 'ZXY'); m = R.quat_to_rotmat(q)\n"
+            "R.rotmat_to_euler(m, 'XYZ'); R.rot6d_to_quat(R.quat_to_rot6d(q)); R.quat_slerp(q, q, np.ones(4))\n"
+            "R.quat_multiply(q, R.quat_inverse(q)); R.quat_to_axis_angle(q); R.quat_fix_sign_flips(q)\n"
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr

@@ -22,13 +22,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import roma
 import torch
 
 from kinetween.data.features import FeatureLayout, find_hip_joints
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
-from kinetween.data.rotations import rotmat_to_quat
+from kinetween.data.rotations import axis_angle_to_rotmat, rotmat_to_quat
 from kinetween.errors import KinetweenError
 
 UP = 1  # Y up, as the BVH data
@@ -154,7 +153,7 @@ def two_bone_ik(a, b, c, target, normal):
     s1 = np.einsum("nij,nj->ni", R_hip, c - b)
     s2 = c_new - b_new
     angle = np.arctan2(np.sum(np.cross(s1, s2) * n, axis=1), np.sum(s1 * s2, axis=1))
-    R_knee = roma.rotvec_to_rotmat(torch.from_numpy(n * angle[:, None])).numpy()
+    R_knee = axis_angle_to_rotmat(n * angle[:, None])
     return R_hip, R_knee, c_new
 
 
