@@ -13,19 +13,18 @@ import argparse
 from collections import defaultdict
 
 import torch
-from tqdm import tqdm
 
 from kinetween.api import load_model
 from kinetween.data.dataset import load_dataset, window_contents
+from kinetween.evaluation.benchmark import CONTEXT, TRANSITIONS, benchmark_windows, inbetweening_benchmark
 from kinetween.evaluation.canonical import position_stats
-from kinetween.evaluation.evaluate import BENCH_STRIDE, CONTEXT, QUICK, TRANSITIONS, _benchmark, _windows
 from kinetween.sampling.inbetween import SampleConfig
 
 
-def windows_by_content(ds, split: str, L: int) -> dict[str, torch.Tensor]:
-    """The benchmark's windows (``evaluate._windows``: pieces of L frames every BENCH_STRIDE), grouped by content."""
+def windows_by_content(ds, split: str) -> dict[str, torch.Tensor]:
+    """The benchmark's windows (``benchmark_windows``: pieces every BENCH_STRIDE frames), grouped by content."""
     rows: list = []
-    windows = _windows(ds, L, L, BENCH_STRIDE, None, split, sources=rows)
+    windows = benchmark_windows(ds, split, sources=rows)
     contents = window_contents(ds, split)
     groups = defaultdict(list)
     for piece, row in zip(windows, rows):
@@ -42,20 +41,15 @@ def main():
     ap.add_argument("--noise-scale", type=float, default=SampleConfig.noise_scale, help="sampling temperature")
     args = ap.parse_args()
     model, ds = load_model(args.checkpoint), load_dataset(args.data)
-    L = CONTEXT + max(TRANSITIONS) + 1
-    groups = windows_by_content(ds, args.split, L)
+    groups = windows_by_content(ds, args.split)
     stats = position_stats(ds, "train", CONTEXT - 1, 256)
     total = sum(len(v) for v in groups.values())
     print(f"{args.split}: {total} windows\n| content | windows | L2P model / interpolation 5 / 15 / 30 | "
           "interpolation L2P 5 / 15 / 30 |\n|---|---|---|---|")
     summed = {T: [0.0, 0.0] for T in TRANSITIONS}
     for name in sorted(groups, key=lambda k: -len(groups[k])):
-        result = {"physical": {}}
-        with tqdm(disable=True) as bar:
-            _benchmark(model, ds, groups[name], stats, dict(QUICK, samples=1, examples=0),
-                       SampleConfig(noise_scale=args.noise_scale),
-                       torch.Generator().manual_seed(args.seed), bar, result, [])
-        b = result["inbetweening"]
+        b = inbetweening_benchmark(model, ds, groups[name], stats, config=SampleConfig(noise_scale=args.noise_scale),
+                                   generator=torch.Generator().manual_seed(args.seed))["inbetweening"]
         m = [b["model"][str(T)]["l2p"] for T in TRANSITIONS]
         i = [b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS]
         for T, a, c in zip(TRANSITIONS, m, i):

@@ -2,16 +2,15 @@
 physical measures, for the baselines and (when given) a model, on a prepared dataset's test split or a folder of
 BVH clips. Everything is scored through ``canonical.canonicalize``; see docs/reference.md section 3.
 
-In-betweening: sub-windows of 10 + 30 + 1 frames every 20 frames of each test window (LaFAN1 cuts every 40 frames
-at 30 fps); for T in 5, 15, 30 the keys are frames 0-9 and 10 + T, and only the T transition frames are scored,
-re-centred on the last context frame. ``model`` is the mean over N samples (each scored on its own),
-``model_best_of_n`` the best sample of each window by L2P.
+In-betweening: ``benchmark.inbetweening_benchmark`` (the LaFAN1 protocol; its module says how).
 Distribution: each full-length test window is a condition with |c| random key frames; the generated windows and
 the real ones (canonical at frame 0) are embedded by the evaluator. Each repeat splits the real windows into two
 random disjoint halves A and B: ``real`` FID is FID(A, B), a method's FID is FID(generated from A's keys, B), so
 both compare sets of the same sizes and the Real row is what a perfect generator would score (FID is biased
 upwards for small sets). Diversity: 300 pairs of all generated windows; Multimodality: several samples of a
 subset of conditions. Mean and 95% interval over repeats, each with fresh splits, keys and samples.
+Every generation goes through ``sampling.inbetween.inbetween_windows`` (the path of a user's in-between); the only
+keys imposed here are the diagnostic variants (the same generation without a blend, or with a 2-frame one).
 """
 
 from __future__ import annotations
@@ -25,34 +24,30 @@ from tqdm import tqdm
 
 import kinetween
 from kinetween.data.bvh import load_bvh
-from kinetween.data.dataset import Dataset, iterate_windows, load_dataset
-from kinetween.data.features import (WORLD, canonicalize_window, facing_yaw, motion_to_features, reference_frame,
-                                     to_frame)
+from kinetween.data.dataset import Dataset, load_dataset
+from kinetween.data.features import WORLD, facing_yaw, motion_to_features, reference_frame, to_frame
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.skeleton import skeleton_to_json
 from kinetween.errors import ConfigError, DatasetError
 from kinetween.evaluation import metrics as M
-from kinetween.evaluation.canonical import ScoredMotion, canonicalize, position_stats
+from kinetween.evaluation.benchmark import (BASELINES, BENCH_STRIDE, CONTEXT, TRANSITIONS, UNIT_TO_M,
+                                            benchmark_windows, generate_windows, inbetweening_benchmark,
+                                            random_key_masks, score_transition, scored_position_std, split_windows,
+                                            validation_benchmark)
+from kinetween.evaluation.canonical import canonicalize, position_stats
 from kinetween.evaluation.evaluator import load_evaluator
 from kinetween.evaluation.stitching import PAIRS as STITCH_PAIRS, benchmark_or_skip
 from kinetween.fileio import display_path
-from kinetween.sampling.baselines import interpolation, zero_velocity
-from kinetween.sampling.inbetween import SampleConfig, check_skeleton, generate, impose_keys
+from kinetween.sampling.inbetween import SampleConfig, check_skeleton, impose_keys
 
 __all__ = ["evaluate", "DEFAULT_EVALUATOR", "load_test_data", "score_transition", "CONTEXT", "TRANSITIONS",
-           "KEY_COUNTS"]
+           "KEY_COUNTS", "validation_benchmark", "scored_position_std"]
 
-CONTEXT = 10  # past frames given as keys (LaFAN1)
-TRANSITIONS = (5, 15, 30)
 KEY_COUNTS = (10, 20)  # |c| of the paper's table 1
-BENCH_STRIDE = 20  # LaFAN1's 40 frames at 30 fps, at 15 fps
-UNIT_TO_M = 0.01  # the data is in centimetres
-VAL_STATS_WINDOWS = 256  # training windows behind the validation benchmark's L2P z-scoring (and l_p_scored's)
 FULL = dict(samples=10, repeats=20, bench_windows=None, dist_windows=None, mm_conditions=20, stitch_windows=64,
             stats_windows=1024, examples=3)
 QUICK = dict(samples=3, repeats=3, bench_windows=8, dist_windows=16, mm_conditions=4, stitch_windows=8,
              stats_windows=64, examples=1)
-BASELINES = {"zero_velocity": zero_velocity, "interpolation": interpolation}
 STITCH_QUICK_PAIRS = 4  # pairs of the stitching benchmark with --quick (full: STITCH_PAIRS)
 DEFAULT_EVALUATOR = Path(kinetween.__file__).parent / "assets" / "evaluator"  # shipped package data
 
@@ -113,41 +108,7 @@ def _check_compatible(ds: Dataset, other, what: str) -> None:
                           f"{len(ds.layout.feature_joints)} at {ds.fps:g} fps, {ds.window}-frame windows")
 
 
-def _windows(ds: Dataset, min_length: int, crop: int, stride: int | None, limit: int | None, split: str = "test",
-             sources: list | None = None):
-    """Test windows of at least ``min_length`` frames, cut into ``crop``-frame pieces every ``stride`` frames
-    (None: one piece from the start), canonical at their first frame; evenly thinned to ``limit``. -> (N, crop, F).
-    ``sources``, when given, receives each piece's row of ``ds.windows(split)``, in the same order."""
-    pieces, rows = [], []
-    for b in iterate_windows(ds, split, batch_size=64):
-        x = canonicalize_window(b.features.double(), b.yaw.double(), 0)
-        for i, n in enumerate(b.lengths.tolist()):
-            if n >= min_length:
-                for s in (range(0, n - crop + 1, stride) if stride else [0]):
-                    pieces.append(canonicalize_window(b.features[i, s:s + crop].double(),
-                                                      b.yaw[i, s:s + crop].double(), 0) if s else x[i, :crop])
-                    rows.append(int(b.index[i]))
-    if limit is not None and len(pieces) > limit:
-        keep = [int(k) for k in np.linspace(0, len(pieces) - 1, limit).round()]
-        pieces, rows = [pieces[k] for k in keep], [rows[k] for k in keep]
-    if sources is not None:
-        sources.extend(rows)
-    return torch.stack(pieces).float() if pieces else torch.zeros(0, crop, ds.layout.feature_dim)
-
-
 # --------------------------------------------------------------------------------------- generation
-
-def _generate(model, method: str, known, kmask, pad, cfg: SampleConfig, gen, bar, chunk: int = 64):
-    """known (N, W, F) canonical features, kmask / pad (N, W) -> (N, W, F) before any overwrite of the keys,
-    through ``sampling.inbetween.generate``: the call every ``kinetween inbetween`` window goes through."""
-    if method in BASELINES:
-        return BASELINES[method](known, kmask)
-    out = []
-    for a in range(0, len(known), chunk):
-        out.append(generate(model, known[a:a + chunk], kmask[a:a + chunk], pad[a:a + chunk], cfg, gen))
-        bar.update(len(out[-1]))
-    return torch.cat(out)
-
 
 def _frame0(x, layout, parents):
     """Re-canonicalise (N, W, F) at frame 0 (the evaluator's convention)."""
@@ -157,84 +118,9 @@ def _frame0(x, layout, parents):
 
 # --------------------------------------------------------------------------------------- scoring
 
-def score_transition(pred: ScoredMotion, truth: ScoredMotion, frames, mean, std) -> dict:
-    """L2Q, L2P (z-scored with ``mean``/``std`` (J, 3)), NPSS and the mean joint position error (``mpe``, in the
-    data's units: cm; every axis alike, as a user measures it) of ``pred`` against ``truth`` on ``frames``.
-
-    Over the moving joints: static ones add zeros to the L2 norms but would dilute NPSS's power weighting."""
-    j = list(truth.moving)
-    p, t = pred.frames(frames), truth.frames(frames)
-    pq, tq = p.quats[:, :, j], t.quats[:, :, j]
-    B, T, J, _ = pq.shape
-    return {"l2q": M.l2q(pq, tq), "l2p": M.l2p(p.positions[:, :, j], t.positions[:, :, j], mean[j], std[j]),
-            "npss": M.npss(pq.reshape(B, T, J * 4), tq.reshape(B, T, J * 4)),
-            "mpe": M.mean_position_error(p.positions[:, :, j], t.positions[:, :, j])}
-
-
 def _ci(values) -> dict:
     m, h = M.mean_and_ci95(values)
     return {"mean": m, "ci95": h}
-
-
-def _benchmark(model, ds, windows, stats, s, cfg, gen, bar, result, examples):
-    lay, sk = ds.layout, ds.skeleton
-    methods = list(BASELINES) + (["model", "model_best_of_n"] if model is not None else [])
-    bench = {m: {} for m in methods}
-    kf_err, pops = {}, {}
-    for T in TRANSITIONS:
-        L = CONTEXT + T + 1
-        W = max(L, model.window if model is not None else ds.window)
-        known = torch.cat([windows[:, :L], windows[:, L - 1:L].expand(-1, W - L, -1)], dim=1)  # edge-pad
-        kmask = torch.zeros(W, dtype=torch.bool)
-        kmask[:CONTEXT], kmask[L - 1] = True, True
-        pad = torch.arange(W) >= L
-        frame = reference_frame(windows[:, :L], lay, sk.parents, CONTEXT - 1)
-        truth = canonicalize(windows[:, :L], lay, sk, frame=frame)
-        tr = slice(CONTEXT, CONTEXT + T)
-        outs = {}
-        for name in BASELINES:
-            pred = BASELINES[name](known, kmask.expand(len(known), W))
-            outs[name] = pred
-            bench[name][str(T)] = score_transition(canonicalize(pred[:, :L], lay, sk, frame=frame), truth, tr, *stats)
-        if model is not None:
-            N, B = s["samples"], len(windows)
-            rep = lambda x: x.repeat(N, *([1] * (x.dim() - 1)))  # noqa: E731  sample-major rows
-            pre = _generate(model, "model", rep(known), kmask.expand(N * B, W), pad.expand(N * B, W), cfg, gen, bar)
-            post = impose_keys(pre, rep(known), kmask, cfg.blend_frames)
-            scored = [canonicalize(post[i * B:(i + 1) * B, :L], lay, sk, frame=frame) for i in range(N)]
-            per = [score_transition(sc, truth, tr, *stats) for sc in scored]
-            bench["model"][str(T)] = {k: float(np.mean([p[k] for p in per])) for k in per[0]}
-            l2p_each = np.array([[M.l2p(sc.positions[b:b + 1, tr], truth.positions[b:b + 1, tr], *stats)
-                                  for b in range(B)] for sc in scored])  # (N, B)
-            best = l2p_each.argmin(0)
-            pick = ScoredMotion(np.stack([scored[n].positions[b] for b, n in enumerate(best)]),
-                                np.stack([scored[n].quats[b] for b, n in enumerate(best)]), truth.moving)
-            bench["model_best_of_n"][str(T)] = score_transition(pick, truth, tr, *stats)
-            pre_s = canonicalize(pre[:B, :L], lay, sk, frame=frame)
-            kf_err[f"lafan_{T}"] = M.keyframe_error(pre_s.body_positions, truth.body_positions,
-                                                    np.broadcast_to(kmask[:L].numpy(), (B, L)), UNIT_TO_M)
-            outs["model"] = post
-            keys = np.broadcast_to(kmask[:L].numpy(), (B, L))  # the pop at the last context frame
-            for name, sc in (("real", truth), ("interpolation", canonicalize(outs["interpolation"][:, :L], lay, sk,
-                                                                             frame=frame)), ("model", scored[0])):
-                pops.setdefault(name, {})[str(T)] = M.velocity_pop(sc.body_positions, keys, UNIT_TO_M, ds.fps)
-        if T == max(TRANSITIONS):
-            for i in range(min(s["examples"], len(windows))):
-                examples.append({"label": f"benchmark window {i}, transition {T}",
-                                 "keyframes": list(range(CONTEXT)) + [L - 1],
-                                 "motions": {"truth": windows[i, :L]} | {k: v[i, :L] for k, v in outs.items()}})
-    result["inbetweening"] = bench
-    if pops:
-        result["physical"]["lafan_velocity_pop_mps"] = pops
-    if kf_err:
-        result["physical"]["keyframe_error_m"] = {"model": kf_err}
-
-
-def _random_masks(n: int, W: int, k: int, rng) -> torch.Tensor:
-    mask = np.zeros((n, W), dtype=bool)
-    for i in range(n):
-        mask[i, rng.choice(W, size=k, replace=False)] = True
-    return torch.from_numpy(mask)
 
 
 def _distribution(model, evaluator, ds, real, s, cfg, gen, bar, rng, result):
@@ -258,14 +144,14 @@ def _distribution(model, evaluator, ds, real, s, cfg, gen, bar, rng, result):
         rows["real"]["fid"].append(M.fid(emb_real[part_a], emb_real[part_b]))
         rows["real"]["diversity"].append(M.diversity(emb_real, 300, rng))
         for k in KEY_COUNTS:
-            kmask = _random_masks(N, W, min(k, W), rng)
+            kmask = random_key_masks(N, W, min(k, W), rng)
             mm_idx = rng.choice(N, size=min(s["mm_conditions"], N), replace=False)
             extra = np.repeat(mm_idx, s["samples"] - 1)
             idx = torch.from_numpy(np.concatenate([np.arange(N), extra]))
             known, km = real[idx], kmask[idx]
             for m in methods:
-                pre = _generate(model, m, known, km, torch.zeros_like(km), cfg, gen, bar)
-                post = impose_keys(pre, known, km, cfg.blend_frames)
+                post, pre = generate_windows(model, BASELINES.get(m, m), known, km, torch.zeros_like(km), cfg, gen,
+                                             bar, return_raw=True)
                 emb = evaluator.embed_features(_frame0(post, lay, parents))
                 row = rows[m][str(k)]
                 row["fid"].append(M.fid(emb[part_a], emb_real[part_b]))  # same sizes as the Real row
@@ -274,7 +160,7 @@ def _distribution(model, evaluator, ds, real, s, cfg, gen, bar, rng, result):
                     groups = np.stack([np.concatenate([emb[i:i + 1], emb[N:][extra == i]]) for i in mm_idx])
                     row["multimodality"].append(M.multimodality(groups, 10, rng))
                 if r == 0:
-                    _physical_random(phys, m, k, pre[:N], real[:N], kmask, cfg, real_s, skate, ds)
+                    _physical_random(phys, m, k, pre[:N], post[:N], real[:N], kmask, real_s, skate, ds)
     out = {"real": {key: _ci(v) for key, v in rows["real"].items()}}
     for m in methods:
         out[m] = {k: {key: (_ci(v) if v else None) for key, v in d.items()} for k, d in rows[m].items()}
@@ -283,9 +169,10 @@ def _distribution(model, evaluator, ds, real, s, cfg, gen, bar, rng, result):
     result["distribution"] = out
 
 
-def _physical_random(phys, method, k, pre, real, kmask, cfg, real_s, skate, ds):
-    """Keyframe error (before the overwrite), velocity pop (after it, without and with a 2-frame blend) and foot
-    skating of one method's generations with |c| = k random keys, all in the real windows' frame."""
+def _physical_random(phys, method, k, pre, post, real, kmask, real_s, skate, ds):
+    """Keyframe error (of ``pre``, before the overwrite), velocity pop (after it, without and with a 2-frame blend)
+    and foot skating (of ``post``, the output) of one method's generations with |c| = k random keys, all in the real
+    windows' frame."""
     lay, sk = ds.layout, ds.skeleton
     frame = reference_frame(real, lay, sk.parents, 0)
     sc = lambda x: canonicalize(x, lay, sk, frame=frame)  # noqa: E731
@@ -299,7 +186,7 @@ def _physical_random(phys, method, k, pre, real, kmask, cfg, real_s, skate, ds):
         pop.setdefault("model_blend2", {})[str(k)] = M.velocity_pop(post2.body_positions, mask, UNIT_TO_M, ds.fps)
         phys.setdefault("keyframe_error_m", {}).setdefault("model", {})[f"keys_{k}"] = M.keyframe_error(
             sc(pre).body_positions, real_s.body_positions, mask, UNIT_TO_M)
-    phys["foot_skating"].setdefault(method, {})[str(k)] = skate(sc(impose_keys(pre, real, kmask, cfg.blend_frames)))
+    phys["foot_skating"].setdefault(method, {})[str(k)] = skate(sc(post))
 
 
 def _stitches(model, ds, real, cfg, gen, bar, result):
@@ -312,79 +199,16 @@ def _stitches(model, ds, real, cfg, gen, bar, result):
     frame = reference_frame(real, lay, sk.parents, 0)
     jerk = lambda x: M.seam_jerk(canonicalize(x, lay, sk, frame=frame).body_positions, seams, ds.fps,  # noqa: E731
                                  unit_to_m=UNIT_TO_M)
-    out = {"real": jerk(real), "interpolation": jerk(interpolation(real, kmask.expand(N, W)))}
+    no_pad = torch.zeros(N, W, dtype=torch.bool)
+    out = {"real": jerk(real),
+           "interpolation": jerk(generate_windows(None, BASELINES["interpolation"], real, kmask.expand(N, W), no_pad,
+                                                  cfg, gen))}
     if model is not None:
-        pre = _generate(model, "model", real, kmask.expand(N, W), torch.zeros(N, W, dtype=torch.bool), cfg, gen, bar)
-        out["model"] = jerk(impose_keys(pre, real, kmask, cfg.blend_frames))
+        post, pre = generate_windows(model, "model", real, kmask.expand(N, W), no_pad, cfg, gen, bar, return_raw=True)
+        out["model"] = jerk(post)
         out["model_blend2"] = jerk(impose_keys(pre, real, kmask, 2))
     out["seams"], out["windows"] = seams, N
     result["physical"]["seam_jerk"] = out
-
-
-# --------------------------------------------------------------------------------------- validation
-
-_STATS: dict = {}
-
-
-def _val_stats(dataset: Dataset):
-    """The validation benchmark's L2P z-scoring, (J, 3) mean and std, computed once per dataset."""
-    key = (id(dataset), dataset.meta.get("data_hash"))
-    if key not in _STATS:
-        _STATS[key] = position_stats(dataset, "train", CONTEXT - 1, VAL_STATS_WINDOWS)
-    return _STATS[key]
-
-
-def scored_position_std(dataset: Dataset) -> np.ndarray:
-    """(J, 3) std of the training windows' positions that the validation benchmark's L2P z-scores with (static
-    joints 1e-3): what ``train.losses.l_p_scored`` weighs position errors by."""
-    return _val_stats(dataset)[1]
-
-
-def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: int | None = None, seed: int = 0,
-                         config: SampleConfig = SampleConfig()) -> dict:
-    """The LaFAN1 benchmark on ``split`` with one sample per window at the default sampler, for choosing
-    checkpoints and settings: {"score", "ratio_5", "ratio_15", "ratio_30", "mpe_ratio_5", ..., "pop", "pop_keys"}
-    where ratio_T is the model's L2P over interpolation's, mpe_ratio_T the same for the mean joint position error
-    (reported, not scored), pop the model's velocity pop at the last context frame over real motion's,
-    pop_keys the same at 10 random key poses of whole windows (the report's |c| = 10 pop), and
-    score = mean ratio + 0.1 * (max(0, pop - 1.5) + max(0, pop_keys - 1.5)) (a pop within 1.5x real motion's
-    costs nothing)."""
-    L = CONTEXT + max(TRANSITIONS) + 1
-    if not len(dataset.windows(split)):
-        split = "train"
-    w = _windows(dataset, L, L, BENCH_STRIDE, windows or model.config.train.val_windows, split)
-    if len(w) == 0:
-        raise DatasetError(f"{dataset.path}: no {split} window has the {L} frames the validation benchmark needs")
-    result = {"physical": {}}
-    with tqdm(disable=True) as bar:
-        _benchmark(model, dataset, w, _val_stats(dataset), dict(QUICK, samples=1, examples=0), config,
-                   torch.Generator().manual_seed(seed), bar, result, [])
-    b, pops = result["inbetweening"], result["physical"]["lafan_velocity_pop_mps"]
-    out = {f"ratio_{T}": b["model"][str(T)]["l2p"] / b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS}
-    out |= {f"mpe_ratio_{T}": b["model"][str(T)]["mpe"] / b["interpolation"][str(T)]["mpe"] for T in TRANSITIONS}
-    out["pop"] = float(np.mean([pops["model"][str(T)] / max(pops["real"][str(T)], 1e-6) for T in TRANSITIONS]))
-    out["pop_keys"] = _random_key_pop(model, dataset, split, windows or model.config.train.val_windows, seed, config)
-    penalty = max(0.0, out["pop"] - 1.5) + (max(0.0, out["pop_keys"] - 1.5) if np.isfinite(out["pop_keys"]) else 0.0)
-    out["score"] = float(np.mean([out[f"ratio_{T}"] for T in TRANSITIONS]) + 0.1 * penalty)
-    return out
-
-
-def _random_key_pop(model, dataset: Dataset, split: str, windows: int, seed: int, config: SampleConfig) -> float:
-    """The model's velocity pop at 10 random key poses of whole ``split`` windows over real motion's (NaN when no
-    window is long enough)."""
-    W = model.window
-    real = _windows(dataset, W, W, None, windows, split)
-    if len(real) == 0:
-        return float("nan")
-    kmask = _random_masks(len(real), W, min(10, W), np.random.default_rng(seed))
-    with tqdm(disable=True) as bar:
-        pre = _generate(model, "model", real, kmask, torch.zeros_like(kmask), config,
-                        torch.Generator().manual_seed(seed), bar)
-    lay, sk = dataset.layout, dataset.skeleton
-    frame = reference_frame(real, lay, sk.parents, 0)
-    pop = [M.velocity_pop(canonicalize(x, lay, sk, frame=frame).body_positions, kmask.numpy(), UNIT_TO_M, dataset.fps)
-           for x in (impose_keys(pre, real, kmask, 0), real)]
-    return float(pop[0] / max(pop[1], 1e-6))
 
 
 # --------------------------------------------------------------------------------------- entry point
@@ -439,11 +263,10 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         model.denoiser.eval()
     rng = np.random.default_rng([seed, 7])
     gen = torch.Generator().manual_seed(seed)
-    L = CONTEXT + max(TRANSITIONS) + 1
-    bench_windows = _windows(ds, L, L, BENCH_STRIDE, s["bench_windows"], split)
+    bench_windows = benchmark_windows(ds, split, s["bench_windows"])
     if len(bench_windows) == 0:
-        raise DatasetError(f"{data}: no test window has the {L} frames the benchmark needs")
-    real = _windows(ds, ds.window, ds.window, None, s["dist_windows"], split)
+        raise DatasetError(f"{data}: no test window has the {bench_windows.shape[1]} frames the benchmark needs")
+    real = split_windows(ds, split, limit=s["dist_windows"])
     stitch = real[:: max(1, int(np.ceil(len(real) / s["stitch_windows"])))] if len(real) else real
     dist_ok = evaluator is not None and len(real) >= 4
     planned = 0
@@ -455,11 +278,13 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
     stats_split = "train" if source == "dataset" and len(ds.windows("train")) else "test"
     stats = position_stats(ds, stats_split, CONTEXT - 1, s["stats_windows"])
     result = {"inbetweening": {}, "distribution": {}, "physical": {}}
-    examples: list = []
     seconds = {}
     with tqdm(total=max(planned, 1), desc="evaluate", unit="sample", disable=not progress) as bar:
         t = time.perf_counter()
-        _benchmark(model, ds, bench_windows, stats, s, config, gen, bar, result, examples)
+        bench = inbetweening_benchmark(model, ds, bench_windows, stats, samples=s["samples"], config=config,
+                                       generator=gen, examples=s["examples"], bar=bar)
+        result["inbetweening"], examples = bench["inbetweening"], bench["examples"]
+        result["physical"].update(bench["physical"])
         seconds["inbetweening"] = time.perf_counter() - t
         t = time.perf_counter()
         if dist_ok:

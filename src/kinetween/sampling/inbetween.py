@@ -192,13 +192,14 @@ def _sample_constrained(model, canon: torch.Tensor, keyframe_mask: torch.Tensor,
 @torch.no_grad()
 def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
              config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
-             method: str = "model", chunk: int = 64, constraints: FeatureConstraints | None = None) -> torch.Tensor:
+             method="model", chunk: int = 64, constraints: FeatureConstraints | None = None) -> torch.Tensor:
     """known (N, W, F) un-normalised features (read at key frames only), keyframe_mask (N, W) or (W,), pad_mask
     likewise (True = padding) -> (N, W, F) in the same frame as ``known``, before any final overwrite of the keys.
 
     Each row is canonicalised at its first key frame, as in training, generated and brought back.
     ``constraints``: dims of other frames whose ``known`` value is imposed, and facings (``sampling/constraints``);
-    the interpolation baseline then interpolates each dim through the frames where it is known."""
+    the interpolation baseline then interpolates each dim through the frames where it is known. ``method``: "model",
+    a baseline's name (``sampling.baselines``) or a baseline ``fn(known, keyframe_mask) -> features``."""
     N, W, F = known.shape
     mask = keyframe_mask.expand(N, W)
     if constraints is not None and not constraints.any():
@@ -208,6 +209,8 @@ def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: 
                                          None if constraints.yaw is None else constraints.yaw.expand(N, W))
     if method == "interpolation" and constraints is not None:
         return masked_interpolation(known, mask[..., None] | constraints.dims)
+    if callable(method):
+        return method(known, mask)
     if method in BASELINES:
         return BASELINES[method](known, mask)
     if method != "model":
@@ -249,11 +252,17 @@ def impose_keys(features: torch.Tensor, known: torch.Tensor, keyframe_mask: torc
 
 def inbetween_windows(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
                       config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
-                      method: str = "model") -> torch.Tensor:
-    """``generate`` then ``impose_keys``: the path every in-between takes (``inbetween`` window by window, and
-    ``evaluate``), so what is scored is what users get."""
-    pre = generate(model, known, keyframe_mask, pad_mask, config, generator, method)
-    return impose_keys(pre, known, keyframe_mask, config.blend_frames)
+                      method="model", *, constraints: FeatureConstraints | None = None,
+                      fixed: torch.Tensor | None = None, return_raw: bool = False):
+    """``generate`` then ``impose_keys``: the path every in-between takes (``inbetween`` window by window,
+    ``evaluate`` and the benchmarks), so what is scored is what users get. known (N, W, F), keyframe_mask and
+    pad_mask (N, W) or (W,) as for ``generate``; ``method`` "model", a baseline's name or a baseline
+    ``fn(known, keyframe_mask) -> features``. ``fixed`` (N, W) or (W,): the frames whose ``known`` value is imposed
+    afterwards (None: the key frames; ``inbetween`` also fixes frames of the overlap it did not give as keys).
+    Returns (N, W, F), or with ``return_raw`` (that, the generation before the overwrite)."""
+    pre = generate(model, known, keyframe_mask, pad_mask, config, generator, method, constraints=constraints)
+    out = impose_keys(pre, known, keyframe_mask if fixed is None else fixed, config.blend_frames)
+    return (out, pre) if return_raw else out
 
 
 def blend_keyframes(features: torch.Tensor, known: torch.Tensor, keyframe_mask: torch.Tensor,
@@ -356,10 +365,12 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
             y = torch.full((W,), float("nan"))
             y[:e - s] = yaw_w
             cons = FeatureConstraints(d, y if torch.isfinite(y).any() else None)
-        pre = generate(model, known, kmask, pad, config, generator, method, constraints=cons)[:, :e - s]
         # Impose (with an optional blend) every frame already fixed: the user's key poses and the overlap with a
         # window generated before, which stays an exact copy.
-        window_out = impose_keys(pre, out[:, s:e], fixed, config.blend_frames)
+        fixed_w = torch.zeros(W, dtype=torch.bool)
+        fixed_w[:e - s] = fixed
+        window_out = inbetween_windows(model, known, kmask, pad, config, generator, method, constraints=cons,
+                                       fixed=fixed_w)[:, :e - s]
         if cons is not None:  # and the constrained dims of partial keys and the path, exactly
             window_out = torch.where(dims_w, out[:, s:e], window_out)
             window_out = impose_yaw(window_out, yaw_w.expand(S, -1), layout, model.skeleton.parents)
