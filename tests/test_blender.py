@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import kinetween
+from kinetween.assets import BLENDER_EXPORT_POSES
 from kinetween.cli import main
 from kinetween.data.amass import NeutralSkeletonWarning, load_amass
 from kinetween.data.bvh import load_bvh, save_bvh
@@ -25,7 +25,7 @@ from kinetween.gltf import save_gltf
 
 HERE = Path(__file__).parent
 CLIP = HERE / "fixtures" / "real" / "dataset-2_run_active_001.bvh"
-EXPORT_HELPER = Path(kinetween.__file__).parent / "assets" / "blender" / "export_poses.py"
+EXPORT_HELPER = BLENDER_EXPORT_POSES
 KEY_FRAMES = [0, 7, 19]  # source frames exported as key poses
 BLENDER = os.environ.get("KINETWEEN_BLENDER") or shutil.which("blender")
 

@@ -20,12 +20,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kinetween.assets import CLIPS
 from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, read_bvh_text
 from kinetween.data.kinematics import global_positions
 from kinetween.sampling.inbetween import SampleConfig
 
-CLIP = Path(__file__).resolve().parents[1] / "src" / "kinetween" / "assets" / "clips" / "dataset-2_run_active_001.bvh"
+CLIP = CLIPS / "dataset-2_run_active_001.bvh"
 KEYS = [1, 21, 41]  # Blender frames (BVH frame k is frame 1 + k) kept as key poses: 30 fps, so model frames 0, 10, 20
 BLENDER = os.environ.get("KINETWEEN_BLENDER") or shutil.which("blender")
 # Or a Python with Blender as a module (pip install bpy==4.5.*, Python 3.11): the 4.4+ action API without a build.

@@ -3,17 +3,14 @@ motion: round trips, key poses exact, any ratio, C1 (and better) continuity, no 
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from kinetween.assets import CLIPS
 from kinetween.data.bvh import load_bvh
 from kinetween.data.kinematics import global_positions
 from kinetween.data.motion import Motion, interpolate_poses
 from kinetween.data.rotations import axis_angle_to_quat, quat_slerp
-
-CLIPS = Path(__file__).parents[1] / "src" / "kinetween" / "assets" / "clips"
 
 
 def analytic(fps: float, seconds: float = 3.0) -> Motion:

@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 
 from conftest import file_mode, run_cli, tiny_config
+from kinetween.assets import SHIPPED_MODEL
 from kinetween.errors import CheckpointError, KinetweenError
 
-SHIPPED = Path(__file__).parents[1] / "src" / "kinetween" / "assets" / "model"
+SHIPPED = SHIPPED_MODEL
 WALK = Path(__file__).parent / "fixtures" / "real" / "dataset-1_walk_happy_002.bvh"
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from kinetween.assets import CLIPS
 from kinetween.data.bvh import load_bvh
 from kinetween.data.features import make_layout
 from kinetween.data.kinematics import global_positions
@@ -19,7 +19,6 @@ from kinetween.evaluation.stitching import (ACC_FLOOR, SPEED_FLOOR, done_when, l
 from kinetween.sampling.inbetween import SampleConfig
 from kinetween.sampling.stitch import (_ground_track, entry_velocity, exit_velocity, place_after, stitch)
 
-CLIPS = Path(__file__).parents[1] / "src" / "kinetween" / "assets" / "clips"
 RUN, WALK = CLIPS / "dataset-2_run_active_001.bvh", CLIPS / "dataset-1_walk_happy_002.bvh"
 FAST = SampleConfig(num_inference_steps=4)
 

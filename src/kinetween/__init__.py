@@ -1,7 +1,6 @@
 """kinetween: human motion in-betweening and stitching with a diffusion model."""
 
-__version__ = "0.1.0"
-
+from kinetween.version import __version__
 from kinetween.api import (SHIPPED_MODEL, Motion, inbetween_clip, inbetween_poses, load_bvh, load_model,  # noqa: E402
                            load_motion, save_bvh, save_motion, stitch)
 

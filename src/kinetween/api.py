@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from kinetween.assets import SHIPPED_MODEL
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.motion import Motion
 from kinetween.errors import CheckpointError, KeyframeError, KinetweenError, quote
 from kinetween.fileio import (MAX_FPS, MAX_GENERATED_FRAMES, MAX_JOINT_FRAMES, MAX_JSON_BYTES, MAX_OUTPUT_FRAMES,
                               MAX_SAMPLES, MIN_FPS, check_outputs, json_depth_ok, read_bytes_limited)
 
-SHIPPED_MODEL = Path(__file__).parent / "assets" / "model"
 
 
 def __getattr__(name):

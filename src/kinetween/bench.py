@@ -25,12 +25,11 @@ from pathlib import Path
 
 import torch
 
+from kinetween.assets import CLIPS, SAMPLE_CLIP
 from kinetween.errors import ConfigError
 from kinetween.fileio import write_text_atomic
 
-PACKAGE = Path(__file__).resolve().parent
-CLIPS = PACKAGE / "assets" / "clips"
-PARSE_SAMPLE = CLIPS / "dataset-1_kick_normal_001.bvh"
+PARSE_SAMPLE = SAMPLE_CLIP
 SECTIONS = ("sampling", "training", "parse", "prepare", "startup", "server")
 WINDOW = 75
 KEYS = list(range(10)) + list(range(WINDOW - 10, WINDOW))  # 10 context frames each side, as in LaFAN1 tests

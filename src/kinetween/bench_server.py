@@ -26,8 +26,9 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parent
-CLIP = PACKAGE / "assets" / "clips" / "dataset-1_kick_normal_001.bvh"
+from kinetween.assets import SAMPLE_CLIP
+
+CLIP = SAMPLE_CLIP
 KEYS = "0-9,65-74"
 # Runs a command as `kinetween` does, then reports on stderr whether torch was imported.
 _WRAPPER = """import sys

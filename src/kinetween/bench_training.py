@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kinetween.bench import PACKAGE
+from kinetween.assets import PACKAGE
 from kinetween.errors import KinetweenError
 from kinetween.fileio import atomic_open
 

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from kinetween.api import SHIPPED_MODEL, inbetween_clip, load_bvh, load_model, save_bvh, stitch
+from kinetween.assets import CLIPS, SAMPLE_CLIP
+from kinetween.api import inbetween_clip, load_bvh, load_model, save_bvh, stitch
 from kinetween.data.kinematics import global_positions
 from kinetween.evaluation.metrics import mean_position_error
 
-CLIPS = SHIPPED_MODEL.parent / "clips"
-PREVIEW_CLIP = CLIPS / "dataset-1_kick_normal_001.bvh"
+PREVIEW_CLIP = SAMPLE_CLIP
 STITCH_CLIPS = (CLIPS / "dataset-2_run_active_001.bvh", CLIPS / "dataset-1_walk_happy_002.bvh")
 CONTEXT = 10  # key frames before the gap and after it, as in the LaFAN1 set-up
 GAP_SECONDS = 2.0

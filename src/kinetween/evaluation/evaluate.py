@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-import kinetween
+from kinetween.assets import DEFAULT_EVALUATOR
 from kinetween.data.bvh import load_bvh
 from kinetween.data.dataset import Dataset, load_dataset
 from kinetween.data.features import WORLD, facing_yaw, motion_to_features, reference_frame, to_frame
@@ -39,6 +39,7 @@ from kinetween.evaluation.evaluator import load_evaluator
 from kinetween.evaluation.stitching import PAIRS as STITCH_PAIRS, benchmark_or_skip
 from kinetween.fileio import display_path
 from kinetween.sampling.inbetween import SampleConfig, check_skeleton, impose_keys
+from kinetween.version import __version__
 
 __all__ = ["evaluate", "DEFAULT_EVALUATOR", "load_test_data", "score_transition", "CONTEXT", "TRANSITIONS",
            "KEY_COUNTS", "validation_benchmark", "scored_position_std"]
@@ -49,7 +50,6 @@ FULL = dict(samples=10, repeats=20, bench_windows=None, dist_windows=None, mm_co
 QUICK = dict(samples=3, repeats=3, bench_windows=8, dist_windows=16, mm_conditions=4, stitch_windows=8,
              stats_windows=64, examples=1)
 STITCH_QUICK_PAIRS = 4  # pairs of the stitching benchmark with --quick (full: STITCH_PAIRS)
-DEFAULT_EVALUATOR = Path(kinetween.__file__).parent / "assets" / "evaluator"  # shipped package data
 
 
 # --------------------------------------------------------------------------------------- test data
@@ -306,7 +306,7 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         seconds["stitching"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - t0
     result["config"] = {
-        "kinetween_version": kinetween.__version__, "data": display_path(data),
+        "kinetween_version": __version__, "data": display_path(data),
         "data_hash": ds.meta.get("data_hash"), "source": source, "split": split,
         "model": None if model is None else {"window": model.window, "fps": model.fps, "info": model.info},
         "evaluator": None if evaluator is None else {"path": display_path(evaluator_path),

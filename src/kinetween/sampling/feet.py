@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from kinetween.data.features import FeatureLayout, find_hip_joints
 from kinetween.data.kinematics import forward_kinematics

@@ -13,11 +13,12 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+from kinetween.assets import CLIPS
 from kinetween.data.bvh import load_bvh, read_bvh_text
 from kinetween.data.motion import Motion
 from kinetween.errors import KinetweenError, quote
 
-SHIPPED_CLIPS = Path(__file__).resolve().parent.parent / "assets" / "clips"
+SHIPPED_CLIPS = CLIPS
 MAX_CLIPS = 64  # uploaded clips one server holds (each a parsed Motion: about 1 MB per minute at 30 fps)
 _LABEL = re.compile(r"[^\w .+()\[\]-]")
 
