@@ -568,11 +568,6 @@ class _ChannelPlan:
         return data
 
 
-def motion_to_channel_values(motion: Motion) -> np.ndarray:
-    """(T, C) frame values in the skeleton's channel layout, joints in the order the hierarchy is written."""
-    return _ChannelPlan(motion.skeleton).values(motion.local_rotations, motion.local_positions)
-
-
 def _full_order(chans) -> str:
     # The rotation axes in file order, then the missing ones: they carry zero angles, so any order is exact.
     axes = "".join(c[0] for c in chans if c in ROTATION_CHANNELS)

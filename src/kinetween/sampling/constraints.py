@@ -114,14 +114,6 @@ def joint_groups(skeleton, layout: FeatureLayout) -> dict[str, tuple[int, ...]]:
     return {g: tuple(sorted(js)) for g, js in groups.items() if js}
 
 
-def groups_table(skeleton, layout: FeatureLayout) -> str:
-    """A Markdown table of the groups and their joints on this skeleton (for the README and ``--help``)."""
-    rows = ["| group | joints | meaning |", "|---|---|---|"]
-    for g, js in joint_groups(skeleton, layout).items():
-        rows.append(f"| `{g}` | {', '.join(skeleton.names[j] for j in js)} | {_GROUP_HELP[g]} |")
-    return "\n".join(rows)
-
-
 def resolve_joints(spec, skeleton, layout: FeatureLayout, what: str = "joints") -> np.ndarray:
     """Group or joint names ("legs,root", or a list of them) -> (F,) bool feature mask. Names are
     case-insensitive; ``_`` and spaces count as ``-``. Raises KeyframeError naming ``what`` and the bad name."""
@@ -454,13 +446,6 @@ def impose_yaw(features: torch.Tensor, yaw: torch.Tensor, layout: FeatureLayout,
     out = features.clone()
     out[sel] = turned
     return out
-
-
-def facing_error(features: torch.Tensor, yaw: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:
-    """|wrapped facing - yaw| (radians) where yaw is finite (a flat tensor)."""
-    sel = torch.isfinite(yaw)
-    got = features_facing(features[sel].double(), layout, parents)
-    return wrap_angle(got - yaw[sel].double()).abs()
 
 
 # --------------------------------------------------------------------------------------- measuring
