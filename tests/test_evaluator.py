@@ -93,7 +93,7 @@ def test_train_save_load_round_trip_and_determinism(trained, windows):
         load_evaluator(out / "missing")
     (out / "old").mkdir()
     (out / "old" / "config.json").write_text(json.dumps({"format": "kinetween-evaluator", "format_version": 1}))
-    with pytest.raises(CheckpointError, match="format version 1"):
+    with pytest.raises(CheckpointError, match="format_version 1, this kinetween reads 2"):
         load_evaluator(out / "old")
 
 

@@ -18,7 +18,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "kinetween"
 LAYERS = ["base", "data", "model", "diffusion", "config", "training", "sampling", "evaluation", "interface"]
-TOP_LEVEL = {"errors": "base", "fileio": "base", "assets": "base", "version": "base", "gltf": "data",
+TOP_LEVEL = {"errors": "base", "fileio": "base", "jsonio": "base", "assets": "base", "version": "base", "gltf": "data",
              "render": "data", "config": "config"}  # every other top-level module is the interface
 
 

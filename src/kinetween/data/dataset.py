@@ -19,7 +19,6 @@ shorter than ``window`` are kept whole, with their length; batches pad them (see
 from __future__ import annotations
 
 import hashlib
-import json
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from kinetween.data.mirror import fit_mirror, mirror_features, mirror_partners
 from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d, wrap_angle
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.errors import ConfigError, DatasetError
+from kinetween.jsonio import read_versioned_json
 
 FORMAT_NAME = "kinetween-dataset"
 FORMAT_VERSION = 1
@@ -101,17 +101,9 @@ def load_dataset(path, verify: bool = True) -> Dataset:
     another format version, or (``verify``) whose arrays do not match the recorded hash."""
     path = Path(path)
     meta_path, arrays_path = path / "meta.json", path / "arrays.npz"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{meta_path}: missing (not a prepared dataset; run `kinetween prepare`)") from None
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise DatasetError(f"{meta_path}: cannot read: {err}") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-        raise DatasetError(f"{meta_path}: not a kinetween dataset")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(f"{meta_path}: format_version {meta.get('format_version')!r}, this kinetween reads "
-                           f"{FORMAT_VERSION}; prepare the dataset again")
+    meta = read_versioned_json(meta_path, DatasetError, version=FORMAT_VERSION, name=FORMAT_NAME, what="dataset",
+                               missing=" (not a prepared dataset; run `kinetween prepare`)",
+                               again="; prepare the dataset again")
     try:
         layout = FeatureLayout.from_json(meta["layout"])
         skeleton = skeleton_from_json(meta["skeleton"])

@@ -6,8 +6,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kinetween.errors import quote
+
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
+_KNOWN_CHANNELS = frozenset(POSITION_CHANNELS + ROTATION_CHANNELS)
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,13 +29,28 @@ class Skeleton:
     end_sites: dict[int, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self):
+        """The structure every reader relies on (a BVH file, a dataset's or a checkpoint's JSON): ValueError
+        naming the part that is wrong."""
         J = len(self.names)
-        if len(self.parents) != J or len(self.channels) != J or np.shape(self.offsets) != (J, 3):
-            raise ValueError("skeleton: names, parents, channels and offsets (J, 3) must agree in length")
+        if J < 1 or len(self.parents) != J or len(self.channels) != J or np.shape(self.offsets) != (J, 3):
+            raise ValueError("skeleton: names, parents, channels and offsets (J, 3) must agree in length, J >= 1")
+        if len(set(self.names)) != J:
+            raise ValueError("skeleton.names: joint names must be distinct")
         for j, p in enumerate(self.parents):
             if not (p < j and (p >= 0 or j == 0)):
-                raise ValueError(f"skeleton: joint {self.names[j]!r} has parent {p}; parents must precede children")
-        object.__setattr__(self, "offsets", np.asarray(self.offsets, dtype=np.float64))
+                raise ValueError(f"skeleton.parents: joint {quote(self.names[j])} has parent {p}; parents must "
+                                 f"precede children (-1 for the root)")
+        for j, c in enumerate(self.channels):
+            if not set(c) <= _KNOWN_CHANNELS or len(set(c)) != len(c):
+                raise ValueError(f"skeleton.channels: joint {quote(self.names[j])} has unknown or repeated BVH "
+                                 f"channels")
+        offsets = np.asarray(self.offsets, dtype=np.float64)
+        if not np.isfinite(offsets).all():
+            raise ValueError("skeleton.offsets: not finite")
+        for j, o in self.end_sites.items():
+            if not 0 <= j < J or np.shape(o) != (3,) or not np.isfinite(o).all():
+                raise ValueError(f"skeleton.end_sites: {quote(j)} is not a joint index with a finite (3,) offset")
+        object.__setattr__(self, "offsets", offsets)
 
     @property
     def num_joints(self) -> int:

@@ -42,6 +42,7 @@ from kinetween.data.interpolation import interpolation, zero_velocity
 from kinetween.data.skeleton import skeleton_from_json
 from kinetween.errors import CheckpointError, ConfigError
 from kinetween.fileio import write_dir_atomic
+from kinetween.jsonio import read_versioned_json
 from kinetween.training.checkpoint import dataset_json
 
 FORMAT_NAME = "kinetween-evaluator"
@@ -393,18 +394,9 @@ def load_evaluator(path) -> Evaluator:
     """Read an evaluator folder. Raises CheckpointError naming the file when it is missing or unusable."""
     path = Path(path)
     cfg_file = path / "config.json"
-    try:
-        meta = json.loads(cfg_file.read_text())
-    except FileNotFoundError:
-        raise CheckpointError(f"{cfg_file}: missing (not an evaluator; train one with `kinetween train-evaluator`)") \
-            from None
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise CheckpointError(f"{cfg_file}: cannot read ({err})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
-        raise CheckpointError(f"{cfg_file}: not a kinetween evaluator")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{cfg_file}: format version {meta.get('format_version')}, expected {FORMAT_VERSION} "
-                              f"(retrain it with `kinetween train-evaluator`)")
+    meta = read_versioned_json(cfg_file, CheckpointError, version=FORMAT_VERSION, name=FORMAT_NAME, what="evaluator",
+                               missing=" (not an evaluator; train one with `kinetween train-evaluator`)",
+                               again=" (retrain it with `kinetween train-evaluator`)")
     try:
         cfg = EvaluatorConfig(**meta["config"])
         data = meta["data"]

@@ -17,6 +17,7 @@ before any weight is loaded.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -30,12 +31,13 @@ from safetensors.torch import save as save_bytes
 
 from kinetween.config import Config, LossWeights, TrainConfig, config_from_json, config_to_json
 from kinetween.data.features import FeatureLayout, Normalizer
-from kinetween.data.skeleton import POSITION_CHANNELS, ROTATION_CHANNELS, skeleton_from_json, skeleton_to_json
+from kinetween.data.skeleton import skeleton_from_json, skeleton_to_json
 from kinetween.diffusion.conditioning import KinetweenModel
 from kinetween.diffusion.schedule import DiffusionConfig, make_schedule
 from kinetween.errors import CheckpointError, ConfigError, quote, write_reason
-from kinetween.fileio import (MAX_FPS, MAX_JOINTS, MAX_JSON_BYTES, MAX_OUTPUT_FRAMES, MIN_FPS, json_depth_ok,
-                              open_regular, read_bytes_limited, write_dir_atomic)
+from kinetween.fileio import (MAX_FPS, MAX_JOINTS, MAX_OUTPUT_FRAMES, MIN_FPS, open_regular, read_bytes_limited,
+                              write_dir_atomic)
+from kinetween.jsonio import check_format, read_json_file
 from kinetween.model.denoiser import Denoiser, ModelConfig
 
 FORMAT_VERSION = 1
@@ -153,24 +155,8 @@ def _missing_hint(path: Path) -> str:
 
 
 def _read_json(path: Path, name: str, sums: dict | None) -> object:
-    f = path / name
     _verify(path, name, sums)
-    try:
-        text = read_bytes_limited(f, MAX_JSON_BYTES, "checkpoint JSON file").decode("utf-8")
-    except FileNotFoundError:
-        raise CheckpointError(f"{f}: missing") from None
-    except OSError as err:
-        raise CheckpointError(f"{f}: cannot read file: {err.strerror or err}") from None
-    except UnicodeDecodeError as err:
-        raise CheckpointError(f"{f}: corrupt (not UTF-8 text at byte {err.start})") from None
-    except Exception as err:  # KinetweenError: too large
-        raise CheckpointError(str(err)) from None
-    if not json_depth_ok(text):
-        raise CheckpointError(f"{f}: corrupt JSON (nested too deeply)")
-    try:
-        return json.loads(text)
-    except (ValueError, RecursionError) as err:
-        raise CheckpointError(f"{f}: corrupt JSON ({str(err)[:200]})") from None
+    return read_json_file(path / name, CheckpointError, "checkpoint JSON file")
 
 
 def read_config(path, *, require_checksums: bool = False) -> dict:
@@ -182,12 +168,7 @@ def read_config(path, *, require_checksums: bool = False) -> dict:
     sums = read_sums(path)
     if sums is None and require_checksums:
         raise CheckpointError(f"{path}: no {SUMS}; the shipped model cannot be verified (reinstall kinetween)")
-    meta = _read_json(path, "config.json", sums)
-    if not isinstance(meta, dict):
-        raise CheckpointError(f"{cfg_file}: expected a JSON object, got {type(meta).__name__}")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"{cfg_file}: format version {quote(meta.get('format_version'))}, expected "
-                              f"{FORMAT_VERSION}")
+    meta = check_format(_read_json(path, "config.json", sums), cfg_file, CheckpointError, version=FORMAT_VERSION)
     try:
         check_config_json(meta)
     except (ValueError, TypeError, KeyError, ConfigError) as err:
@@ -294,27 +275,30 @@ def check_config_json(meta: dict) -> None:
     sk = data["skeleton"]
     if not isinstance(sk, dict):
         raise ValueError("data.skeleton: expected an object")
+    # The JSON's types and sizes here; the structure (distinct names, parents before children, known channels,
+    # End Sites on joints) is the Skeleton's own check, the one every reader of a skeleton goes through.
     names, parents, channels = sk.get("names"), sk.get("parents"), sk.get("channels")
     if not isinstance(names, list) or not 1 <= len(names) <= MAX_JOINTS or not all(
-            isinstance(n, str) and 0 < len(n) < 1000 for n in names) or len(set(names)) != len(names):
-        raise ValueError("data.skeleton.names: expected distinct joint names")
+            isinstance(n, str) and 0 < len(n) < 1000 for n in names):
+        raise ValueError(f"data.skeleton.names: expected 1 to {MAX_JOINTS} joint names")
     J = len(names)
-    if not isinstance(parents, list) or len(parents) != J or not all(_is_int(p) for p in parents) or \
-            any(not (p < j and (p >= 0 or j == 0)) for j, p in enumerate(parents)):
-        raise ValueError("data.skeleton.parents: expected a parent before each joint (-1 for the root)")
+    if not isinstance(parents, list) or not all(_is_int(p) for p in parents):
+        raise ValueError("data.skeleton.parents: expected a parent index per joint (-1 for the root)")
     _num_array(sk.get("offsets"), (J, 3), "data.skeleton.offsets")
-    known = set(POSITION_CHANNELS + ROTATION_CHANNELS)
-    if not isinstance(channels, list) or len(channels) != J or not all(
-            isinstance(c, list) and len(c) <= 6 and all(isinstance(x, str) and x in known for x in c)
-            and len(set(c)) == len(c) for c in channels):
-        raise ValueError("data.skeleton.channels: expected known BVH channel names per joint")
+    if not isinstance(channels, list) or not all(isinstance(c, list) and all(isinstance(x, str) for x in c)
+                                                 for c in channels):
+        raise ValueError("data.skeleton.channels: expected a list of BVH channel names per joint")
     ends = sk.get("end_sites", {})
     if not isinstance(ends, dict):
         raise ValueError("data.skeleton.end_sites: expected an object")
     for k, v in ends.items():
-        if not (isinstance(k, str) and k.isdigit() and int(k) < J):
+        if not (isinstance(k, str) and k.isdigit()):
             raise ValueError(f"data.skeleton.end_sites: {quote(k)} is not a joint index")
         _num_array(v, (3,), f"data.skeleton.end_sites.{k}")
+    try:
+        skeleton_from_json(sk)
+    except ValueError as err:
+        raise ValueError(f"data.{err}") from None
     lay = data["layout"]
     if not isinstance(lay, dict):
         raise ValueError("data.layout: expected an object")
@@ -388,9 +372,18 @@ def _check_shapes(state: dict, expected: dict, f: Path) -> None:
 
 
 def _expected_state(config: Config) -> dict:
-    """The Denoiser's state-dict shapes for ``config``, built on the meta device (no memory)."""
+    """The Denoiser's state-dict shapes for ``config``, built on the meta device (no memory); one build per model
+    config (reading a checkpoint checks its size, then its weights)."""
+    try:
+        return dict(_meta_state(config.model))
+    except TypeError:  # a config with an unhashable field: build it each time
+        return dict(_meta_state.__wrapped__(config.model))
+
+
+@functools.lru_cache(maxsize=8)
+def _meta_state(model_config: ModelConfig) -> dict:
     with torch.device("meta"):
-        return Denoiser(config.model).state_dict()
+        return Denoiser(model_config).state_dict()
 
 
 def load_model(path, device: str = "cpu", *, require_checksums: bool = False) -> KinetweenModel:
@@ -411,8 +404,9 @@ def load_model(path, device: str = "cpu", *, require_checksums: bool = False) ->
         raise CheckpointError(f"{path / 'config.json'}: incomplete or invalid ({str(err)[:300]})") from None
     state = load_ema(path, config)
     try:
-        denoiser = Denoiser(config.model)
-        denoiser.load_state_dict({k: v.float() for k, v in state.items()})
+        with torch.device("meta"):  # no random initialisation of weights about to be replaced (half a second)
+            denoiser = Denoiser(config.model)
+        denoiser.load_state_dict({k: v.float() for k, v in state.items()}, assign=True)
     except (RuntimeError, ValueError, ConfigError) as err:
         raise CheckpointError(f"{path / 'model.safetensors'}: weights do not match the config "
                               f"({str(err).splitlines()[0][:200]})") from None
