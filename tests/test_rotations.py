@@ -284,3 +284,14 @@ def test_numpy_callers_never_import_torch():
             "assert 'torch' not in sys.modules, 'torch imported'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_yaw_to_rotmat_is_the_turn_about_up_numpy_and_torch(rng):
+    a = rng.uniform(-7, 7, size=(5, 4))
+    m = R.yaw_to_rotmat(a)
+    assert m.shape == (5, 4, 3, 3)
+    axis = np.zeros((5, 4, 3))
+    axis[..., 1] = a
+    np.testing.assert_allclose(m, R.axis_angle_to_rotmat(axis), atol=1e-12)
+    np.testing.assert_allclose(R.yaw_to_rotmat(np.array(np.pi / 2)) @ [0, 0, 1], [1, 0, 0], atol=1e-15)  # +Z to +X
+    np.testing.assert_allclose(R.yaw_to_rotmat(torch.from_numpy(a)).numpy(), m, atol=1e-12)

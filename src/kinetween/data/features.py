@@ -160,13 +160,13 @@ def to_frame(features, frame: CanonicalFrame):
     Only the trajectory joint's position and rotation (the first 3 + 6 numbers) change. numpy or torch."""
     yaw, origin = _frame_like(frame, features)
     moved = _cat(features, [features[..., :3] - origin[..., None, :], features[..., 3:]])
-    return _turn(moved, -yaw[..., None])
+    return turn_about_up(moved, -yaw[..., None])
 
 
 def from_frame(features, frame: CanonicalFrame):
     """Inverse of ``to_frame``: (..., T, F) features in ``frame`` -> in the coordinates ``frame`` is given in."""
     yaw, origin = _frame_like(frame, features)
-    out = _turn(features, yaw[..., None])
+    out = turn_about_up(features, yaw[..., None])
     return _cat(out, [out[..., :3] + origin[..., None, :], out[..., 3:]])
 
 
@@ -188,18 +188,22 @@ def rotate_about_up(features, yaw, angle):
     facing yaw shifts by ``angle`` (wrapped to [-pi, pi)). numpy or torch in, same type out."""
     angle = _as(angle, features)
     new_yaw = wrap_angle(yaw + angle)
-    return _turn(features, angle), new_yaw
+    return turn_about_up(features, angle), new_yaw
 
 
-def _turn(features, angle):
-    """Features turned by ``angle`` (broadcastable to (..., T)) radians about +Y through the origin."""
+def turn_about_up(features, angle, position: bool = True):
+    """(..., T, F) features with the trajectory joint turned by ``angle`` (broadcastable to (..., T)) radians about
+    +Y through the origin (``rotations.yaw_to_rotmat``): its position (unless ``position`` is False: then the
+    body turns about the joint) and its global rotation. numpy or torch in, same type out."""
     angle = _as(angle, features)
     cos, sin = (torch.cos, torch.sin) if isinstance(features, torch.Tensor) else (np.cos, np.sin)
     c, s = cos(angle)[..., None], sin(angle)[..., None]
     x, y, z = features[..., 0:1], features[..., 1:2], features[..., 2:3]
+    if position:
+        x, z = c * x + s * z, c * z - s * x
     # 6D = rows x, y, z of the first two matrix columns; a yaw rotation mixes the x and z rows.
     rx, ry, rz = features[..., 3:5], features[..., 5:7], features[..., 7:9]
-    return _cat(features, [c * x + s * z, y, c * z - s * x, c * rx + s * rz, ry, c * rz - s * rx, features[..., 9:]])
+    return _cat(features, [x, y, z, c * rx + s * rz, ry, c * rz - s * rx, features[..., 9:]])
 
 
 def _frame_like(frame: CanonicalFrame, x):

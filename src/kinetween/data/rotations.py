@@ -197,6 +197,14 @@ def axis_angle_to_rotmat(rotvec):
     return quat_to_rotmat(axis_angle_to_quat(rotvec))
 
 
+def yaw_to_rotmat(angle):
+    """(...) radians -> (..., 3, 3): the turn by ``angle`` about +Y, the up axis (x' = cos x + sin z,
+    z' = cos z - sin x), the one every yaw turn of positions and rotations uses."""
+    xp, a = _xp(angle)
+    c, s, one, zero = xp.cos(a), xp.sin(a), xp.ones_like(a), xp.zeros_like(a)
+    return xp.stack([c, zero, s, zero, one, zero, -s, zero, c], -1).reshape(tuple(a.shape) + (3, 3))
+
+
 def quat_multiply(q1, q2):
     """(..., 4) x (..., 4) -> (..., 4): the rotation q1 after q2 (q1 * q2); a tensor if either is one."""
     xp, a = _xp(q2 if is_tensor(q2) and not is_tensor(q1) else q1)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from kinetween.data.features import FeatureLayout, body_subtree, features_facing, find_hip_joints
+from kinetween.data.features import FeatureLayout, body_subtree, features_facing, find_hip_joints, turn_about_up
 from kinetween.data.interpolation import surrounding_keys
 from kinetween.data.rotations import quat_slerp, quat_to_rot6d, rot6d_to_quat, wrap_angle
 from kinetween.errors import KeyframeError, KinetweenError, quote
@@ -440,9 +440,7 @@ def impose_yaw(features: torch.Tensor, yaw: torch.Tensor, layout: FeatureLayout,
         return features
     f = features[sel].double()  # (K, F)
     delta = yaw[sel].double() - features_facing(f, layout, parents)
-    c, s = torch.cos(delta)[:, None], torch.sin(delta)[:, None]
-    rx, ry, rz = f[:, 3:5], f[:, 5:7], f[:, 7:9]
-    turned = torch.cat([f[:, :3], c * rx + s * rz, ry, c * rz - s * rx, f[:, 9:]], dim=1).to(features.dtype)
+    turned = turn_about_up(f, delta, position=False).to(features.dtype)
     out = features.clone()
     out[sel] = turned
     return out

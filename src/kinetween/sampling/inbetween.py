@@ -475,7 +475,7 @@ def _place_root_exactly(rot, pos, skeleton, layout, ground, facing):
     radians) or None) in float64, through its (static) parent chain."""
     from kinetween.data.features import facing_yaw
     from kinetween.data.kinematics import forward_kinematics
-    from kinetween.data.rotations import quat_multiply, rotmat_to_quat
+    from kinetween.data.rotations import quat_multiply, rotmat_to_quat, yaw_to_rotmat
 
     traj, parent = layout.trajectory_joint, skeleton.parents[layout.trajectory_joint]
     frames, xz = ground
@@ -490,9 +490,7 @@ def _place_root_exactly(rot, pos, skeleton, layout, ground, facing):
         frames, yaw = facing
         g_rot, g_pos = forward_kinematics(rot[frames], pos[frames], skeleton.parents)
         d = yaw - facing_yaw(g_pos, g_rot[:, traj], layout)
-        turn = np.zeros((len(frames), 3, 3))
-        turn[:, 0, 0] = turn[:, 2, 2] = np.cos(d)
-        turn[:, 0, 2], turn[:, 2, 0], turn[:, 1, 1] = np.sin(d), -np.sin(d), 1.0
+        turn = yaw_to_rotmat(d)
         if parent >= 0:  # local' = P^T R_y P local
             P = g_rot[:, parent]
             turn = np.einsum("kji,kjl,klm->kim", P, turn, P)

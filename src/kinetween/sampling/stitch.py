@@ -39,7 +39,7 @@ from kinetween.data.features import (CanonicalFrame, facing_yaw, features_to_mot
                                      motion_to_features, to_frame)
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, _continuous_quats, interpolate_poses
-from kinetween.data.rotations import quat_slerp
+from kinetween.data.rotations import quat_slerp, yaw_to_rotmat
 from kinetween.errors import KeyframeError
 from kinetween.sampling.inbetween import SampleConfig, check_skeleton, inbetween
 
@@ -93,11 +93,6 @@ def entry_velocity(motion: Motion, layout) -> np.ndarray:
     return (p[1] - p[0]) * motion.fps / k
 
 
-def _yaw_matrix(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
 def place_after(prev: Motion, nxt: Motion, layout, gap_s: float) -> Motion:
     """``nxt`` turned to face the way ``prev`` ends facing and moved so its first frame is on the ground where
     a body going from ``prev``'s exit velocity to ``nxt``'s (turned) entry velocity at an even rate is
@@ -106,7 +101,7 @@ def place_after(prev: Motion, nxt: Motion, layout, gap_s: float) -> Motion:
     p_start, yaw_start = (a[0] for a in _ground_track(nxt, layout, [0]))
     turn = float(yaw_end - yaw_start)
     v_exit = exit_velocity(prev, layout)
-    v_entry = _yaw_matrix(turn) @ entry_velocity(nxt, layout)
+    v_entry = yaw_to_rotmat(turn) @ entry_velocity(nxt, layout)
     world = motion_to_features(nxt, layout, WORLD).astype(np.float64)
     moved = to_frame(world, CanonicalFrame(np.float64(-turn), p_start))  # R(turn) (p - p_start)
     moved[:, :3] += p_end + gap_s * 0.5 * (v_exit + v_entry)
