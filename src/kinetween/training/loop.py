@@ -29,6 +29,7 @@ from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale
 from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
 from kinetween.diffusion.schedule import make_schedule
 from kinetween.errors import ConfigError
+from kinetween.fileio import atomic_open, atomic_path
 from kinetween.model.denoiser import Denoiser
 from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_state, np_rng_from_state, read_config,
                                           save_checkpoint)
@@ -177,10 +178,9 @@ def _plot(csv_path: Path, png_path: Path):
     ax.set_xlabel("step"), ax.set_ylabel("weighted sum of the RMSE terms"), ax.set_yscale("log"), ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = png_path.with_suffix(".tmp.png")
-    fig.savefig(tmp)
+    with atomic_path(png_path, ".png") as tmp:  # savefig goes by the extension
+        fig.savefig(tmp)
     plt.close(fig)
-    os.replace(tmp, png_path)
 
 
 def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
@@ -423,12 +423,10 @@ def _start_log(csv_path: Path, fields: list[str]) -> None:
         header = next(csv.reader(f), [])
     if header == fields:
         return
-    tmp = csv_path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
+    with atomic_open(csv_path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields + [h for h in header if h not in fields])
         w.writeheader()
         w.writerows(rows)
-    os.replace(tmp, csv_path)
 
 
 def _to(batch, device):
