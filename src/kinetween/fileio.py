@@ -12,8 +12,6 @@ anything is allocated, so a hostile file or argument gets an error instead of a 
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import errno
 import os
 import re
@@ -162,6 +160,9 @@ def _exchange(a: Path, b: Path) -> bool:
     global _libc
     if not hasattr(os, "uname") or os.uname().sysname != "Linux":
         return False
+    import ctypes  # here, not at the top: ctypes.util costs every command's start-up 50 ms
+    import ctypes.util
+
     try:
         if _libc is None:
             _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
