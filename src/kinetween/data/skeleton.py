@@ -49,7 +49,7 @@ class Skeleton:
             raise ValueError("skeleton.offsets: not finite")
         for j, o in self.end_sites.items():
             if not 0 <= j < J or np.shape(o) != (3,) or not np.isfinite(o).all():
-                raise ValueError(f"skeleton.end_sites: {quote(j)} is not a joint index with a finite (3,) offset")
+                raise ValueError(f"skeleton.end_sites: {repr(j)[:40]} is not a joint index with a finite (3,) offset")
         object.__setattr__(self, "offsets", offsets)
 
     @property
