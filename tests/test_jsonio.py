@@ -19,7 +19,8 @@ def _write(tmp_path, data) -> object:
 
 
 @pytest.mark.parametrize("data,message", [
-    ({"format": "kinetween-dataset", "format_version": 3}, r"meta\.json: format_version 3, this kinetween reads 1; again"),
+    ({"format": "kinetween-dataset", "format_version": 3},
+     r"meta\.json: format_version 3, this kinetween reads 1; again"),
     ({"format": "kinetween-dataset", "format_version": "1"}, r"format_version '1', this kinetween reads 1"),
     ({"format": "other", "format_version": 1}, r"meta\.json: not a kinetween dataset"),
     ([1, 2], r"meta\.json: expected a JSON object, got list"),
