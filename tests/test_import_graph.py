@@ -18,8 +18,8 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "kinetween"
 LAYERS = ["base", "data", "model", "diffusion", "config", "training", "sampling", "evaluation", "interface"]
-TOP_LEVEL = {"errors": "base", "fileio": "base", "jsonio": "base", "assets": "base", "version": "base", "gltf": "data",
-             "render": "data", "config": "config"}  # every other top-level module is the interface
+TOP_LEVEL = {"errors": "base", "fileio": "base", "jsonio": "base", "assets": "base", "version": "base",
+             "gltf": "data", "render": "data", "config": "config"}  # every other top-level module is the interface
 
 
 def modules() -> dict[str, Path]:
@@ -27,10 +27,8 @@ def modules() -> dict[str, Path]:
     out = {}
     for path in PACKAGE.rglob("*.py"):
         rel = path.relative_to(PACKAGE).parts
-        if rel[0] in ("assets", "server") and len(rel) > 1 and rel[1] in ("blender", "static"):
-            continue
-        if rel[0] == "assets" and len(rel) > 1:
-            continue
+        if rel[:1] == ("assets",) and len(rel) > 1 or rel[:2] == ("server", "static"):
+            continue  # package data: the Blender add-on (run inside Blender) and the editor's files
         name = ".".join(("kinetween",) + rel).removesuffix(".py").removesuffix(".__init__")
         out[name] = path
     return out
