@@ -19,7 +19,7 @@ from kinetween.errors import KeyframeError, KinetweenError
 from kinetween.evaluation.metrics import foot_joints, foot_skating_ratio
 from kinetween.sampling.constraints import (RootPath, constrained_joint_error, feature_joint_mask, joint_groups,
                                             key_feature_mask, masked_interpolation, read_path_csv)
-from kinetween.sampling.feet import fix_feet, foot_contacts, leg_chains, two_bone_ik
+from kinetween.sampling.feet import foot_contacts, leg_chains, two_bone_ik
 from kinetween.sampling.inbetween import generate, impose_keys, inbetween
 
 WALK = REAL / "dataset-1_walk_happy_002.bvh"

@@ -1,7 +1,9 @@
-"""kinetween: human motion in-betweening and stitching with a diffusion model."""
+"""kinetween: human motion in-betweening and stitching with a diffusion model.
 
-__version__ = "0.1.0"
+The public API is ``kinetween.api``'s; importing it loads numpy and the BVH reader, never torch (the functions that
+sample import it when called)."""
 
+from kinetween.version import __version__  # noqa: E402
 from kinetween.api import (SHIPPED_MODEL, InbetweenRequest, Motion, inbetween, inbetween_clip,  # noqa: E402
                            inbetween_poses, load_bvh, load_model, load_motion, run_inbetween, save_bvh, save_motion,
                            stitch)

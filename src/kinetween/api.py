@@ -22,6 +22,7 @@ import numpy as np
 from kinetween.checks import (MOTION_EXTENSIONS, POSITION_LIMIT, check_fps, check_motion_path,  # noqa: F401
                               check_request, check_resample, check_values, output_frames, resample)
 from kinetween.config import MAX_OUTPUT_FRAMES, MAX_RENDER_FRAMES, SampleConfig, check_seed
+from kinetween.assets import SHIPPED_MODEL
 from kinetween.data.bvh import load_bvh, save_bvh
 from kinetween.data.motion import Motion
 from kinetween.diffusion.keyframes import frame_list, parse_frame_spec  # noqa: F401
@@ -30,7 +31,6 @@ from kinetween.fileio import MAX_JOINT_FRAMES, StagedFiles, check_outputs
 from kinetween.jobs import job_joints, job_request, read_jobs  # noqa: F401 (the --jobs lists)
 from kinetween.request import InbetweenRequest, InbetweenResult
 
-SHIPPED_MODEL = Path(__file__).parent / "assets" / "model"
 
 
 __all__ = ["load_model", "load_bvh", "save_bvh", "load_motion", "save_motion", "inbetween", "inbetween_clip",

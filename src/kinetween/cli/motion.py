@@ -4,13 +4,12 @@ them imports torch."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
+from kinetween.assets import BLENDER_ADDON
 from kinetween.cli.args import FORMAT, fps, frames, int_in
 from kinetween.errors import KinetweenError
 from kinetween.fileio import check_outputs
 
-ADDON = Path(__file__).resolve().parent.parent / "assets" / "blender" / "kinetween_addon"
 
 
 def add_parsers(sub) -> None:
@@ -102,7 +101,7 @@ def cmd_blender_addon(args) -> int:
 
     if not str(args.out).lower().endswith(".zip"):
         raise KinetweenError(f"--out: {args.out}: the add-on is a .zip (Blender installs it from one)")
-    files = sorted(ADDON.glob("*.py"))
+    files = sorted(BLENDER_ADDON.glob("*.py"))
     with atomic_path(args.out, ".zip") as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         for f in files:
             z.write(f, f"kinetween_addon/{f.name}")

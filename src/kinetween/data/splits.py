@@ -18,17 +18,17 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-from pathlib import Path, PurePosixPath
+from pathlib import PurePosixPath
 
 import numpy as np
 
+from kinetween.assets import SPLIT_PINS
 from kinetween.errors import DatasetError
 
 SPLITS = ("train", "val", "test")
 SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 PINS_FORMAT = "kinetween-split-pins"
 RULE = "pinned bandai_namco clips, then sha256 of the clip's file stem (v1)"
-SPLIT_PINS = Path(__file__).resolve().parents[1] / "assets" / "splits" / "bandai_namco_pins.json"
 _SMALL = 10  # below this many clips, empty val / test splits are filled from train
 
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from kinetween.data.features import FeatureLayout, body_subtree, features_facing, find_hip_joints
+from kinetween.data.features import FeatureLayout, body_subtree, features_facing, find_hip_joints, turn_about_up
 from kinetween.data.interpolation import surrounding_keys
 from kinetween.data.rotations import quat_slerp, quat_to_rot6d, rot6d_to_quat, wrap_angle
 from kinetween.errors import KeyframeError, KinetweenError, quote
@@ -112,14 +112,6 @@ def joint_groups(skeleton, layout: FeatureLayout) -> dict[str, tuple[int, ...]]:
               "right-leg": legs_r, "feet": feet, "arms": arms, "left-arm": arms_l, "right-arm": arms_r,
               "hands": hands, "head": head, "spine": spine, "upper-body": upper, "lower-body": legs | {traj}}
     return {g: tuple(sorted(js)) for g, js in groups.items() if js}
-
-
-def groups_table(skeleton, layout: FeatureLayout) -> str:
-    """A Markdown table of the groups and their joints on this skeleton (for the README and ``--help``)."""
-    rows = ["| group | joints | meaning |", "|---|---|---|"]
-    for g, js in joint_groups(skeleton, layout).items():
-        rows.append(f"| `{g}` | {', '.join(skeleton.names[j] for j in js)} | {_GROUP_HELP[g]} |")
-    return "\n".join(rows)
 
 
 def resolve_joints(spec, skeleton, layout: FeatureLayout, what: str = "joints") -> np.ndarray:
@@ -448,19 +440,10 @@ def impose_yaw(features: torch.Tensor, yaw: torch.Tensor, layout: FeatureLayout,
         return features
     f = features[sel].double()  # (K, F)
     delta = yaw[sel].double() - features_facing(f, layout, parents)
-    c, s = torch.cos(delta)[:, None], torch.sin(delta)[:, None]
-    rx, ry, rz = f[:, 3:5], f[:, 5:7], f[:, 7:9]
-    turned = torch.cat([f[:, :3], c * rx + s * rz, ry, c * rz - s * rx, f[:, 9:]], dim=1).to(features.dtype)
+    turned = turn_about_up(f, delta, position=False).to(features.dtype)
     out = features.clone()
     out[sel] = turned
     return out
-
-
-def facing_error(features: torch.Tensor, yaw: torch.Tensor, layout: FeatureLayout, parents) -> torch.Tensor:
-    """|wrapped facing - yaw| (radians) where yaw is finite (a flat tensor)."""
-    sel = torch.isfinite(yaw)
-    got = features_facing(features[sel].double(), layout, parents)
-    return wrap_angle(got - yaw[sel].double()).abs()
 
 
 # --------------------------------------------------------------------------------------- measuring
