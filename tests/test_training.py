@@ -37,6 +37,8 @@ def _terms(err: float):
 def test_each_loss_is_zero_for_the_truth_and_grows_with_error():
     zero, small, large = _terms(0.0), _terms(0.1), _terms(1.0)
     for k in LOSS_TERMS:
+        if k == "l_foot":  # scores the prediction's slide where the truth is planted, not a difference to the
+            continue       # truth: tests/test_losses_contact.py
         assert zero[k].item() < 1e-5, k
         assert 0.03 < small[k].item() < large[k].item(), k
 
@@ -128,7 +130,7 @@ def test_tiny_model_learns(sample_dataset):
 
     before = loss_now(1)
     rng = np.random.default_rng(2)
-    for _ in range(150):
+    for _ in range(60):  # the loss is down to about 0.34x by step 40 and flat after (0.32x at 150); 0.5x asserted
         model.train()
         loss = batch_losses(model, batch, cfg, ds, schedule, rng)["loss"]
         opt.zero_grad()
@@ -173,10 +175,10 @@ def test_missing_or_corrupt_checkpoint_is_a_clean_error(tmp_path, tiny_checkpoin
 
 
 def test_interrupted_and_resumed_run_matches_an_uninterrupted_one(sample_dataset, tmp_path):
-    cfg = tiny_config(24, eval_every=8, log_every=4)
+    cfg = tiny_config(12, eval_every=4, log_every=2)  # stopped between two logs and two validations, resumed past both
     train(cfg, sample_dataset, tmp_path / "straight", progress=False)
-    first = train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=10)
-    assert first.interrupted and first.step == 10
+    first = train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=5)
+    assert first.interrupted and first.step == 5
     train(cfg, sample_dataset, tmp_path / "split", resume=True, progress=False)
     a = load_file(str(tmp_path / "straight" / "last" / "train_state.safetensors"))
     b = load_file(str(tmp_path / "split" / "last" / "train_state.safetensors"))
@@ -197,6 +199,7 @@ def test_second_train_without_resume_refuses(sample_dataset, tmp_path):
     assert (tmp_path / "run" / "last" / "model.safetensors").read_bytes() == before
 
 
+@pytest.mark.multiprocess
 def test_two_process_gloo_run_keeps_ranks_identical(sample_dataset, tmp_path):
     check = tmp_path / "check.py"
     check.write_text(f"""
@@ -292,17 +295,17 @@ def test_an_older_runs_log_gets_the_new_columns(tmp_path):
 def test_augmentations_train_and_resume_exactly(sample_dataset, tmp_path):
     """Mirroring, time warp, content balancing and arm mixing change what the loop sees, and a run with them still
     resumes bit for bit."""
-    cfg = tiny_config(steps=12, mirror_prob=0.5, time_warp=1.5, balance_contents=0.5, arm_mix_prob=0.5, eval_every=6)
+    cfg = tiny_config(steps=8, mirror_prob=0.5, time_warp=1.5, balance_contents=0.5, arm_mix_prob=0.5, eval_every=4)
     straight = train(cfg, sample_dataset, tmp_path / "straight", progress=False)
-    train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=5)
+    train(cfg, sample_dataset, tmp_path / "split", progress=False, stop_after=3)
     resumed = train(cfg, sample_dataset, tmp_path / "split", resume=True, progress=False)
     a = load_file(str(tmp_path / "straight" / "last" / "model.safetensors"))
     b = load_file(str(tmp_path / "split" / "last" / "model.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    plain = train(tiny_config(steps=12, eval_every=6), sample_dataset, tmp_path / "plain", progress=False)
+    plain = train(tiny_config(steps=8, eval_every=4), sample_dataset, tmp_path / "plain", progress=False)
     c = load_file(str(tmp_path / "plain" / "last" / "model.safetensors"))
     assert any(not torch.equal(a[k], c[k]) for k in a)
-    assert straight.step == resumed.step == plain.step == 12
+    assert straight.step == resumed.step == plain.step == 8
 
 
 def test_scored_position_term_weighs_errors_as_l2p_does():
@@ -348,3 +351,22 @@ def test_position_scale_is_the_benchmarks_z_scoring(sample_dataset, tmp_path):
         train(on, sample_dataset, tmp_path / "no_std", progress=False)
     run = train(on, sample_dataset, tmp_path / "run", progress=False, position_std=scored_position_std)
     assert run.step == 3 and not (tmp_path / "no_std" / "last").exists()
+
+
+def test_residual_scale_is_fitted_on_scale_batches_batches(sample_dataset, monkeypatch):
+    from kinetween.data.dataset import load_dataset
+    from kinetween.training import loop
+
+    drawn = []
+    draw = loop.draw_batch
+    monkeypatch.setattr(loop, "draw_batch", lambda *a, **k: drawn.append(a[2]) or draw(*a, **k))
+    ds = load_dataset(sample_dataset)
+    cfg = dataclasses.replace(tiny_config(), model=dataclasses.replace(tiny_config().model,
+                                                                       feature_dim=ds.layout.feature_dim))
+    assert get_preset("tiny").train.scale_batches == 2 and get_preset("small").train.scale_batches == 16
+    scale = loop.fit_scale(cfg, ds, np.random.default_rng(0))
+    assert drawn == [64, 64] and scale.shape == (ds.layout.feature_dim,) and np.all(scale > 0)
+    more = loop.fit_scale(apply_overrides(cfg, ["train.scale_batches=3"]), ds, np.random.default_rng(0))
+    assert len(drawn) == 5 and not np.allclose(more, scale)  # a third batch changes the fitted std
+    with pytest.raises(ConfigError, match=r"train\.scale_batches: must be an integer >= 1"):
+        apply_overrides(cfg, ["train.scale_batches=0"])

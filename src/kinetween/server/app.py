@@ -33,7 +33,7 @@ from kinetween import __version__
 from kinetween.data.bvh import bvh_text, read_bvh_text
 from kinetween.data.motion import Motion
 from kinetween.errors import KeyframeError, KinetweenError
-from kinetween.fileio import MAX_OUTPUT_FRAMES, MAX_SAMPLES
+from kinetween.config import MAX_OUTPUT_FRAMES, MAX_SAMPLES, SAMPLER_NAMES, STITCH_CONTEXT, SampleConfig, check_seed
 from kinetween.server import limits
 from kinetween.server import schemas as S
 from kinetween.server.clips import ClipNotFound, ClipStore, ClipStoreFull, clean_label
@@ -41,8 +41,8 @@ from kinetween.server.jobs import JobNotFound, JobQueue
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_UPLOAD_BYTES = 16 << 20  # a request body (BVH text inside JSON): about 25 minutes of a 22-joint clip at 30 fps
-MAX_SEED = 2**63 - 1
-MAX_STEPS = 10_000
+# The library's parameter names (KinetweenError.param) are the JSON fields (schemas.py), but for these.
+FIELDS = {"path_from": "path_clip"}
 _ERRORS = {"400": {"model": S.Error, "description": "bad input (the message names it)"},
            "404": {"model": S.Error, "description": "no such clip"},
            "413": {"model": S.Error, "description": "request body over the upload limit, or a response over "
@@ -154,44 +154,19 @@ def _source(server: Server, clip_id, text, what: str) -> tuple[Motion, str]:
     return motion, what
 
 
-def _frames(value, what: str) -> list[int]:
-    from kinetween.api import parse_frames
-
-    if isinstance(value, str):
-        return parse_frames(value, what)
-    bad = [f for f in value if not 0 <= f < MAX_OUTPUT_FRAMES]
-    if bad:
-        raise KeyframeError(f"{what}: frame {bad[0]} is outside 0..{MAX_OUTPUT_FRAMES - 1}")
-    if not value:
-        raise KeyframeError(f"{what}: no key frame given")
-    return list(value)
-
-
-def _sample_config(req):
-    from kinetween.api import SampleConfig
-
-    default = SampleConfig()
-    steps = req.num_inference_steps
-    if steps is not None and not 0 <= steps <= MAX_STEPS:
-        raise KinetweenError(f"num_inference_steps: must be from 0 to {MAX_STEPS} (0 = all), got {steps}")
-    if not 0 <= req.seed <= MAX_SEED:
-        raise KinetweenError(f"seed: must be an integer from 0 to {MAX_SEED}, got {req.seed}")
-    blend = getattr(req, "blend_frames", None)
-    if blend is not None and not 0 <= blend <= MAX_OUTPUT_FRAMES:
-        raise KinetweenError(f"blend_frames: must be from 0 to {MAX_OUTPUT_FRAMES}, got {blend}")
-    eta = float(req.eta) if req.eta is not None else default.eta
-    scale = getattr(req, "noise_scale", None)
-    return SampleConfig(sampler=req.sampler if req.sampler is not None else default.sampler,
-                        num_inference_steps=default.num_inference_steps if steps is None else (steps or None),
-                        eta=eta, noise_scale=default.noise_scale if scale is None else float(scale),
-                        blend_frames=default.blend_frames if blend is None else blend)
+def _sample_config(req) -> SampleConfig:
+    check_seed(req.seed)
+    return SampleConfig.from_options(sampler=req.sampler, num_inference_steps=req.num_inference_steps, eta=req.eta,
+                                     noise_scale=getattr(req, "noise_scale", None),
+                                     blend_frames=getattr(req, "blend_frames", None))
 
 
 def _constraints(server: Server, req) -> dict:
     """The request's constraints as keyword arguments of ``inbetween_clip`` / ``inbetween_poses``: ``joints``
-    (api.job_joints: the job files' forms), ``path`` rows (checked by the library), ``path_clip`` -> ``path_from``
+    (jobs.job_joints: the job files' forms), ``path`` rows (checked by the library), ``path_clip`` -> ``path_from``
     (the clip's motion) and ``path_facing``, ``fix_feet``. Group names and frames are checked by the library."""
-    from kinetween.api import job_joints, path_from_rows
+    from kinetween.api import path_from_rows
+    from kinetween.jobs import job_joints
 
     kw = {}
     if req.joints is not None:
@@ -239,21 +214,6 @@ def skeleton_json(skeleton, trajectory_joint: int = 0) -> dict:
             "trajectory_joint": int(trajectory_joint)}
 
 
-def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: str) -> Motion:
-    """The poses of ``motion`` (resampled to the model's fps from ``start_frame``) at ``pose_frames``."""
-    from kinetween.api import check_values, resample
-
-    if not 0 <= start_frame < motion.num_frames:
-        raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{motion.num_frames - 1}")
-    check_values(motion, label, slice(start_frame, None))
-    source = resample(motion.slice(start_frame), model.fps, "fps", source=label)
-    late = [f for f in pose_frames if f >= source.num_frames]
-    if late:
-        raise KeyframeError(f"pose_frames: frame {late[0]} is past the end of the clip ({source.num_frames} frames "
-                            f"at {model.fps:g} fps from source frame {start_frame})")
-    return Motion(source.skeleton, model.fps, source.local_rotations[pose_frames], source.local_positions[pose_frames])
-
-
 # --- the application ----------------------------------------------------------------------------------------
 
 def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
@@ -273,12 +233,22 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
     app.add_middleware(BodyLimit, limit=upload_bytes)
     app.add_middleware(limits.Guard, hosts=(*limits.LOCAL_HOSTS, limits.TEST_HOST) if hosts is None else hosts,
                        token=token)
+    _add_error_handlers(app)
+    _add_info_routes(app, server)
+    _add_clip_routes(app, server)
+    _add_generation_routes(app, server)
+    _add_file_routes(app, server)
+    return app
 
+
+def _add_error_handlers(app: FastAPI) -> None:
+    """Every error is {"error": one line}: the library's (400, or 404 / 507 for the clip store), HTTP's, the
+    schema's (422, naming the field)."""
     @app.exception_handler(KinetweenError)
     async def _library_error(request: Request, err: KinetweenError):
         status = 404 if isinstance(err, (ClipNotFound, JobNotFound)) else 507 if isinstance(err, ClipStoreFull) \
             else getattr(err, "http_status", 400)
-        return error(status, str(err))
+        return error(status, err.named(FIELDS))
 
     @app.exception_handler(HTTPException)
     async def _http_error(request: Request, err: HTTPException):
@@ -292,6 +262,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         loc = ".".join(str(p) for p in first.get("loc", ()) if p != "body") or "body"
         return error(422, f"{loc}: {first.get('msg', 'invalid value')}")
 
+
+
+def _add_info_routes(app: FastAPI, server: Server) -> None:
+    """Health, version (defaults, limits, the model), the model's joint groups."""
     @app.get("/api/health", response_model=S.Health)
     def health():
         return {"status": "ok", "version": __version__, "uptime_s": round(time.time() - server.started, 3),
@@ -299,15 +273,12 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
 
     @app.get("/api/version", response_model=S.Version)
     def version():
-        from kinetween.api import SampleConfig
-        from kinetween.diffusion.samplers import SAMPLERS
-
         m = server.model
         d = SampleConfig()
-        return {"kinetween": __version__, "samplers": list(SAMPLERS),
+        return {"kinetween": __version__, "samplers": list(SAMPLER_NAMES),
                 "defaults": {"sampler": d.sampler, "num_inference_steps": d.num_inference_steps, "eta": d.eta,
                              "noise_scale": d.noise_scale, "blend_frames": d.blend_frames, "seed": 0, "num_samples": 1,
-                             "context": 10},
+                             "context": STITCH_CONTEXT},
                 "limits": {"upload_bytes": server.upload_bytes, "max_clips": server.clips.max_clips,
                            "max_samples": MAX_SAMPLES, "max_output_frames": MAX_OUTPUT_FRAMES,
                            "max_response_joint_frames": limits.MAX_RESPONSE_JOINT_FRAMES,
@@ -324,6 +295,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
 
         return {"groups": [{"name": g, "joints": js} for g, js in groups(server.model).items()]}
 
+
+
+def _add_clip_routes(app: FastAPI, server: Server) -> None:
+    """The clip store: list, upload, get (as JSON or BVH), delete."""
     @app.get("/api/clips", response_model=S.ClipList)
     def list_clips():
         return {"clips": [c.info(server.model) for c in server.clips.list()]}
@@ -366,6 +341,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         server.clips.delete(clip_id)
         return Response(status_code=204)
 
+
+
+def _add_generation_routes(app: FastAPI, server: Server) -> None:
+    """In-betweening and stitching: the request built as the CLI builds it, run by the same library call."""
     @app.post("/api/inbetween", response_model=S.InbetweenResponse, responses=_ERRORS)
     async def inbetween(req: S.InbetweenRequest, request: Request):
         """Key poses from a motion (clip id or BVH text) in, ``num_samples`` generated motions out. Forms:
@@ -385,6 +364,10 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
 
         return await wait_for(request, server.jobs, await run_in_threadpool(stitch_work, server, req))
 
+
+
+def _add_file_routes(app: FastAPI, server: Server) -> None:
+    """Downloads in motion formats, the editor's page and static files."""
     @app.post("/api/convert", response_class=Response, responses=_ERRORS)
     def convert(req: S.ConvertRequest):
         """A motion (clip id or BVH text) as a file to download: ``bvh``, ``glb`` (binary glTF 2.0) or ``gltf``."""
@@ -411,4 +394,3 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
-    return app

@@ -102,9 +102,10 @@ class Work:
 
 def inbetween_work(server, req) -> Work:
     """POST /api/inbetween's body -> Work (the request checked and its budget too; KinetweenError otherwise)."""
-    from kinetween.api import check_fps, check_request, inbetween_clip, inbetween_poses, resample
+    from kinetween.api import InbetweenRequest, check_fps, check_request, run_inbetween
+    from kinetween.diffusion.keyframes import frame_list
     from kinetween.sampling.progress import inbetween_steps, model_steps, window_count
-    from kinetween.server.app import _constraints, _frames, _retimed_poses, _sample_config, _source, skeleton_json
+    from kinetween.server.app import _constraints, _sample_config, _source, skeleton_json
 
     model = server.model
     if (req.keyframes is None) == (req.at is None):
@@ -115,8 +116,8 @@ def inbetween_work(server, req) -> Work:
     if req.at is not None and req.pose_frames is None and req.start_frame:
         raise KeyframeError("start_frame: does not go with at alone (every frame of the motion is a key pose)")
     fps = check_fps(req.fps, "fps") if req.fps is not None else None
-    keys = _frames(req.keyframes if req.keyframes is not None else req.at,
-                   "keyframes" if req.keyframes is not None else "at")
+    clip_form = req.keyframes is not None
+    keys = frame_list(req.keyframes if clip_form else req.at, "keyframes" if clip_form else "at")
     check_request(keys, req.length, req.num_samples)
     length = req.length if req.length is not None else max(keys) + 1
     S = req.num_samples
@@ -127,36 +128,26 @@ def inbetween_work(server, req) -> Work:
     if req.method == "model":
         windows, steps = window_count(length, model.window, cfg.overlap), model_steps(model, cfg)
         limits.check_work(windows * steps * S, detail=f"{windows} windows x {steps} steps x {S} samples")
-    kw = dict(length=req.length, num_samples=S, seed=req.seed, config=cfg, method=req.method,
-              **_constraints(server, req))
-    if kw.get("joints") is not None:  # group names, here rather than once the job runs
+    constraints = _constraints(server, req)
+    if constraints.get("joints") is not None:  # group names, here rather than once the job runs
         from kinetween.sampling.constraints import key_feature_mask
         from kinetween.sampling.inbetween import check_skeleton_layout
 
         check_skeleton_layout(model, motion, "key poses")
-        key_feature_mask(motion.skeleton, model.layout, keys, kw["joints"])
-    if req.keyframes is not None:
-        def call(progress):
-            return inbetween_clip(model, motion, keys, start_frame=req.start_frame, progress=progress, **kw)
-    else:
-        poses = motion
-        if req.pose_frames is not None:
-            frames = _frames(req.pose_frames, "pose_frames")
-            if len(frames) != len(keys):
-                raise KeyframeError(f"pose_frames: {len(frames)} frames given for the {len(keys)} in at")
-            poses = _retimed_poses(model, motion, frames, req.start_frame, label)
-
-        def call(progress):
-            return inbetween_poses(model, poses, keys, progress=progress, **kw)
+        key_feature_mask(motion.skeleton, model.layout, keys, constraints["joints"])
+    request = InbetweenRequest(
+        clip=motion if clip_form else None, keyframes=req.keyframes, start_frame=req.start_frame,
+        poses=None if clip_form else motion, at=req.at, pose_frames=req.pose_frames, length=req.length,
+        num_samples=S, seed=req.seed, config=cfg, method=req.method, fps=fps, name=label, **constraints)
 
     def run(progress):
         warned: list[str] = []
-        motions, seconds = server.generate(lambda: call(progress), warned)
-        if fps is not None:  # as the CLI's --fps: quintic splines through the model's frames (keys kept exactly)
-            motions = [resample(m, fps, "fps") for m in motions]
-        return {"fps": motions[0].fps, "frames": motions[0].num_frames, "keyframes": sorted(keys), "seed": req.seed,
-                "method": req.method, "sampler": cfg.sampler, "num_inference_steps": cfg.num_inference_steps,
-                "noise_scale": cfg.noise_scale, "seconds": round(seconds, 4), "warnings": warned,
+        result, seconds = server.generate(lambda: run_inbetween(model, [request], progress=progress)[0], warned)
+        motions, keys_out = result.motions, result.keyframes
+        return {"fps": motions[0].fps, "frames": motions[0].num_frames, "keyframes": sorted(keys_out),
+                "seed": req.seed, "method": req.method, "sampler": cfg.sampler,
+                "num_inference_steps": cfg.num_inference_steps, "noise_scale": cfg.noise_scale,
+                "seconds": round(seconds, 4), "warnings": warned,
                 "skeleton": skeleton_json(motions[0].skeleton, model.layout.trajectory_joint),
                 "motions": [MotionBody(m, req.include_bvh, req.include_positions) for m in motions]}
 

@@ -29,6 +29,7 @@ from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale
 from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
 from kinetween.diffusion.schedule import make_schedule
 from kinetween.errors import ConfigError, write_error
+from kinetween.fileio import atomic_open, atomic_path
 from kinetween.model.denoiser import Denoiser
 from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_state, np_rng_from_state, read_config,
                                           save_checkpoint)
@@ -125,10 +126,12 @@ def position_scale(config: Config, dataset, position_std) -> torch.Tensor | None
     return torch.from_numpy(np.where(std > 1e-3, 1.0 / std_m, 0.0)).float()
 
 
-def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int = 16) -> np.ndarray | None:
+def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int | None = None) -> np.ndarray | None:
     """Per-dimension std of the residual x0 - interpolation on the frames the loss scores (residual models with
-    ``residual_scaling``), from ``batches`` training batches drawn as training draws them; None otherwise."""
+    ``residual_scaling``), from ``batches`` (default ``train.scale_batches``) batches of 64 windows drawn as training
+    draws them; None otherwise."""
     mcfg, tcfg = config.model, config.train
+    batches = tcfg.scale_batches if batches is None else batches
     if mcfg.parameterization != "residual" or not tcfg.residual_scaling:
         return None
     residuals, weights = [], []
@@ -178,12 +181,10 @@ def _plot(csv_path: Path, png_path: Path):
     ax.set_xlabel("step"), ax.set_ylabel("weighted sum of the RMSE terms"), ax.set_yscale("log"), ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = png_path.with_suffix(".tmp.png")
     try:
-        fig.savefig(tmp)
-        os.replace(tmp, png_path)
+        with atomic_path(png_path, ".png") as tmp:  # savefig goes by the extension
+            fig.savefig(tmp)
     except OSError as err:  # a full disk: named, the run's checkpoints untouched
-        tmp.unlink(missing_ok=True)
         raise write_error(png_path, err) from None
     finally:
         plt.close(fig)
@@ -250,9 +251,9 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     rank, world = _distributed()
     if not resume and (out_dir / "last").exists():
         raise ConfigError(f"out_dir {out_dir}: a run is already there; pass resume=True (--resume) to continue it or choose "
-                          f"another folder")
+                          f"another folder", param="out_dir")
     if resume and not (out_dir / "last").exists():
-        raise ConfigError(f"resume: no run to resume in {out_dir} (no {out_dir / 'last'})")
+        raise ConfigError(f"resume: no run to resume in {out_dir} (no {out_dir / 'last'})", param="resume")
     tcfg = config.train
     if tcfg.select_on not in ("loss", "benchmark"):
         raise ConfigError(f"train.select_on: expected 'loss' or 'benchmark', got {tcfg.select_on!r}")
@@ -295,7 +296,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     weights = content_balanced_weights(dataset, "train", tcfg.balance_contents)
     arm_cols = arm_columns(dataset) if tcfg.arm_mix_prob > 0 else None
     if tcfg.batch_size % world:
-        raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes")
+        raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes", param="batch_size")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
     if not resume:  # the same on every rank: drawn from its own seeded stream (a fine-tuning run's baseline or
         residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))  # mixture may differ)
@@ -448,12 +449,10 @@ def _start_log(csv_path: Path, fields: list[str]) -> None:
                           "move it away to resume (the checkpoints are untouched)") from None
     if header == fields:
         return
-    tmp = csv_path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
+    with atomic_open(csv_path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields + [h for h in header if h not in fields])
         w.writeheader()
         w.writerows(rows)
-    os.replace(tmp, csv_path)
 
 
 def _to(batch, device):
