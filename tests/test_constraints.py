@@ -314,7 +314,7 @@ def test_fix_feet_keeps_a_partially_keyed_leg(model, walk15):
 
 # --------------------------------------------------------------------------------------- job lists
 
-def test_jobs_with_constraints(model, walk15, tmp_path):
+def test_jobs_with_constraints(model, walk15, tmp_path, capsys):
     (tmp_path / "p.csv").write_text("frame,x,z\n" + "".join(f"{f},{f * 2.0},{f * 1.5}\n" for f in range(12, 30)))
     jobs = [{"clip": str(WALK), "keyframes": "0-9,25,40", "joints": {"25": ["legs", "root"]}, "fix_feet": True,
              "out": str(tmp_path / "a.bvh")},
@@ -322,9 +322,10 @@ def test_jobs_with_constraints(model, walk15, tmp_path):
             {"clip": str(WALK), "keyframes": "0,1,40", "path_from": str(RUN), "joints": "40:upper-body",
              "out": str(tmp_path / "c.bvh")}]
     (tmp_path / "jobs.json").write_text(json.dumps(jobs))
-    with pytest.warns(UserWarning, match="path: it starts") as caught:  # p.csv starts far from the walk's keys
-        assert main(["inbetween", "--jobs", str(tmp_path / "jobs.json")]) == 0
-    assert not [w for w in caught if "key pose is kept" in str(w.message)]  # the run's path is anchored at the keys
+    assert main(["inbetween", "--jobs", str(tmp_path / "jobs.json")]) == 0
+    err = capsys.readouterr().err  # the command's warnings: one line each
+    assert "kinetween: warning: path: it starts" in err  # p.csv starts far from the walk's keys
+    assert "key pose is kept" not in err and "UserWarning" not in err  # the run's path is anchored at the keys
     a = load_bvh(tmp_path / "a.bvh")
     legs = [1, *joint_groups(walk15.skeleton, model.layout)["legs"]]
     assert np.abs(global_positions(a)[25, legs] - global_positions(walk15)[25, legs]).max() < 1e-3

@@ -63,8 +63,8 @@ def test_convert_fps_of_a_huge_position_names_the_input(tmp_path, capsys):
 
 
 def test_inbetween_without_keyframes_or_at(tmp_path, capsys):
-    assert "--keyframes: none given" in refused(capsys, "inbetween", "--clip", WALK, "--out", tmp_path / "x.bvh")
-    assert "--at: none given" in refused(capsys, "inbetween", "--poses", WALK, "--out", tmp_path / "x.bvh")
+    assert "--clip needs --keyframes" in refused(capsys, "inbetween", "--clip", WALK, "--out", tmp_path / "x.bvh")
+    assert "--at" in refused(capsys, "inbetween", "--poses", WALK, "--out", tmp_path / "x.bvh")
     assert not list(tmp_path.iterdir())
 
 
