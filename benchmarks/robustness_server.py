@@ -3,7 +3,7 @@ request matrix of the issue's cases, counted.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/robustness_server.py [--fuzz 5000] [--seed 0] [--out FILE]
 
-Fuzz: ``--fuzz`` BVH files, each a seeded mutation of a small valid clip (half ``robustness.mutate_bvh``, half
+Fuzz: ``--fuzz`` BVH files, each a seeded mutation of a small valid clip (half ``robustness_fuzz.mutate_bvh``, half
 one to three values of its frames made hostile: NaN, inf, 1e308, beyond 1e7, denormals), sent to
 ``POST /api/clips``; every accepted one is then read through every endpoint that takes a clip (``GET
 /api/clips/{id}`` at its own rate, at the model's and at 60 fps, its ``/bvh``, ``POST /api/convert`` to glTF,
@@ -88,7 +88,7 @@ def mutate_values(seed: bytes, rnd: random.Random) -> bytes:
 
 
 def fuzz(client, n: int, seed: int, progress: bool = True) -> dict:
-    import robustness
+    import robustness_fuzz as robustness
 
     rnd = random.Random(seed)
     seeds = robustness._bvh_seeds(rnd)
