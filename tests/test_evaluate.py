@@ -24,14 +24,16 @@ from kinetween.sampling.baselines import interpolation
 
 REAL = Path(__file__).parent / "fixtures" / "real"
 METHODS = ("zero_velocity", "interpolation", "model", "model_best_of_n")
-# evaluate(None, sample_dataset, quick=True)["inbetweening"]: L2Q, L2P, NPSS, MPE (cm) at transitions 5, 15, 30
+# evaluate(None, sample_dataset, quick=True)["inbetweening"]: L2Q, L2P, NPSS, MPE (cm) at transitions 5, 15, 30.
+# (L2P moved when splits became a function of clip names: the sample set's validation clip, and with it the
+# training windows behind L2P's z-scoring, changed; the test windows and every other figure did not.)
 GOLDEN = {
-    "zero_velocity": {"5": {"l2q": 0.57909255, "l2p": 2.6584555, "npss": 0.0053866419, "mpe": 12.734168},
-                      "15": {"l2q": 0.85700415, "l2p": 4.5010868, "npss": 0.036893484, "mpe": 34.146635},
-                      "30": {"l2q": 1.3385891, "l2p": 8.4658849, "npss": 0.11148448, "mpe": 65.338696}},
-    "interpolation": {"5": {"l2q": 0.29955392, "l2p": 1.5572821, "npss": 0.0039004939, "mpe": 2.8658663},
-                      "15": {"l2q": 0.53811390, "l2p": 2.5203447, "npss": 0.029381607, "mpe": 7.7475857},
-                      "30": {"l2q": 0.66113032, "l2p": 3.7880750, "npss": 0.096397076, "mpe": 15.021122}},
+    "zero_velocity": {"5": {"l2q": 0.57909255, "l2p": 2.1687455, "npss": 0.0053866419, "mpe": 12.734168},
+                      "15": {"l2q": 0.85700415, "l2p": 2.8660476, "npss": 0.036893484, "mpe": 34.146635},
+                      "30": {"l2q": 1.3385891, "l2p": 4.9449102, "npss": 0.11148448, "mpe": 65.338696}},
+    "interpolation": {"5": {"l2q": 0.29955392, "l2p": 1.2493178, "npss": 0.0039004939, "mpe": 2.8658663},
+                      "15": {"l2q": 0.53811390, "l2p": 2.3018199, "npss": 0.029381607, "mpe": 7.7475857},
+                      "30": {"l2q": 0.66113032, "l2p": 3.1512817, "npss": 0.096397076, "mpe": 15.021122}},
 }
 
 

@@ -143,7 +143,7 @@ def test_tiny_model_learns(sample_dataset):
 def test_training_writes_log_and_plot(tiny_checkpoint):
     run = tiny_checkpoint.parent
     rows = (run / "log.csv").read_text().splitlines()
-    assert rows[0].startswith("step,lr,loss,l_g,l_r,l_c,l_r_vel,l_p_vel,l_p_acc,l_p_scored,val_loss")
+    assert rows[0].startswith("step,lr,loss,l_g,l_r,l_c,l_r_vel,l_p_vel,l_p_acc,l_p_scored,l_foot,val_loss")
     val = rows[0].split(",").index("val_loss")
     assert len(rows) > 10 and any(r.split(",")[val] for r in rows[1:])
     assert (run / "loss.png").stat().st_size > 1000
