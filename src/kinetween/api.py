@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -158,10 +159,56 @@ def _constraints(model, keys, kwargs: dict) -> dict:
     if source is not None:
         length = kwargs.get("length") or max(keys) + 1
         path = path_from_clip(model, source, length=length, facing=kwargs.pop("path_facing", True))
+        kwargs["_borrowed"] = True  # anchored at the key poses once they are known (anchor_path)
     kwargs.pop("path_facing", None)
     if path is not None:
         kwargs["path"] = path
     return kwargs
+
+
+def anchor_path(path, poses: Motion, at, layout):
+    """A path borrowed from another clip (``path_from``), moved so that it starts where the character is: its
+    shape and facing kept, its place not. It is shifted on the ground so that it passes through the root of the
+    key pose it takes over from: the last key at or before the path's first frame that is not a key (the first
+    key when none is before it); at that frame, or the path's frame nearest it."""
+    from kinetween.data.kinematics import forward_kinematics
+    from kinetween.sampling.constraints import RootPath
+
+    at = [int(a) for a in at]
+    free = [int(f) for f in path.frames if int(f) not in set(at)]
+    before = [i for i, a in enumerate(at) if free and a <= min(free)]
+    k = max(before, key=lambda i: at[i]) if before else int(np.argmin(at))
+    _, g = forward_kinematics(poses.local_rotations[k:k + 1], poses.local_positions[k:k + 1], poses.skeleton.parents)
+    root = g[0, layout.trajectory_joint][[0, 2]]
+    frames = np.asarray(path.frames)
+    i = int(np.argmin(np.abs(frames - at[k])))
+    xz = np.asarray(path.xz, dtype=np.float64) + (root - np.asarray(path.xz[i], dtype=np.float64))
+    keep = frames >= min(at[k], int(frames[i]))  # before it the key poses lead, not the borrowed path
+    yaw = None if path.yaw is None else np.asarray(path.yaw)[keep]
+    return RootPath(frames[keep], xz[keep], yaw)
+
+
+def _anchored(model, kwargs: dict, poses: Motion, at) -> dict:
+    if kwargs.pop("_borrowed", False) and kwargs.get("path") is not None:
+        kwargs["path"] = anchor_path(kwargs["path"], poses, at, model.layout)
+    return kwargs
+
+
+def _joint_frames(kwargs: dict, keys: list[int]) -> list[int]:
+    """Key frames plus the frames ``joints`` keys that are not among them (a partial key is a key: its pose is
+    taken from the clip like the others')."""
+    joints = kwargs.get("joints")
+    if not isinstance(joints, dict):
+        return keys
+    extra = []
+    for f in joints:
+        try:
+            f = int(f)
+        except (TypeError, ValueError):
+            continue  # key_feature_mask names it
+        if f not in keys and f not in extra and 0 <= f < MAX_OUTPUT_FRAMES:
+            extra.append(f)
+    return keys + sorted(extra)
 
 
 def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) -> list[Motion]:
@@ -178,6 +225,7 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
     if not keys:
         raise KeyframeError("keyframes: no key frame given", param="keyframes")
+    given, keys = keys, _joint_frames(kwargs, keys)
     check_request(keys, kwargs.get("length"), kwargs.get("num_samples", 1))
     kwargs = _constraints(model, keys, kwargs)
     if isinstance(start_frame, bool) or not isinstance(start_frame, (int, np.integer)) \
@@ -186,6 +234,11 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     check_values(clip, where, slice(int(start_frame), None))
     source = resample(clip.slice(int(start_frame)), model.fps, "fps", source=where)
     length = kwargs.get("length")
+    late = [f for f in keys[len(given):] if f >= source.num_frames]
+    if late:
+        raise KeyframeError(f"joints: frame {late[0]} is not a key frame and past the end of the clip "
+                            f"({source.num_frames} frames at {model.fps:g} fps), so it has no pose to key",
+                            param="joints")
     if min(keys) >= 0 and source.num_frames <= max(keys) < (length or max(keys) + 1):
         raise KeyframeError(f"keyframes: frame {max(keys)} is past the end of the clip ({source.num_frames} frames "
                             f"at {model.fps:g} fps from source frame {start_frame})", param="keyframes")
@@ -193,7 +246,7 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     poses = Motion(source.skeleton, model.fps, source.local_rotations[take], source.local_positions[take])
     from kinetween.sampling.inbetween import inbetween
 
-    return inbetween(model, poses, keys, **kwargs)
+    return inbetween(model, poses, keys, **_anchored(model, kwargs, poses, keys))
 
 
 def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
@@ -209,7 +262,7 @@ def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
     check_values(poses, where)
     from kinetween.sampling.inbetween import inbetween
 
-    return inbetween(model, poses, at, **kwargs)
+    return inbetween(model, poses, at, **_anchored(model, kwargs, poses, at))
 
 
 def stitch(model, clips, **kwargs) -> Motion:
@@ -253,12 +306,14 @@ def check_outputs_of(requests, previews=(), inputs=()) -> None:
     check_outputs(outs, [i for r in requests for i in r.inputs()] + [i for i in inputs if i])
 
 
-def run_inbetween(model, requests, *, previews=(), device: str = "cpu", inputs=()) -> list[InbetweenResult]:
+def run_inbetween(model, requests, *, previews=(), device: str = "cpu", inputs=(),
+                  progress=None) -> list[InbetweenResult]:
     """Every entry point's in-betweening: each request generated (on ``device``) and, with ``out``, written with
     its ``previews`` (".gif", ".mp4"). When anything is written, every request is checked first by a dry run with
     the interpolation baseline, which goes through every check the model does (inputs, key frames, skeleton,
     window limits) in milliseconds, as is the size of what it writes; then all the files appear or none do
-    (``fileio.StagedFiles``). An error names the request's ``label``."""
+    (``fileio.StagedFiles``). An error names the request's ``label``. ``progress(done, total)``: passed to each
+    request's generation (``sampling/progress.py``; it may raise ``Cancelled``)."""
     requests = list(requests)
     writes = any(r.out is not None for r in requests)
     if writes:
@@ -266,13 +321,15 @@ def run_inbetween(model, requests, *, previews=(), device: str = "cpu", inputs=(
         for r in requests:
             with _labelled(r):
                 check_request(r.frames(), r.length, r.num_samples)
-                dry = _generate(model, dataclasses.replace(r, num_samples=1, method="interpolation"), "cpu")
+                with warnings.catch_warnings():  # the check's warnings are the run's: said once, by the run
+                    warnings.simplefilter("ignore")
+                    dry = _generate(model, dataclasses.replace(r, num_samples=1, method="interpolation"), "cpu")
                 _check_written(dry[0], r.outputs(previews)[0], r.fps, previews)
     results = []
     with StagedFiles() as staged:
         for r in requests:
             with _labelled(r):
-                motions = _generate(model, r, device)
+                motions = _generate(model, r, device, progress)
                 keys = r.frames()
                 if r.fps is not None:  # quintic splines through the model's frames (keys kept exactly)
                     motions = [resample(m, r.fps, "fps") for m in motions]
@@ -296,12 +353,14 @@ class _labelled:
         return False
 
 
-def _generate(model, r: InbetweenRequest, device: str) -> list[Motion]:
+def _generate(model, r: InbetweenRequest, device: str, progress=None) -> list[Motion]:
     check_seed(r.seed)
     if r.fps is not None:
         check_fps(r.fps, "fps")
     kw = dict(length=r.length, num_samples=r.num_samples, seed=r.seed, config=r.config, method=r.method,
               device=device, fix_feet=r.fix_feet)
+    if progress is not None:
+        kw["progress"] = progress
     if r.joints is not None:
         kw["joints"] = r.joints
     if r.path is not None:

@@ -69,6 +69,8 @@ def resample(motion: Motion, fps: float, what: str = "fps", source=None) -> Moti
     """``motion.resample(fps)`` with the rate and the size of the result checked first (``check_resample``), so
     that a slow clip (``Frame Time: 1000``) or ``--fps 1e6`` is an error, not 10 GB."""
     check_resample(motion, fps, what, source)
+    if abs(float(fps) - motion.fps) > 1e-9:  # splines through non-finite or huge values fail inside scipy
+        check_values(motion, source if source is not None else what)
     return motion.resample(float(fps))
 
 

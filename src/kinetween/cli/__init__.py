@@ -6,7 +6,9 @@ and writes atomically) and prints what it wrote; there is no math here. A module
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import warnings
 
 from kinetween.cli import generate, misc, motion, training
 from kinetween.cli.args import FORMAT, Parser
@@ -30,11 +32,41 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warning_printer():
+    """``warnings.showwarning`` for one command: a library warning as one ``kinetween: warning: ...`` line on
+    stderr, each text once (not Python's two-line form, not once per sample or preview)."""
+    seen = set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = one_line(str(message))
+        if text not in seen:
+            seen.add(text)
+            print(f"kinetween: warning: {text}", file=sys.stderr)
+
+    return show
+
+
+def _stdout_gone() -> int:
+    """stdout closed by its reader (``kinetween ... | head``): no message, the shell's status for SIGPIPE."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's last flush has nowhere to fail
+    except (OSError, ValueError):
+        pass
+    return 141
+
+
 def main(argv=None) -> int:
     parser = build_parser()
+    shown = warnings.showwarning
+    warnings.showwarning = _warning_printer()
     try:
         args = parser.parse_args(argv)
-        return args.func(args)
+        rc = args.func(args)
+        sys.stdout.flush()
+        return rc
+    except BrokenPipeError:
+        return _stdout_gone()
     except KinetweenError as err:
         print(f"kinetween: error: {one_line(err.named(FLAGS))}", file=sys.stderr)
         return 1
@@ -48,6 +80,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("kinetween: interrupted", file=sys.stderr)
         return 130
+    finally:
+        warnings.showwarning = shown
 
 
 def one_line(message: str, limit: int = 1000) -> str:

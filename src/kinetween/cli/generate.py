@@ -8,7 +8,7 @@ from pathlib import Path
 from kinetween.cli.args import FORMAT, add_sampling_options, context, frames, int_in, previews, sample_config
 from kinetween.config import MAX_OUTPUT_FRAMES, MAX_SAMPLES, METHODS, STITCH_CONTEXT
 from kinetween.errors import KinetweenError
-from kinetween.fileio import check_outputs
+from kinetween.fileio import StagedFiles, check_outputs
 
 JOINTS_HELP = ("key only these joints at these key frames, e.g. 40:legs,root (repeat, or separate with ';'); groups: "
                "all, root, root-position, legs, left-leg, right-leg, feet, arms, left-arm, right-arm, hands, head, "
@@ -115,12 +115,14 @@ def cmd_stitch(args) -> int:
                seed=args.seed, config=sample_config(args), method=args.method, device=args.device)
     if args.fps:
         m = resample(m, args.fps, "--fps")
-    save_motion(m, args.out)
-    if previews(args):
-        from kinetween.render import render_motion
-
-        a = clips[0].num_frames
+    a = clips[0].num_frames
+    with StagedFiles() as staged:  # the motion and its previews all or nothing
+        staged.write(args.out, lambda tmp: save_motion(m, tmp))
         for ext in previews(args):
-            render_motion(m, Path(args.out).with_suffix(ext), highlight=range(a, a + args.transition))
+            from kinetween.render import render_motion
+
+            scale = m.fps / clips[0].fps
+            highlight = [min(int(round(h * scale)), m.num_frames - 1) for h in range(a, a + args.transition)]
+            staged.write(Path(args.out).with_suffix(ext), lambda tmp: render_motion(m, tmp, highlight=highlight))
     print(f"wrote {args.out}: {m.num_frames} frames at {m.fps:g} fps")
     return 0

@@ -102,9 +102,14 @@ def cmd_blender_addon(args) -> int:
     if not str(args.out).lower().endswith(".zip"):
         raise KinetweenError(f"--out: {args.out}: the add-on is a .zip (Blender installs it from one)")
     files = sorted(BLENDER_ADDON.glob("*.py"))
-    with atomic_path(args.out, ".zip") as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        for f in files:
-            z.write(f, f"kinetween_addon/{f.name}")
+    try:
+        with atomic_path(args.out, ".zip") as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            for f in files:
+                z.write(f, f"kinetween_addon/{f.name}")
+    except OSError as err:  # a full disk: the write has no file name of its own
+        from kinetween.errors import write_error
+
+        raise write_error(args.out, err) from None
     print(f"wrote {args.out}: the kinetween add-on ({len(files)} files); install it in Blender with Edit > "
           "Preferences > Add-ons > Install (4.2+: Install from Disk)")
     return 0

@@ -27,6 +27,7 @@ from kinetween.errors import CheckpointError, KeyframeError
 from kinetween.sampling.baselines import BASELINES
 from kinetween.sampling.constraints import (FeatureConstraints, RootPath, constrained_condition, impose_yaw,
                                             key_feature_mask, masked_interpolation, path_in_frame)
+from kinetween.sampling.progress import counter_for, inbetween_steps
 
 assert METHODS == ("model", *BASELINES)  # config.METHODS names them without importing torch
 
@@ -84,10 +85,12 @@ def _sampler_for(model, cfg: SampleConfig):
 
 @torch.no_grad()
 def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask, cfg: SampleConfig,
-                      generator: torch.Generator, constraints: FeatureConstraints | None = None) -> torch.Tensor:
-    """Rows already canonical at their first key frame -> un-normalised canonical features (N, W, F)."""
+                      generator: torch.Generator, constraints: FeatureConstraints | None = None,
+                      on_step=None) -> torch.Tensor:
+    """Rows already canonical at their first key frame -> un-normalised canonical features (N, W, F).
+    ``on_step()`` runs after every denoising step (``sampling/progress.py``; it may raise to stop)."""
     if constraints is not None and constraints.any():
-        return _sample_constrained(model, canon, keyframe_mask, pad_mask, cfg, generator, constraints)
+        return _sample_constrained(model, canon, keyframe_mask, pad_mask, cfg, generator, constraints, on_step)
     N, W, F = canon.shape
     cond = make_condition(model.config.model, model.normalizer, canon, keyframe_mask, pad_mask, model.residual_scale)
     context = None
@@ -104,13 +107,13 @@ def _sample_canonical(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, p
 
     z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator,
                     x_T=_start_noise((N, W, F), cfg, generator, canon.device),
-                    impute=impute if cfg.impute else None, device=canon.device)
+                    impute=impute if cfg.impute else None, device=canon.device, callback=_step_callback(on_step))
     return model.normalizer.denormalize(x0_from_target(cond, z))
 
 
 @torch.no_grad()
 def _sample_constrained(model, canon: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask, cfg: SampleConfig,
-                        generator: torch.Generator, constraints: FeatureConstraints) -> torch.Tensor:
+                        generator: torch.Generator, constraints: FeatureConstraints, on_step=None) -> torch.Tensor:
     """``_sample_canonical`` with partial constraints (``sampling/constraints.py``): the baseline and envelope
     follow the known dims; at every step the known dims of x_t are replaced by their noised target and those of
     ẑ0 by the target itself (and a facing is imposed by turning the root), and once more on the result."""
@@ -148,21 +151,28 @@ def _sample_constrained(model, canon: torch.Tensor, keyframe_mask: torch.Tensor,
         return torch.where(dims, model.schedule.add_noise(target, noise, steps), x_t)
 
     z = sample_loop(model_fn, _sampler_for(model, cfg), (N, W, F), generator=generator, impute=impute,
-                    x_T=_start_noise((N, W, F), cfg, generator, canon.device), device=canon.device)
+                    x_T=_start_noise((N, W, F), cfg, generator, canon.device), device=canon.device,
+                    callback=_step_callback(on_step))
     return model.normalizer.denormalize(x0_from_target(cond, project(z)))
+
+
+def _step_callback(on_step):
+    return None if on_step is None else (lambda i, t, out: on_step())
 
 
 @torch.no_grad()
 def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
              config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
-             method="model", chunk: int = 64, constraints: FeatureConstraints | None = None) -> torch.Tensor:
+             method="model", chunk: int = 64, constraints: FeatureConstraints | None = None,
+             on_step=None) -> torch.Tensor:
     """known (N, W, F) un-normalised features (read at key frames only), keyframe_mask (N, W) or (W,), pad_mask
     likewise (True = padding) -> (N, W, F) in the same frame as ``known``, before any final overwrite of the keys.
 
     Each row is canonicalised at its first key frame, as in training, generated and brought back.
     ``constraints``: dims of other frames whose ``known`` value is imposed, and facings (``sampling/constraints``);
     the interpolation baseline then interpolates each dim through the frames where it is known. ``method``: "model",
-    a baseline's name (``sampling.baselines``) or a baseline ``fn(known, keyframe_mask) -> features``."""
+    a baseline's name (``sampling.baselines``) or a baseline ``fn(known, keyframe_mask) -> features``.
+    ``on_step()``: called after each denoising step of each batch of ``chunk`` rows (it may raise to stop)."""
     N, W, F = known.shape
     mask = keyframe_mask.expand(N, W)
     if constraints is not None and not constraints.any():
@@ -197,7 +207,7 @@ def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: 
                 c = FeatureConstraints(c.dims, (torch.remainder(c.yaw.double() - turn + np.pi, 2 * np.pi)
                                                 - np.pi).float())
             c = c.to(device)
-        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c).cpu()
+        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c, on_step).cpu()
         out.append(from_frame(g, frame))
     return torch.cat(out)
 
@@ -216,14 +226,15 @@ def impose_keys(features: torch.Tensor, known: torch.Tensor, keyframe_mask: torc
 def inbetween_windows(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: torch.Tensor | None = None,
                       config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
                       method="model", *, constraints: FeatureConstraints | None = None,
-                      fixed: torch.Tensor | None = None, return_raw: bool = False):
+                      fixed: torch.Tensor | None = None, return_raw: bool = False, on_step=None):
     """``generate`` then ``impose_keys``: the path every in-between takes (``inbetween`` window by window,
     ``evaluate`` and the benchmarks), so what is scored is what users get. known (N, W, F), keyframe_mask and
     pad_mask (N, W) or (W,) as for ``generate``; ``method`` "model", a baseline's name or a baseline
     ``fn(known, keyframe_mask) -> features``. ``fixed`` (N, W) or (W,): the frames whose ``known`` value is imposed
     afterwards (None: the key frames; ``inbetween`` also fixes frames of the overlap it did not give as keys).
     Returns (N, W, F), or with ``return_raw`` (that, the generation before the overwrite)."""
-    pre = generate(model, known, keyframe_mask, pad_mask, config, generator, method, constraints=constraints)
+    pre = generate(model, known, keyframe_mask, pad_mask, config, generator, method, constraints=constraints,
+                   on_step=on_step)
     out = impose_keys(pre, known, keyframe_mask if fixed is None else fixed, config.blend_frames)
     return (out, pre) if return_raw else out
 
@@ -249,7 +260,8 @@ def blend_keyframes(features: torch.Tensor, known: torch.Tensor, keyframe_mask: 
 
 def inbetween(model, poses: Motion, at, *, length: int | None = None, num_samples: int = 1, seed: int = 0,
               config: SampleConfig = SampleConfig(), method: str = "model", device: str = "cpu",
-              return_features: bool = False, joints=None, path: RootPath | None = None, fix_feet: bool = False):
+              return_features: bool = False, joints=None, path: RootPath | None = None, fix_feet: bool = False,
+              progress=None):
     """Generate ``num_samples`` motions of ``length`` frames at the model's fps through the key poses.
 
     poses: a Motion whose frame i is the key pose placed at output frame ``at[i]`` (its fps is ignored).
@@ -259,7 +271,8 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     (len(at), J) bool mask, or {frame: "legs,root"}; constrained joints are met exactly, the others generated.
     At least one key must be a whole pose. path: a ``RootPath`` (world x, z [, facing] of the trajectory joint
     on output frames), imposed the same way; a whole key pose on a path frame wins. fix_feet: lock planted feet
-    with two-bone IK (``sampling/feet.py``), key poses untouched.
+    with two-bone IK (``sampling/feet.py``), key poses untouched. progress: ``progress(done, total)`` after every
+    denoising step of every window (``sampling/progress.py``); it may raise ``Cancelled`` to stop.
     """
     if method not in METHODS:
         raise KeyframeError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}", param="method")
@@ -302,6 +315,8 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
     yaw_target = torch.full((length,), float("nan"))
     world_path = _place_path(path, frame, length, user_mask, dim_mask, out, yaw_target, layout, model)
     starts = _window_starts(length, W, config.overlap)
+    counter = counter_for(progress, inbetween_steps(model, length, S, config, method))
+    on_step = counter.step if counter is not None and method == "model" else None
     for wi in _order_windows(starts, W, whole_frames[0]):
         s = starts[wi]
         e = min(s + W, length)
@@ -333,7 +348,9 @@ def inbetween(model, poses: Motion, at, *, length: int | None = None, num_sample
         fixed_w = torch.zeros(W, dtype=torch.bool)
         fixed_w[:e - s] = fixed
         window_out = inbetween_windows(model, known, kmask, pad, config, generator, method, constraints=cons,
-                                       fixed=fixed_w)[:, :e - s]
+                                       fixed=fixed_w, on_step=on_step)[:, :e - s]
+        if counter is not None and on_step is None:  # a baseline: one unit per window
+            counter.step()
         if cons is not None:  # and the constrained dims of partial keys and the path, exactly
             window_out = torch.where(dims_w, out[:, s:e], window_out)
             window_out = impose_yaw(window_out, yaw_w.expand(S, -1), layout, model.skeleton.parents)
@@ -373,6 +390,7 @@ def _place_path(path: RootPath | None, frame: CanonicalFrame, length: int, user_
             i = int(np.argmax(far))
             warnings.warn(f"path: frame {int(frames[on_key][i])} is a key pose {far[i]:.1f} units from the path; "
                           "the key pose is kept")
+    _warn_far_start(frames, xz, on_key, user_mask, out, model.fps)
     keep = ~on_key & ~dim_mask[frames, 0].numpy() & ~dim_mask[frames, 2].numpy()  # a keyed root wins too
     f = frames[keep]
     out[:, f, 0] = torch.as_tensor(xz[keep, 0], dtype=out.dtype)
@@ -384,6 +402,25 @@ def _place_path(path: RootPath | None, frame: CanonicalFrame, length: int, user_
         yaw_target[frames[free_rot]] = torch.as_tensor(yaw[free_rot], dtype=yaw_target.dtype)
         yaw_frames = (frames[free_rot], np.asarray(path.yaw)[free_rot])
     return (f, np.asarray(path.xz, dtype=np.float64)[keep]), yaw_frames
+
+
+FAR_START, FAR_SPEED = 50.0, 300.0  # units (cm), units a second: how far a path may start from the nearest key
+
+
+def _warn_far_start(frames, xz, on_key, user_mask, out, fps) -> None:
+    """One warning when the path's first point (not itself a key frame) is farther from the nearest whole key pose's
+    root than the root could go in the frames between (FAR_START + FAR_SPEED x seconds): the motion would be
+    dragged there."""
+    i0 = int(np.argmin(frames))
+    whole = torch.nonzero(user_mask).flatten().numpy()
+    if on_key[i0] or not len(whole):
+        return
+    f0 = int(frames[i0])
+    k = int(whole[np.argmin(np.abs(whole - f0))])
+    d = float(np.linalg.norm(xz[i0] - out[0, k][[0, 2]].double().numpy()))
+    if d > FAR_START + FAR_SPEED * abs(f0 - k) / fps:
+        warnings.warn(f"path: it starts {d:.0f} units from the key pose at frame {k} (its frame {f0}); the root will "
+                      "be pulled there (give a path that starts at the character, or borrow one with --path-from)")
 
 
 def _thin_keys(mask: torch.Tensor, user: torch.Tensor, limit: int) -> torch.Tensor:

@@ -28,11 +28,12 @@ from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
 from kinetween.diffusion.schedule import make_schedule
-from kinetween.errors import ConfigError
+from kinetween.errors import ConfigError, write_error
 from kinetween.fileio import atomic_open, atomic_path
 from kinetween.model.denoiser import Denoiser
 from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_state, np_rng_from_state, read_config,
                                           save_checkpoint)
+from kinetween.training.guards import check_model_size, resumed_best
 from kinetween.training.losses import LOSS_TERMS, frame_weights, motion_losses, total_loss
 
 LAFAN_CONTEXT = 10  # past frames of the LaFAN1 set-up
@@ -180,9 +181,21 @@ def _plot(csv_path: Path, png_path: Path):
     ax.set_xlabel("step"), ax.set_ylabel("weighted sum of the RMSE terms"), ax.set_yscale("log"), ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    with atomic_path(png_path, ".png") as tmp:  # savefig goes by the extension
-        fig.savefig(tmp)
-    plt.close(fig)
+    try:
+        with atomic_path(png_path, ".png") as tmp:  # savefig goes by the extension
+            fig.savefig(tmp)
+    except OSError as err:  # a full disk: named, the run's checkpoints untouched
+        raise write_error(png_path, err) from None
+    finally:
+        plt.close(fig)
+
+
+def _append_row(csv_path: Path, fields: list[str], row: dict) -> None:
+    try:
+        with csv_path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields).writerow(row)
+    except OSError as err:
+        raise write_error(csv_path, err) from None
 
 
 def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: str = "cpu",
@@ -255,6 +268,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     dev = torch.device(device)
     torch.manual_seed(tcfg.seed + rank)
     rng = np.random.default_rng([tcfg.seed, rank])
+    check_model_size(config.model, device)  # counted on the meta device, before anything is allocated
     model = Denoiser(config.model).to(dev)
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
@@ -271,6 +285,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
         scale = read_config(out_dir / "last")["data"].get("residual_scale")
         residual_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
         step, best_val, t_spent = info["step"], info["best_val"], info.get("train_seconds", 0.0)
+        best_val = resumed_best(out_dir, best_val)  # best/'s own score (a kill may have come before best/)
         if np_state is not None and world == 1:
             rng = np_rng_from_state(np_state)
         elif world > 1:  # only rank 0's generator is saved; the others continue on a stream of their own
@@ -361,10 +376,12 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
                     best_val = score
                     t_spent += time.time() - t0
                     t0 = time.time()
+                    if not (out_dir / "last").exists():  # last/ first: a kill at any instant leaves a run to resume
+                        save("last", with_state=True)
+                        last_save = time.time()
                     save("best", with_state=False)
             if row is not None:
-                with csv_path.open("a", newline="") as f:
-                    csv.DictWriter(f, fieldnames=fields).writerow(row)
+                _append_row(csv_path, fields, row)
             if rank == 0 and (time.time() - last_save > 60 * tcfg.checkpoint_minutes):
                 t_spent += time.time() - t0
                 t0 = time.time()
@@ -416,13 +433,20 @@ def _start_log(csv_path: Path, fields: list[str]) -> None:
     """Create the run's log.csv, or bring an older one's header up to ``fields`` (a resumed run of an older
     version): the rows are rewritten under the new header, columns it lacks left empty."""
     if not csv_path.exists():
-        with csv_path.open("w", newline="") as f:
-            csv.writer(f).writerow(fields)
+        try:
+            with csv_path.open("w", newline="") as f:
+                csv.writer(f).writerow(fields)
+        except OSError as err:
+            raise write_error(csv_path, err) from None
         return
-    with csv_path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-        f.seek(0)
-        header = next(csv.reader(f), [])
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+            f.seek(0)
+            header = next(csv.reader(f), [])
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise ConfigError(f"{csv_path}: not this run's CSV log ({type(err).__name__}: {' '.join(str(err).split())[:120]}); "
+                          "move it away to resume (the checkpoints are untouched)") from None
     if header == fields:
         return
     with atomic_open(csv_path, "w", newline="") as f:
