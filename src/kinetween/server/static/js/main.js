@@ -1,40 +1,58 @@
-// The editor: pick or open a clip, mark key poses on the timeline, generate in-betweens (several variants, the
-// interpolation for comparison), stitch two clips, download BVH or glTF. Constraints: a key may key only some
-// joint groups, the root may follow another clip's path, planted feet may be fixed. All the work is the server's
-// (/docs).
+// The editor: a shot is key poses on a timeline, each a pose of the loaded clip, a generated frame or a pose made
+// by hand (posing.js), at the model's frame rate; generate in-betweens (variants, the interpolation for
+// comparison), stitch two clips, download BVH or glTF at the clip's own rate. Every edit is an undo step and the
+// work is kept in the browser (work.js). The generating is the server's (/static/help.html).
 
 import { api, download } from "./api.js";
+import { forward, mirrorPose, parseBVH, positionsOf, restValues, writeBVH } from "./bvh.js";
+import { Posing } from "./posing.js";
 import { Timeline } from "./timeline.js";
 import { Viewer } from "./viewer.js";
+import { History, jobsExport, load, save } from "./work.js";
+import * as R from "./result.js";
 
-const COLORS = [0x2a6df4, 0x16a34a, 0x9333ea, 0xdc2626, 0x0891b2, 0xca8a04, 0xdb2777, 0x4b5563];
-const KEY = 0xff7a00, SOURCE = 0x777777, INTERP = 0x999999, PATH = 0x059669;
 const $ = (id) => document.getElementById(id);
+const SETTINGS = ["length", "samples", "seed", "sampler", "steps", "noise-scale", "fix-feet", "interp", "path-facing",
+                  "transition", "stitch-select", "download-fps", "layout", "onion"];
 
 const state = {
   info: null,      // GET /api/version
   clips: [],
-  clip: null,      // {id, name, fps, frames, positions, skeleton}: the clip at the model's frame rate
-  keys: [],        // [{src, at, groups}]: the pose of clip frame src is a key pose at output frame at, keying the
-                   // joint groups in groups (null: a whole pose)
+  clip: null,      // {id, name, fps, frames, positions, skeleton, bvh (parsed, at the model's fps), sourceFps, ...}
+  useClip: true,   // false: a shot from posed keys only (the clip gives the skeleton; between keys a key is held)
+  upload: null,    // {id, name, text}: the BVH text of an uploaded clip (restored to a server that lost it)
+  keys: [],        // [{at, src, values, posed, groups}]: the pose `values` (a BVH frame) is a key at output frame
+                   // `at`; src: the clip frame it came from (null: generated or posed by hand); posed: edited
   groups: [],      // GET /api/joint-groups: [{name, joints}]
-  path: null,      // {id, name, xz: [[x, z], ...] per frame at the model's fps}: the clip whose root path is followed
-  mode: "clip",    // "clip" | "inbetween" | "stitch": what the view shows
-  result: null,    // the last generated motion(s): {kind, fps, frames, keyframes, motions, interpolation, ...}
+  path: null,      // {id, name, xz}: the clip whose root path is followed
+  mode: "edit",    // "edit" | "inbetween" | "stitch": what the view shows
+  result: null,
   selected: 0,     // the variant downloaded and drawn solid
   frame: 0,
   playing: false,
+  clipboard: null, // a copied pose (values)
 };
 
 const viewer = new Viewer($("view"));
 const timeline = new Timeline($("timeline"), {
   onScrub: (f) => setFrame(f),
-  onToggle: (f) => toggleKey(f),
-  onMove: (key, f) => { key.at = f; state.frame = f; keysChanged(); },
+  onAdd: (f) => { setFrame(f); keyOnScreen(); },
+  onSelect: (key) => { timeline.range = null; setFrame(key.at); },
+  onMoveKeys: (frames, delta) => edit("move keys", () => {
+    for (const k of state.keys) if (frames.includes(k.at)) k.at += delta;
+    state.frame = Math.min(Math.max(state.frame + delta, 0), shownFrames() - 1);
+  }),
+  onRange: (r) => status(`frames ${r[0]}-${r[1]} selected (${seconds(r[0])}-${seconds(r[1])}): K keys them, Delete `
+                         + "removes their keys, L loops them"),
+});
+const history = new History(capture, restore, () => {
+  $("undo").disabled = !history.undos.length;
+  $("redo").disabled = !history.redos.length;
+  persist();
 });
 
 function status(message, isError = false) {
-  $("status").textContent = message;
+  $("status-text").textContent = message;
   $("status").className = isError ? "error" : "";
 }
 
@@ -47,43 +65,112 @@ async function guarded(label, fn) {
   }
 }
 
+const fps = () => (state.mode === "stitch" ? state.result.fps : state.info.model.fps);
+const seconds = (f) => `${(f / fps()).toFixed(2)} s`;
+
+// --- the shot's poses ------------------------------------------------------------------------------------
+
+function keyPositions(k) {
+  if (!k._pos) Object.defineProperty(k, "_pos", { value: positionsOf(state.clip.bvh, k.values), writable: true });
+  return k._pos;
+}
+
+function editPose(f) {
+  // The shot at frame f: a key's pose, else the clip's frame, else the key before it held (the one after at first).
+  const key = state.keys.find((k) => k.at === f);
+  if (key) return keyPositions(key);
+  if (state.useClip && f < state.clip.frames) return state.clip.positions[f];
+  const before = state.keys.filter((k) => k.at < f).pop() || state.keys[0];
+  return before ? keyPositions(before) : positionsOf(state.clip.bvh, restAt(0));
+}
+
+function restAt(f) {
+  // The rest pose (zero rotations) standing where the clip's frame f has its root.
+  const bvh = state.clip.bvh;
+  return restValues(bvh, bvh.frames[Math.min(f, bvh.frames.length - 1)]);
+}
+
+function valuesOnScreen(f = state.frame) {
+  // The channel values of the pose on screen at f: a key's, a generated frame's, or the clip's.
+  const key = state.keys.find((k) => k.at === f);
+  if (state.mode === "inbetween") return R.values(state.result, state.selected, f);
+  if (key) return key.values.slice();
+  if (state.useClip && f < state.clip.frames) return state.clip.bvh.frames[f].slice();
+  const before = state.keys.filter((k) => k.at < f).pop() || state.keys[0];
+  return before ? before.values.slice() : restAt(0);
+}
+
+function edit(label, fn) {
+  fn();
+  state.keys.sort((a, b) => a.at - b.at);
+  keysChanged();
+  history.commit(label);
+}
+
+function keyOnScreen(frames = null) {
+  // Key the pose on screen at the playhead (or at each frame of the selected range); a key there is replaced.
+  if (!state.clip) return status("open a clip first", true);
+  const list = frames || [state.frame];
+  const past = list.find((f) => f >= shownFrames());
+  if (past !== undefined) return status(`frame ${past} is past the end of the shot (${shownFrames()} frames)`, true);
+  edit(list.length > 1 ? `key frames ${list[0]}-${list[list.length - 1]}` : `key frame ${list[0]}`, () => {
+    for (const f of list) {
+      const fromClip = state.mode === "edit" && state.useClip && f < state.clip.frames
+        && !state.keys.some((k) => k.at === f && k.posed);
+      const old = state.keys.find((k) => k.at === f);
+      const values = valuesOnScreen(f);
+      state.keys = state.keys.filter((k) => k.at !== f);
+      state.keys.push({ at: f, src: fromClip ? (old && old.src !== null ? old.src : f) : null, values,
+                        posed: !fromClip, groups: old ? old.groups : null });
+    }
+  });
+  status(list.length > 1 ? `keyed frames ${list[0]}-${list[list.length - 1]}` : `keyed frame ${list[0]}`);
+}
+
+function deleteKeys() {
+  const range = timeline.range;
+  const gone = state.keys.filter((k) => timeline.selected.has(k.at) || (range && k.at >= range[0] && k.at <= range[1]));
+  if (!gone.length) return status("no key selected: click a key (shift adds) or drag over frames first", true);
+  edit(`delete ${gone.length} key${gone.length > 1 ? "s" : ""}`, () => {
+    state.keys = state.keys.filter((k) => !gone.includes(k));
+  });
+  timeline.selected = new Set();
+  status(`deleted the key${gone.length > 1 ? "s" : ""} at ${gone.map((k) => k.at).join(", ")} (Ctrl+Z restores)`);
+}
+
 // --- what is shown ---------------------------------------------------------------------------------------
 
 function shownFrames() {
-  if (state.mode === "clip") return Math.max(state.clip ? state.clip.frames : 1, Number($("length").value) || 1);
-  return state.result.frames;
+  if (state.mode !== "edit") return state.result.frames;
+  const clipFrames = state.clip && state.useClip ? state.clip.frames : 1;
+  const last = state.keys.length ? state.keys[state.keys.length - 1].at + 1 : 1;
+  return Math.max(clipFrames, Number($("length").value) || 1, last);
 }
 
 function rebuildScene() {
   viewer.clear();
-  const clip = state.clip;
-  if (state.mode === "clip" && clip) {
-    viewer.addFigure(clip.skeleton, clip.positions, COLORS[0]);
-    if ($("show-keys").checked) state.keys.forEach((k) => viewer.addGhost(clip.skeleton, clip.positions[k.src], KEY));
-  } else if (state.result) {
-    const r = state.result, skeleton = r.skeleton;
-    const order = r.motions.map((_, i) => i).sort((a, b) => (a === state.selected ? -1 : b === state.selected ? 1 : 0));
-    order.forEach((i) => viewer.addFigure(skeleton, r.motions[i].positions, COLORS[i % COLORS.length],
-                                           i === state.selected ? 1 : 0.45));
-    if (r.interpolation) viewer.addFigure(skeleton, r.interpolation, INTERP, 0.7);
-    if ($("show-source").checked && clip && r.kind === "inbetween") {
-      viewer.addFigure(skeleton, clip.positions, SOURCE, 0.3);
-    }
-    if ($("show-keys").checked) {
-      const lead = r.motions[state.selected].positions;
-      r.keyframes.forEach((f) => viewer.addGhost(skeleton, lead[f], KEY));
-    }
+  if (!state.clip) return;
+  if (state.mode === "edit") {
+    viewer.addFigure(state.clip.skeleton, editPose, { color: 0x6b7280, frames: shownFrames() });
+    viewer.setKeyGhost(state.clip.skeleton, () => null);
+  } else {
+    R.addFigures(viewer, state, $("layout").value, $("show-source").checked);
+    viewer.setKeyGhost(state.result.skeleton, (f) => {
+      const key = $("show-keys").checked && state.mode === "inbetween" && state.keys.find((k) => k.at === f);
+      return key ? keyPositions(key) : null;
+    });
   }
   const frames = shownFrames(), path = shownPath();
-  viewer.setPath(path, PATH);
-  timeline.set({ frames, keys: state.mode === "stitch" ? [] : state.keys, editable: state.mode !== "stitch",
+  viewer.setPath(path, 0x059669);
+  timeline.set({ frames, fps: fps(), keys: state.mode === "stitch" ? [] : state.keys, editable: state.mode !== "stitch",
                  spans: state.mode === "stitch" ? state.result.transitions : [],
                  path: path ? [0, path.length - 1] : null });
+  if (timeline.loop && timeline.loop[1] >= frames) timeline.loop = null;
   setFrame(Math.min(state.frame, frames - 1));
+  posing.place();
 }
 
 function shownPath() {
-  // The root path drawn on the ground: the one the shown result followed, or the one chosen for the next result.
   if (state.mode === "stitch") return null;
   const path = state.mode === "inbetween" ? state.result.path : state.path;
   const frames = state.mode === "inbetween" ? state.result.frames : Number($("length").value) || 1;
@@ -92,16 +179,16 @@ function shownPath() {
 
 function setFrame(f) {
   state.frame = f;
-  const isKey = state.mode === "inbetween" && state.result.keyframes.includes(f);
-  const groups = isKey && state.result.joints[f];
-  viewer.show(f, isKey);
+  const key = state.mode !== "stitch" && state.keys.find((k) => k.at === f);
+  viewer.show(f);
   timeline.set({ current: f });
-  $("frame-label").textContent = `frame ${f} / ${shownFrames() - 1}`
-    + (isKey ? ` (key pose${groups ? `: ${groups.join("+")}` : ""})` : "");
+  $("frame-label").textContent = `frame ${f} / ${shownFrames() - 1} · ${seconds(f)} / ${seconds(shownFrames() - 1)}`
+    + (key ? ` (key pose${key.groups ? `: ${key.groups.join("+")}` : ""}${key.posed ? ", posed" : ""})` : "");
   showKeyJoints();
+  if (!viewer.gizmo.dragging) posing.place();
 }
 
-const keyLabel = (k) => (k.src === k.at ? `${k.at}` : `${k.at}←${k.src}`)
+const keyLabel = (k) => (k.posed ? `${k.at}✎` : k.src === k.at ? `${k.at}` : `${k.at}←${k.src}`)
   + (k.groups ? ` (${k.groups.join("+")})` : "");
 
 function keysChanged() {
@@ -110,22 +197,9 @@ function keysChanged() {
   rebuildScene();
 }
 
-function toggleKey(frame) {
-  const i = state.keys.findIndex((k) => k.at === frame);
-  if (i >= 0) state.keys.splice(i, 1);
-  else if (state.clip && frame < state.clip.frames) {
-    state.keys.push({ src: frame, at: frame, groups: null });
-    state.frame = frame;  // the playhead goes to a new key, so that its joint groups can be chosen
-  } else {
-    return status(`frame ${frame} is past the end of the clip (${state.clip ? state.clip.frames : 0} frames)`, true);
-  }
-  keysChanged();
-}
-
 // --- joint groups of a key -------------------------------------------------------------------------------
 
 function buildGroupBoxes() {
-  // One checkbox per joint group of the model's skeleton; hovering shows its joints.
   for (const g of state.groups) {
     const label = document.createElement("label");
     label.title = g.joints.join(", ");
@@ -137,7 +211,6 @@ function buildGroupBoxes() {
 }
 
 function showKeyJoints() {
-  // The joint groups of the key at the playhead ("all": a whole pose); hidden when the playhead is on no key.
   const key = state.mode === "stitch" ? null : state.keys.find((k) => k.at === state.frame);
   $("key-joints").hidden = !key;
   if (!key) return;
@@ -148,13 +221,58 @@ function showKeyJoints() {
 }
 
 function setGroups(name, on) {
-  // Checking "all" (or unchecking the last group) makes the key a whole pose again; any other group, a partial key.
   const key = state.keys.find((k) => k.at === state.frame);
   if (!key) return;
-  const chosen = (key.groups || []).filter((g) => g !== name).concat(on && name !== "all" ? [name] : []);
-  key.groups = (name === "all" && on) || !chosen.length ? null
-    : state.groups.map((g) => g.name).filter((g) => chosen.includes(g));
-  keysChanged();
+  edit(`joint groups of the key at ${key.at}`, () => {
+    const chosen = (key.groups || []).filter((g) => g !== name).concat(on && name !== "all" ? [name] : []);
+    key.groups = (name === "all" && on) || !chosen.length ? null
+      : state.groups.map((g) => g.name).filter((g) => chosen.includes(g));
+  });
+}
+
+// --- posing ----------------------------------------------------------------------------------------------
+
+const posing = new Posing({
+  viewer,
+  rootJoint: () => state.clip.skeleton.trajectory_joint || 0,
+  context: () => (state.clip && state.mode !== "stitch" ? { bvh: state.clip.bvh, values: valuesOnScreen() } : null),
+  begin: () => {
+    // A pose is edited on the key at the playhead: the pose on screen is keyed first when there is none, and
+    // the view goes back to the shot (a generated frame becomes a posed key).
+    if (state.mode !== "edit" || !state.keys.some((k) => k.at === state.frame)) {
+      const values = valuesOnScreen();
+      state.keys = state.keys.filter((k) => k.at !== state.frame);
+      state.keys.push({ at: state.frame, src: null, values, posed: true, groups: null });
+      state.mode = "edit";
+      keysChanged();
+    }
+    return state.keys.find((k) => k.at === state.frame).values.slice();
+  },
+  apply: (values) => {
+    const key = state.keys.find((k) => k.at === state.frame);
+    key.values = values;
+    key.posed = true;
+    key.src = null;
+    key._pos = null;
+    viewer.show(state.frame);
+  },
+  end: () => { keysChanged(); history.commit("pose"); },
+  selected: (j, mode) => {
+    $("joint-label").textContent = j < 0 ? "click a joint of the figure"
+      : `${state.clip.skeleton.names[j]}: ${mode === "rotate" ? "rotate" : posing.isRoot(state.clip.bvh, j)
+        ? "move the root" : "move (IK)"}`;
+    $("mode-rotate").classList.toggle("on", mode === "rotate");
+    $("mode-move").classList.toggle("on", mode === "move");
+  },
+});
+
+function poseEdit(label, fn) {
+  // An edit of the whole pose at the playhead (mirror, paste, rest pose): one undo step.
+  if (!state.clip || state.mode === "stitch") return status("open a clip first", true);
+  const values = posing.host.begin();
+  posing.host.apply(fn(values));
+  posing.host.end();
+  status(`${label} at frame ${state.frame}`);
 }
 
 // --- clips -----------------------------------------------------------------------------------------------
@@ -166,7 +284,7 @@ async function refreshClips(selectId) {
     sel.innerHTML = "";
     if (sel === $("path-select")) sel.add(new Option("no clip (the root is generated)", ""));
     for (const c of state.clips) {
-      const o = new Option(`${c.name} (${c.frames} f, ${c.fps} fps)`, c.id);
+      const o = new Option(`${c.name} (${c.frames} f, ${c.fps} fps, ${c.duration_s.toFixed(1)} s)`, c.id);
       o.disabled = !c.matches_model;
       sel.add(o);
     }
@@ -174,27 +292,63 @@ async function refreshClips(selectId) {
   }
 }
 
-async function loadClip(id) {
-  const fps = state.info.model.fps;
-  const data = await api.clip(id, fps);
-  state.clip = { id, name: data.name, fps, frames: data.motion.frames, positions: data.motion.positions,
-                 skeleton: data.skeleton, sourceFrames: data.frames, sourceFps: data.fps };
-  const n = state.clip.frames;
-  state.keys = [];
-  state.mode = "clip";
-  state.frame = 0;
-  $("length").value = Math.min(n, state.info.model.window);
-  $("clip-info").textContent = `${data.frames} frames at ${data.fps} fps = ${n} frames at the model's ${fps} fps`;
+async function loadClip(id, { keep = false } = {}) {
+  const modelFps = state.info.model.fps;
+  const data = await api.clip(id, modelFps, true);
+  const bvh = parseBVH(data.motion.bvh, data.name);
+  state.clip = { id, name: data.name, fps: modelFps, frames: data.motion.frames, positions: data.motion.positions,
+                 skeleton: data.skeleton, bvh, sourceFrames: data.frames, sourceFps: data.fps };
+  $("clip-select").value = id;
+  if (!keep) {
+    state.keys = [];
+    state.useClip = true;
+    state.mode = "edit";
+    state.frame = 0;
+    $("length").value = Math.min(state.clip.frames, state.info.model.window);
+  }
+  $("clip-info").textContent = `${data.frames} frames at ${data.fps} fps (${data.duration_s.toFixed(2)} s) = `
+    + `${state.clip.frames} frames at the model's ${modelFps} fps`;
+  const dl = $("download-fps");
+  dl.innerHTML = "";
+  dl.add(new Option(`the clip's ${data.fps} fps`, String(data.fps)));
+  if (data.fps !== 15) dl.add(new Option("15 fps", "15"));
+  if (data.fps !== modelFps && modelFps !== 15) dl.add(new Option(`the model's ${modelFps} fps`, String(modelFps)));
   viewer.frameScene(state.clip.positions, state.clip.skeleton);
-  $("back").disabled = true;
   const other = state.clips.find((c) => c.matches_model && c.id !== id);
   if ($("stitch-select").value === id && other) $("stitch-select").value = other.id;
   keysChanged();
   status(`loaded ${data.name}`);
 }
 
+async function switchClip(id) {
+  if (state.keys.length && !window.confirm(`Open ${id}? The ${state.keys.length} key pose`
+      + `${state.keys.length > 1 ? "s" : ""} of this shot are dropped (Ctrl+Z brings them back).`)) {
+    $("clip-select").value = state.clip.id;
+    return status("kept the shot");
+  }
+  await loadClip(id);
+  history.commit(`open ${id}`);
+}
+
+async function uploadFile(file) {
+  const limit = state.info.limits.upload_bytes;
+  const tooBig = (n) => `${file.name}: ${(n / 1e6).toFixed(1)} MB, more than the ${(limit / 1e6).toFixed(1)} MB this `
+    + "server accepts (kinetween serve --max-upload-mb); nothing was sent";
+  if (file.size > limit) throw new Error(tooBig(file.size));
+  const text = await file.text();
+  const body = JSON.stringify({ name: file.name, bvh: text });
+  const size = new Blob([body]).size;
+  if (size > limit) throw new Error(tooBig(size));
+  const clip = await api.upload(body);
+  state.upload = { id: clip.id, name: file.name, text: text.length < 2e6 ? text : null };
+  await refreshClips(clip.id);
+  if (state.keys.length && !window.confirm(`Open ${file.name}? The ${state.keys.length} key poses of this shot `
+      + "are dropped (Ctrl+Z brings them back).")) return status(`uploaded ${file.name}; kept the shot`);
+  await loadClip(clip.id);
+  history.commit(`open ${file.name}`);
+}
+
 async function loadPath(id) {
-  // The clip whose root path the next in-between follows: its trajectory joint on the ground, at the model's fps.
   state.path = null;
   if (id) {
     const data = await api.clip(id, state.info.model.fps);
@@ -206,6 +360,69 @@ async function loadPath(id) {
                     : "no root path");
 }
 
+// --- undo, saved work ------------------------------------------------------------------------------------
+
+function settings() {
+  return Object.fromEntries(SETTINGS.map((id) => [id, $(id).type === "checkbox" ? $(id).checked : $(id).value]));
+}
+
+function capture() {
+  return { clip: state.clip ? state.clip.id : null, useClip: state.useClip, path: state.path ? state.path.id : "",
+           keys: state.keys.map(({ at, src, values, posed, groups }) => ({ at, src, values, posed, groups })),
+           settings: settings() };
+}
+
+async function restore(doc) {
+  if (doc.clip && (!state.clip || state.clip.id !== doc.clip)) await loadClip(doc.clip);
+  for (const [id, v] of Object.entries(doc.settings || {})) {
+    if (!$(id)) continue;
+    if ($(id).type === "checkbox") $(id).checked = v;
+    else if (id !== "download-fps" || [...$(id).options].some((o) => o.value === v)) $(id).value = v;
+  }
+  viewer.setOnion($("onion").checked);
+  state.useClip = doc.useClip !== false;
+  state.keys = doc.keys.map((k) => ({ ...k }));
+  if ((doc.path || "") !== (state.path ? state.path.id : "")) {
+    $("path-select").value = doc.path || "";
+    await loadPath(doc.path || "");
+  }
+  if (state.mode !== "edit" && !state.result) state.mode = "edit";
+  keysChanged();
+}
+
+function persist() {
+  if (!state.clip) return;
+  const ok = save({ doc: capture(), frame: state.frame, upload: state.upload, mode: state.mode,
+                    selected: state.selected, result: state.result });
+  $("saved").textContent = ok ? "saved" : "saved (the result is too large to keep)";
+}
+
+async function restoreSaved(saved) {
+  // The work of the last visit: its clip (uploaded again when the server no longer has it), keys and result.
+  const doc = saved.doc;
+  if (doc.clip && !state.clips.some((c) => c.id === doc.clip)) {
+    if (!saved.upload || !saved.upload.text) throw new Error(`the saved shot's clip ${doc.clip} is gone from the server`);
+    const clip = await api.upload({ name: saved.upload.name, bvh: saved.upload.text });
+    state.upload = { ...saved.upload, id: clip.id };
+    await refreshClips(clip.id);
+    doc.clip = clip.id;
+  } else if (saved.upload) {
+    state.upload = saved.upload;
+  }
+  await restore(doc);
+  if (saved.result) {
+    R.show(state, saved.result, { silent: true });
+    state.mode = saved.mode === "edit" ? "edit" : saved.result.kind;
+    state.selected = Math.min(saved.selected || 0, saved.result.motions.length - 1);
+    R.variantButtons(state, rebuildScene);
+    $("back").disabled = false;
+  }
+  state.frame = saved.frame || 0;
+  rebuildScene();
+  status(`restored the saved shot: ${state.keys.length} key pose${state.keys.length === 1 ? "" : "s"} on `
+         + `${state.clip.name}${saved.result ? ", with its result" : ""}`);
+}
+
 // --- generating ------------------------------------------------------------------------------------------
 
 function samplingRequest() {
@@ -214,7 +431,6 @@ function samplingRequest() {
 }
 
 function constraintsRequest() {
-  // joints: {"40": ["legs"]} for the partial keys (the others are whole poses); path_clip; fix_feet.
   const out = {};
   const partial = state.keys.filter((k) => k.groups);
   if (partial.length) out.joints = Object.fromEntries(partial.map((k) => [String(k.at), k.groups]));
@@ -223,33 +439,53 @@ function constraintsRequest() {
   return out;
 }
 
-function constraintsText(r) {
-  const parts = Object.entries(r.joints).map(([f, groups]) => `${groups.join("+")} at ${f}`);
-  if (r.path) parts.push(`root path of ${r.path.name}${r.pathFacing ? " with its facing" : ""}`);
-  if (r.fixFeet) parts.push("feet fixed");
-  return parts.length ? `; ${parts.join(", ")}` : "";
+function inbetweenRequest() {
+  // The key poses: taken from the clip (pose_frames) while none is posed, else as a BVH of the key poses.
+  if (!state.clip) throw new Error("open a clip first");
+  if (!state.keys.length) throw new Error("mark at least one key pose on the timeline first");
+  const fromClip = state.keys.every((k) => !k.posed && k.src !== null) && state.useClip;
+  const keys = fromClip ? { clip: state.clip.id, pose_frames: state.keys.map((k) => k.src) }
+    : { motion: writeBVH(state.clip.bvh, state.keys.map((k) => k.values)) };
+  return { ...keys, at: state.keys.map((k) => k.at), length: Number($("length").value),
+           num_samples: Number($("samples").value), ...samplingRequest(), ...constraintsRequest() };
+}
+
+const task = {};
+async function running(kind, request) {
+  // The request as a job: progress bar, queue position, a cancel button.
+  $("progress").hidden = false;
+  $("cancel").hidden = false;
+  $("cancel").disabled = false;
+  const bar = $("progress-bar");
+  try {
+    return await api.run(kind, request, { task, onProgress: (j) => {
+      bar.max = j.total || 1;
+      if (j.total) bar.value = j.done; else bar.removeAttribute("value");
+      $("status-text").textContent = j.status === "queued" ? `${kind}: queued, ${j.position} ahead`
+        : `${kind}: ${j.total ? `${j.done} of ${j.total} windows` : "generating"}…`;
+    } });
+  } finally {
+    $("progress").hidden = true;
+    $("cancel").hidden = true;
+  }
 }
 
 async function generate() {
-  if (!state.clip) throw new Error("open a clip first");
-  if (!state.keys.length) throw new Error("mark at least one key pose on the timeline first");
-  const request = { clip: state.clip.id, pose_frames: state.keys.map((k) => k.src), at: state.keys.map((k) => k.at),
-                    length: Number($("length").value), num_samples: Number($("samples").value),
-                    ...samplingRequest(), ...constraintsRequest() };
+  const request = inbetweenRequest();
   const t0 = performance.now();
   const [out, interp] = await Promise.all([
-    api.inbetween(request),
-    $("interp").checked ? api.inbetween({ ...request, num_samples: 1, method: "interpolation", include_bvh: false })
-                        : null,
+    running("inbetween", request),
+    $("interp").checked ? api.run("inbetween", { ...request, num_samples: 1, method: "interpolation",
+                                                 include_bvh: false }) : null,
   ]);
-  const roundTrip = (performance.now() - t0) / 1000;
-  showResult({ kind: "inbetween", fps: out.fps, frames: out.frames, keyframes: out.keyframes, seed: out.seed,
-               noiseScale: out.noise_scale, skeleton: out.skeleton, motions: out.motions, seconds: out.seconds,
-               roundTrip,
-               interpolation: interp ? interp.motions[0].positions : null, warnings: out.warnings || [],
-               joints: request.joints || {}, path: state.path, pathFacing: request.path_facing,
-               fixFeet: !!request.fix_feet,
-               name: `${state.clip.name.replace(/\.bvh$/i, "")}_inbetween_seed${out.seed}` });
+  R.show(state, {
+    kind: "inbetween", fps: out.fps, frames: out.frames, keyframes: out.keyframes, seed: out.seed,
+    noiseScale: out.noise_scale, skeleton: out.skeleton, motions: out.motions, seconds: out.seconds,
+    roundTrip: (performance.now() - t0) / 1000, request,
+    interpolation: interp ? interp.motions[0].positions : null, warnings: out.warnings || [],
+    joints: request.joints || {}, path: state.path, pathFacing: request.path_facing, fixFeet: !!request.fix_feet,
+    name: `${state.clip.name.replace(/\.bvh$/i, "")}_inbetween_seed${out.seed}` });
+  afterResult();
 }
 
 async function stitch() {
@@ -258,124 +494,46 @@ async function stitch() {
   const request = { clips: [{ clip: a.id }, { clip: b }], transition: Number($("transition").value),
                     ...samplingRequest() };
   const t0 = performance.now();
-  const out = await api.stitch(request);
-  showResult({ kind: "stitch", fps: out.fps, frames: out.frames, keyframes: [], seed: out.seed,
-               skeleton: out.skeleton, motions: [out.motion], seconds: out.seconds, transitions: out.transitions,
-               roundTrip: (performance.now() - t0) / 1000, interpolation: null, warnings: [], joints: {}, path: null,
-               name: `${a.name.replace(/\.bvh$/i, "")}_stitched` });
+  const out = await running("stitch", request);
+  R.show(state, { kind: "stitch", fps: out.fps, frames: out.frames, keyframes: [], seed: out.seed,
+                  skeleton: out.skeleton, motions: [out.motion], seconds: out.seconds, transitions: out.transitions,
+                  roundTrip: (performance.now() - t0) / 1000, interpolation: null, warnings: [], joints: {},
+                  path: null, name: `${a.name.replace(/\.bvh$/i, "")}_stitched` });
+  afterResult();
 }
 
-function showResult(result) {
-  state.result = result;
-  state.mode = result.kind;
-  state.selected = 0;
-  const info = $("result-info");
-  const what = result.kind === "stitch"
-    ? `stitched: ${result.frames} frames at ${result.fps} fps, transition${result.transitions.length > 1 ? "s" : ""} `
-      + result.transitions.map(([a, b]) => `${a}-${b}`).join(", ")
-    : `${result.motions.length} variant${result.motions.length > 1 ? "s" : ""} of ${result.frames} frames at `
-      + `${result.fps} fps, key poses at ${result.keyframes.join(", ")}${constraintsText(result)}`;
-  info.textContent = `${what}; generated in ${result.seconds.toFixed(3)} s (round trip ${result.roundTrip.toFixed(3)} s)`;
-  Object.assign(info.dataset, { kind: result.kind, frames: result.frames, variants: result.motions.length,
-                                keyframes: result.keyframes.join(","),
-                                joints: Object.entries(result.joints).map(([f, g]) => `${f}:${g.join(",")}`).join(";"),
-                                path: result.path ? result.path.id : "", fixFeet: result.fixFeet ? "true" : "" });
-  const box = $("variants");
-  box.innerHTML = "";
-  result.motions.forEach((_, i) => {
-    const label = document.createElement("label");
-    const color = `#${COLORS[i % COLORS.length].toString(16).padStart(6, "0")}`;
-    label.innerHTML = `<input type="radio" name="variant" value="${i}" ${i ? "" : "checked"}>`
-      + `<span class="swatch" style="background:${color}"></span>${i + 1}`;
-    label.querySelector("input").addEventListener("change", () => { state.selected = i; rebuildScene(); });
-    box.appendChild(label);
-  });
+function afterResult() {
+  R.variantButtons(state, rebuildScene);
   for (const id of ["download-bvh", "download-glb", "back"]) $(id).disabled = false;
   state.frame = 0;
   rebuildScene();
-  status(`done: ${what}` + (result.warnings.length ? ` (warning: ${result.warnings.join("; ")})` : ""));
+  persist();
 }
 
-// --- playback and wiring ---------------------------------------------------------------------------------
-
-let last = 0;
-function tick(now) {
-  if (state.playing) {
-    const fps = state.mode === "stitch" ? state.result.fps : state.info.model.fps;
-    if (now - last >= 1000 / fps) {
-      last = now;
-      setFrame((state.frame + 1) % shownFrames());
-    }
-    requestAnimationFrame(tick);
-  }
+async function resultBVH() {
+  // The selected variant's BVH at the chosen rate: the clip's own, or 15 fps (the same request, resampled).
+  const r = state.result, want = Number($("download-fps").value) || r.fps;
+  const name = `${r.name}_${state.selected}`;
+  if (r.kind !== "inbetween" || Math.abs(want - r.fps) < 1e-6) return { bvh: r.motions[state.selected].bvh, name };
+  const out = await running("inbetween", { ...r.request, fps: want, include_positions: false });
+  return { bvh: out.motions[state.selected].bvh, name };
 }
 
-function play(on = !state.playing) {
-  state.playing = on;
-  $("play").textContent = on ? "❚❚" : "▶";
-  if (on) requestAnimationFrame(tick);
+function exportJobs() {
+  if (!state.clip || !state.keys.length) throw new Error("mark at least one key pose first");
+  const name = `${state.clip.name.replace(/\.bvh$/i, "")}_shot`;
+  const s = samplingRequest(), c = constraintsRequest();
+  const want = Number($("download-fps").value);
+  const out = jobsExport({ bvh: state.clip.bvh, keys: state.keys, name, length: Number($("length").value),
+                           seed: s.seed, numSamples: Number($("samples").value), joints: c.joints,
+                           fixFeet: c.fix_feet, settings: s, fps: want !== state.info.model.fps ? want : null });
+  download(new Blob([out.poses], { type: "text/plain" }), `${name}_keys.bvh`);
+  download(new Blob([out.jobs], { type: "application/json" }), `${name}_jobs.json`);
+  status(`exported ${name}_jobs.json and ${name}_keys.bvh; in their folder run: ${out.command}`
+         + (state.path ? " (the root path is not exported: add path_from to the job)" : ""));
 }
 
-function wire() {
-  $("clip-select").addEventListener("change", (e) => guarded("loading", () => loadClip(e.target.value)));
-  $("file-input").addEventListener("change", (e) => guarded("uploading", async () => {
-    const file = e.target.files[0];
-    if (!file) return;
-    const clip = await api.upload(file.name, await file.text());
-    await refreshClips(clip.id);
-    await loadClip(clip.id);
-    e.target.value = "";
-  }));
-  $("toggle-key").addEventListener("click", () => toggleKey(state.frame));
-  $("clear-keys").addEventListener("click", () => { state.keys = []; keysChanged(); });
-  $("generate").addEventListener("click", () => guarded("generating", generate));
-  $("variant").addEventListener("click", () => {
-    $("seed").value = (Number($("seed").value) || 0) + 1;
-    guarded("generating", generate);
-  });
-  $("stitch").addEventListener("click", () => guarded("stitching", stitch));
-  $("play").addEventListener("click", () => play());
-  $("follow").addEventListener("change", (e) => { viewer.follow = e.target.checked; viewer.lastRoot = null; });
-  for (const id of ["show-keys", "show-source"]) $(id).addEventListener("change", () => rebuildScene());
-  $("path-select").addEventListener("change", (e) => guarded("loading the path", () => loadPath(e.target.value)));
-  $("length").addEventListener("change", () => rebuildScene());
-  $("back").addEventListener("click", () => { state.mode = "clip"; $("back").disabled = true; rebuildScene(); });
-  $("download-bvh").addEventListener("click", () => {
-    const m = state.result.motions[state.selected];
-    download(new Blob([m.bvh], { type: "text/plain" }), `${state.result.name}_${state.selected}.bvh`);
-  });
-  $("download-glb").addEventListener("click", () => guarded("converting", async () => {
-    const name = `${state.result.name}_${state.selected}`;
-    download(await api.convert({ motion: state.result.motions[state.selected].bvh, format: "glb", name }),
-             `${name}.glb`);
-    status(`downloaded ${name}.glb`);
-  }));
-  document.addEventListener("keydown", (e) => {
-    if (e.target.tagName === "INPUT" || e.target.tagName === "SELECT") return;
-    if (e.key === " ") { e.preventDefault(); play(); }
-    else if (e.key === "k") toggleKey(state.frame);
-    else if (e.key === "ArrowRight") setFrame(Math.min(state.frame + 1, shownFrames() - 1));
-    else if (e.key === "ArrowLeft") setFrame(Math.max(state.frame - 1, 0));
-  });
-}
-
-async function start() {
-  state.info = await api.version();
-  const m = state.info.model;
-  $("model-info").textContent = `model ${m.checkpoint}, ${(m.parameters / 1e6).toFixed(2)} M parameters, `
-    + `${m.skeleton.names.length} joints, ${m.fps} fps, window ${m.window}`;
-  for (const s of state.info.samplers) $("sampler").add(new Option(s, s));
-  $("sampler").value = state.info.defaults.sampler;
-  $("steps").value = state.info.defaults.num_inference_steps;
-  $("noise-scale").value = state.info.defaults.noise_scale;
-  state.groups = (await api.jointGroups()).groups;
-  buildGroupBoxes();
-  wire();
-  await refreshClips();
-  const first = state.clips.find((c) => c.matches_model);
-  if (first) await loadClip(first.id);
-  window.kinetweenEditor.ready = true;
-}
-
-window.kinetweenEditor = { state, ready: false, setFrame, toggleKey, timeline, viewer };
-guarded("starting", start);
+export { state, setFrame, shownFrames, status, guarded, history, keyOnScreen, deleteKeys, poseEdit, posing,
+         restAt, valuesOnScreen, rebuildScene, switchClip, uploadFile, loadClip, loadPath, generate, stitch,
+         resultBVH, exportJobs, refreshClips, restoreSaved, buildGroupBoxes, keysChanged, persist, fps, edit,
+         mirrorPose, forward, timeline, viewer, load, task };

@@ -1,57 +1,13 @@
-// The 3D view: stick figures (bones as lines, joints as points) over a ground grid, an orbit camera that can
-// follow the figure. Positions come from the server as (frames, joints, 3) arrays in the file's units, Y up.
+// The 3D view: figures (figure.js) over a ground grid, an orbit camera that can follow the figure, onion-skin
+// ghosts of the neighbouring frames, the key pose's ghost at a key, and a posing gizmo (three.js
+// TransformControls) on a picked joint. Positions are (joints, 3) arrays in the file's units, Y up.
 
 import * as THREE from "three";
 import { OrbitControls } from "/static/vendor/three/OrbitControls.js";
+import { TransformControls } from "/static/vendor/three/TransformControls.js";
+import { Figure } from "./figure.js";
 
-class StickFigure {
-  // One skeleton ({parents, trajectory_joint}) drawn in one colour; setPose(frame) copies a frame of positions
-  // into the line buffers. Joints above the trajectory joint (a static joint_Root on the ground) are left out.
-  constructor(skeleton, color, opacity = 1) {
-    this.parents = skeleton.parents;
-    this.first = skeleton.trajectory_joint || 0;
-    this.joints = this.parents.map((_, j) => j).filter((j) => j >= this.first);
-    this.bones = this.joints.filter((j) => this.parents[j] >= this.first);
-    this.linePos = new Float32Array(this.bones.length * 6);
-    this.pointPos = new Float32Array(this.joints.length * 3);
-    const transparent = opacity < 1;
-    const lines = new THREE.BufferGeometry();
-    lines.setAttribute("position", new THREE.BufferAttribute(this.linePos, 3));
-    this.material = new THREE.LineBasicMaterial({ color, transparent, opacity });
-    this.lines = new THREE.LineSegments(lines, this.material);
-    const points = new THREE.BufferGeometry();
-    points.setAttribute("position", new THREE.BufferAttribute(this.pointPos, 3));
-    this.pointMaterial = new THREE.PointsMaterial({ color, size: 6, sizeAttenuation: false, transparent, opacity });
-    this.points = new THREE.Points(points, this.pointMaterial);
-    this.group = new THREE.Group();
-    this.group.add(this.lines, this.points);
-    this.baseColor = new THREE.Color(color);
-  }
-
-  setPose(pose) {
-    this.joints.forEach((j, i) => this.pointPos.set(pose[j], i * 3));
-    this.bones.forEach((j, i) => {
-      this.linePos.set(pose[this.parents[j]], i * 6);
-      this.linePos.set(pose[j], i * 6 + 3);
-    });
-    this.lines.geometry.attributes.position.needsUpdate = true;
-    this.points.geometry.attributes.position.needsUpdate = true;
-    this.lines.geometry.computeBoundingSphere();
-    this.points.geometry.computeBoundingSphere();
-  }
-
-  setColor(color) {
-    this.material.color.set(color);
-    this.pointMaterial.color.set(color);
-  }
-
-  dispose() {
-    this.lines.geometry.dispose();
-    this.points.geometry.dispose();
-    this.material.dispose();
-    this.pointMaterial.dispose();
-  }
-}
+const ONION = [-6, -3, 3, 6];  // frames of the onion-skin ghosts around the current one
 
 function groundGrid(cell, cells, y) {
   // A grid of cells x cells squares on the ground plane, drawn one square side per segment: long lines that pass
@@ -76,17 +32,30 @@ export class Viewer {
     container.appendChild(this.renderer.domElement);
     this.scene = new THREE.Scene();
     this.scene.background = new THREE.Color(0xeef0f3);
+    this.scene.add(new THREE.HemisphereLight(0xffffff, 0x8a8a80, 2.2));
+    const sun = new THREE.DirectionalLight(0xffffff, 1.6);
+    sun.position.set(1, 2, 1.5);
+    this.scene.add(sun);
     this.camera = new THREE.PerspectiveCamera(45, 1, 1, 100000);
     this.controls = new OrbitControls(this.camera, this.renderer.domElement);
     this.controls.enableDamping = false;
     this.controls.addEventListener("change", () => this.render());
+    this.gizmo = new TransformControls(this.camera, this.renderer.domElement);
+    this.gizmo.addEventListener("dragging-changed", (e) => { this.controls.enabled = !e.value; });
+    this.gizmo.addEventListener("change", () => this.render());
+    this.handle = new THREE.Object3D();  // what the gizmo moves: placed on the picked joint
+    this.scene.add(this.handle, this.gizmo.getHelper());
     this.grid = null;
-    this.figures = [];  // [{figure, positions}] drawn at the current frame
-    this.ghosts = [];   // static figures (key poses)
+    this.entries = [];  // [{figure, pose: (frame) => positions}] drawn at the current frame; the first leads
+    this.onion = [];    // ghosts of the lead at ONION frames around the current one
+    this.keyGhost = null;
     this.path = null;   // the root path on the ground (setPath)
     this.ground = 0;
+    this.height = 170;
     this.follow = true;
+    this.onionOn = false;
     this.lastRoot = null;
+    this.frame = 0;
     this.resize();
     new ResizeObserver(() => this.resize()).observe(container);
   }
@@ -105,6 +74,7 @@ export class Viewer {
     const pose = positions[0].slice(this.lead);
     const ys = pose.map((p) => p[1]);
     const height = Math.max(Math.max(...ys) - Math.min(...ys), 1e-3);
+    this.height = height;
     const ground = Math.min(...positions.flatMap((f) => f.slice(this.lead).map((p) => p[1])));
     this.ground = ground + height / 500;  // a root path is drawn just above the grid
     if (this.grid) { this.scene.remove(this.grid); this.grid.geometry.dispose(); }
@@ -139,37 +109,74 @@ export class Viewer {
   }
 
   clear() {
-    for (const f of [...this.figures.map((x) => x.figure), ...this.ghosts]) {
+    const all = [...this.entries.map((x) => x.figure), ...this.onion.map((x) => x.figure)];
+    if (this.keyGhost) all.push(this.keyGhost);
+    for (const f of all) {
       this.scene.remove(f.group);
       f.dispose();
     }
-    this.figures = [];
-    this.ghosts = [];
+    this.entries = [];
+    this.onion = [];
+    this.keyGhost = null;
+    this.keyPose = null;
   }
 
-  addFigure(skeleton, positions, color, opacity = 1) {
-    const figure = new StickFigure(skeleton, color, opacity);
+  addFigure(skeleton, pose, { color, opacity = 1, sided = true, offset = null, frames = Infinity }) {
+    // pose: (frame) => positions; frames: how many it has (held at its last frame past the end).
+    const figure = new Figure(skeleton, { size: this.height, color, opacity, sided });
+    if (offset) figure.offset.copy(offset);
     this.scene.add(figure.group);
-    this.figures.push({ figure, positions, color });
+    this.entries.push({ figure, pose, frames, skeleton });
+    if (this.entries.length === 1) this.setOnion(this.onionOn);
     return figure;
   }
 
-  addGhost(skeleton, pose, color, opacity = 0.25) {
-    const figure = new StickFigure(skeleton, color, opacity);
-    figure.setPose(pose);
-    this.scene.add(figure.group);
-    this.ghosts.push(figure);
+  setKeyGhost(skeleton, keyPose, color = 0xff7a00) {
+    // keyPose: (frame) => the key's positions at a key frame, else null: its ghost is drawn at the key only.
+    this.keyGhost = new Figure(skeleton, { size: this.height, color, opacity: 0.3, sided: false });
+    this.keyGhost.group.visible = false;
+    this.scene.add(this.keyGhost.group);
+    this.keyPose = keyPose;
   }
 
-  show(frame, highlight) {
-    // Each figure at `frame` (held at its last frame past its end); the first one leads the follow camera.
-    for (const { figure, positions, color } of this.figures) {
-      figure.setPose(positions[Math.min(frame, positions.length - 1)]);
-      figure.setColor(highlight && color === this.figures[0].color ? 0xff7a00 : color);
+  setOnion(on) {
+    this.onionOn = on;
+    for (const o of this.onion) { this.scene.remove(o.figure.group); o.figure.dispose(); }
+    this.onion = [];
+    const lead = this.entries[0];
+    if (on && lead) {
+      for (const d of ONION) {
+        const figure = new Figure(lead.skeleton, { size: this.height, color: d < 0 ? 0x7c3aed : 0x059669,
+                                                   opacity: 0.16 + 0.1 * (6 - Math.abs(d)) / 3, sided: false });
+        figure.offset.copy(lead.figure.offset);
+        this.scene.add(figure.group);
+        this.onion.push({ figure, d });
+      }
     }
-    if (this.follow && this.figures.length) {
-      const lead = this.figures[0].positions;
-      const root = new THREE.Vector3(...lead[Math.min(frame, lead.length - 1)][this.lead || 0]);
+    this.show(this.frame);
+  }
+
+  show(frame) {
+    // Each figure at `frame` (held at its last frame past its end); the lead figure leads the follow camera.
+    this.frame = frame;
+    for (const { figure, pose, frames } of this.entries) figure.setPose(pose(Math.min(frame, frames - 1)));
+    const lead = this.entries[0];
+    for (const { figure, d } of this.onion) {
+      const f = frame + d;
+      figure.group.visible = !!lead && f >= 0 && f < lead.frames;
+      if (figure.group.visible) figure.setPose(lead.pose(f));
+    }
+    if (this.keyGhost) {
+      const pose = this.keyPose(frame);
+      this.keyGhost.group.visible = !!pose;
+      if (pose) {
+        this.keyGhost.offset.copy(lead ? lead.figure.offset : new THREE.Vector3());
+        this.keyGhost.setPose(pose);
+      }
+    }
+    if (this.follow && lead && !this.gizmo.dragging) {
+      const p = lead.pose(Math.min(frame, lead.frames - 1))[this.lead || 0];
+      const root = new THREE.Vector3(...p).add(lead.figure.offset);
       if (this.lastRoot) {
         const delta = root.clone().sub(this.lastRoot);
         this.camera.position.add(delta);
@@ -179,6 +186,52 @@ export class Viewer {
       this.controls.update();
     }
     this.render();
+  }
+
+  // --- posing ----------------------------------------------------------------------------------------------
+
+  pick(clientX, clientY) {
+    // The joint of the lead figure under the pointer, or -1.
+    const lead = this.entries[0];
+    if (!lead) return -1;
+    const rect = this.renderer.domElement.getBoundingClientRect();
+    const ndc = new THREE.Vector2(((clientX - rect.left) / rect.width) * 2 - 1,
+                                  -((clientY - rect.top) / rect.height) * 2 + 1);
+    const ray = new THREE.Raycaster();
+    ray.setFromCamera(ndc, this.camera);
+    const hit = ray.intersectObjects(lead.figure.pickables(), false)[0];
+    return hit ? hit.object.userData.joint : -1;
+  }
+
+  screenOf(joint) {
+    // Page coordinates of a joint of the lead figure (for tests and the selection label).
+    const lead = this.entries[0];
+    const p = lead.figure.balls[joint].position.clone().project(this.camera);
+    const rect = this.renderer.domElement.getBoundingClientRect();
+    return [rect.left + (p.x + 1) / 2 * rect.width, rect.top + (1 - p.y) / 2 * rect.height];
+  }
+
+  attachGizmo(position, quaternion, mode) {
+    // The gizmo on a joint: "rotate" (a world rotation) or "translate" (the root, or an IK handle).
+    this.handle.position.set(...position).add(this.entries[0] ? this.entries[0].figure.offset : new THREE.Vector3());
+    this.handle.quaternion.copy(quaternion);
+    this.gizmo.setMode(mode);
+    this.gizmo.setSpace(mode === "rotate" ? "local" : "world");
+    this.gizmo.setSize(0.8);
+    this.gizmo.attach(this.handle);
+    this.render();
+  }
+
+  detachGizmo() {
+    this.gizmo.detach();
+    this.render();
+  }
+
+  handleWorld() {
+    // The gizmo's handle without the lead figure's display offset: [position, quaternion].
+    const offset = this.entries[0] ? this.entries[0].figure.offset : new THREE.Vector3();
+    const p = this.handle.position.clone().sub(offset);
+    return [[p.x, p.y, p.z], this.handle.quaternion.clone()];
   }
 
   render() {

@@ -1,0 +1,238 @@
+// BVH in the browser: read a file's hierarchy and frames, forward kinematics (a frame of channel values -> world
+// joint positions and rotations, as the server's global_positions), write key poses back as a BVH on the same
+// hierarchy, and the pose edits of the editor (rotate a joint, move the root, two-bone IK, mirror left/right).
+
+import * as THREE from "three";
+
+const AXES = { X: new THREE.Vector3(1, 0, 0), Y: new THREE.Vector3(0, 1, 0), Z: new THREE.Vector3(0, 0, 1) };
+
+export function parseBVH(text, label = "BVH") {
+  // -> {header (the text up to MOTION, kept verbatim for writing), names, parents, offsets, channels: per joint
+  // [{index, kind: "position"|"rotation", axis}], order (per joint, the rotation axes as "ZXY"), frameTime,
+  // frames: [[values...]]}. End sites are not joints (as the server's Motion).
+  const at = text.search(/^\s*MOTION\s*$/m);
+  if (at < 0) throw new Error(`${label}: no MOTION section`);
+  const header = text.slice(0, at).replace(/\s+$/, "") + "\n";
+  const tokens = header.split(/\s+/).filter(Boolean);
+  const names = [], parents = [], offsets = [], channels = [], order = [];
+  const stack = [];
+  let count = 0, endSite = 0, i = 0;
+  while (i < tokens.length) {
+    const t = tokens[i++];
+    if (t === "ROOT" || t === "JOINT") {
+      names.push(tokens[i++]);
+      parents.push(stack.length ? stack[stack.length - 1] : -1);
+      offsets.push([0, 0, 0]);
+      channels.push([]);
+      order.push("");
+      stack.push(names.length - 1);
+      i++;  // {
+    } else if (t === "End") {
+      endSite++;
+      i += 2;  // Site {
+    } else if (t === "OFFSET") {
+      const v = [Number(tokens[i]), Number(tokens[i + 1]), Number(tokens[i + 2])];
+      i += 3;
+      if (!endSite) offsets[stack[stack.length - 1]] = v;
+    } else if (t === "CHANNELS") {
+      const n = Number(tokens[i++]), j = stack[stack.length - 1];
+      for (let k = 0; k < n; k++) {
+        const name = tokens[i++], axis = name[0].toUpperCase();
+        const kind = /position/i.test(name) ? "position" : "rotation";
+        channels[j].push({ index: count++, kind, axis });
+        if (kind === "rotation") order[j] += axis;
+      }
+    } else if (t === "}") {
+      if (endSite) endSite--;
+      else stack.pop();
+    }
+  }
+  const body = text.slice(at).split(/\r?\n/).map((l) => l.trim());
+  const timeLine = body.find((l) => /^Frame Time:/i.test(l));
+  const frameTime = timeLine ? Number(timeLine.split(":")[1]) : 1 / 30;
+  const start = body.findIndex((l) => /^Frame Time:/i.test(l)) + 1;
+  const frames = body.slice(start).filter(Boolean).map((l) => l.split(/\s+/).map(Number));
+  const bad = frames.findIndex((f) => f.length !== count || f.some((v) => !Number.isFinite(v)));
+  if (bad >= 0) throw new Error(`${label}: frame ${bad} has ${frames[bad].length} values, expected ${count}`);
+  return { header, names, parents, offsets, channels, order, frameTime, frames, channelCount: count };
+}
+
+export function writeBVH(bvh, frames, frameTime = bvh.frameTime) {
+  // A BVH on `bvh`'s hierarchy with these frames of channel values.
+  const rows = frames.map((f) => f.map((v) => Number(v.toFixed(6))).join(" "));
+  return `${bvh.header}MOTION\nFrames: ${frames.length}\nFrame Time: ${frameTime.toFixed(7)}\n${rows.join("\n")}\n`;
+}
+
+// --- forward kinematics ------------------------------------------------------------------------------------
+
+function localRotation(bvh, values, j) {
+  const q = new THREE.Quaternion(), step = new THREE.Quaternion();
+  for (const c of bvh.channels[j]) {
+    if (c.kind !== "rotation") continue;
+    q.multiply(step.setFromAxisAngle(AXES[c.axis], THREE.MathUtils.degToRad(values[c.index])));
+  }
+  return q;
+}
+
+function localPosition(bvh, values, j) {
+  // Position channels replace the offset (as the server reads BVH); a joint without them sits at its offset.
+  const p = new THREE.Vector3(...bvh.offsets[j]), pos = bvh.channels[j].filter((c) => c.kind === "position");
+  for (const c of pos) p.setComponent("XYZ".indexOf(c.axis), values[c.index]);
+  return p;
+}
+
+export function forward(bvh, values) {
+  // -> {positions: [[x, y, z]] per joint, rotations: [THREE.Quaternion] world rotation per joint}
+  const positions = [], rotations = [], world = [];
+  bvh.names.forEach((_, j) => {
+    const local = new THREE.Matrix4().compose(localPosition(bvh, values, j), localRotation(bvh, values, j),
+                                              new THREE.Vector3(1, 1, 1));
+    const p = bvh.parents[j];
+    world[j] = p < 0 ? local : world[p].clone().multiply(local);
+    const pos = new THREE.Vector3(), rot = new THREE.Quaternion(), scale = new THREE.Vector3();
+    world[j].decompose(pos, rot, scale);
+    positions.push([pos.x, pos.y, pos.z]);
+    rotations.push(rot);
+  });
+  return { positions, rotations, world };
+}
+
+export function positionsOf(bvh, values) {
+  return forward(bvh, values).positions;
+}
+
+export function restValues(bvh, like) {
+  // Zero rotations, each joint's position channels as in `like` (a frame) or at its offset.
+  const values = new Array(bvh.channelCount).fill(0);
+  bvh.channels.forEach((cs, j) => cs.forEach((c) => {
+    if (c.kind === "position") values[c.index] = like ? like[c.index] : bvh.offsets[j]["XYZ".indexOf(c.axis)];
+  }));
+  return values;
+}
+
+// --- edits (each returns a new frame of values) -------------------------------------------------------------
+
+function setLocalRotation(bvh, values, j, q) {
+  const order = bvh.order[j];
+  if (order.length !== 3) return;  // a joint without three rotation channels cannot take an arbitrary rotation
+  const e = new THREE.Euler().setFromQuaternion(q, order);
+  for (const c of bvh.channels[j]) {
+    if (c.kind === "rotation") values[c.index] = THREE.MathUtils.radToDeg(e[c.axis.toLowerCase()]);
+  }
+}
+
+export function withWorldRotation(bvh, values, j, worldQ) {
+  // The pose with joint j turned to the world rotation worldQ (its parent's rotation kept).
+  const out = values.slice(), fk = forward(bvh, values), p = bvh.parents[j];
+  const parent = p < 0 ? new THREE.Quaternion() : fk.rotations[p];
+  setLocalRotation(bvh, out, j, parent.clone().invert().multiply(worldQ));
+  return out;
+}
+
+export function withWorldPosition(bvh, values, j, worldP) {
+  // The pose with joint j (one with position channels: the root) moved to the world point worldP.
+  const out = values.slice(), fk = forward(bvh, values), p = bvh.parents[j];
+  const local = new THREE.Vector3(...worldP);
+  if (p >= 0) local.applyMatrix4(fk.world[p].clone().invert());
+  for (const c of bvh.channels[j]) {
+    if (c.kind === "position") out[c.index] = local.getComponent("XYZ".indexOf(c.axis));
+  }
+  return out;
+}
+
+export function limbOf(bvh, j) {
+  // A two-bone chain ending at joint j (a hand or a foot): [top, mid, end], or null.
+  if (!/hand|foot|wrist|ankle/i.test(bvh.names[j])) return null;
+  const mid = bvh.parents[j], top = mid >= 0 ? bvh.parents[mid] : -1;
+  return top >= 0 ? [top, mid, j] : null;
+}
+
+export function solveTwoBone(bvh, values, end, target) {
+  // Analytic two-bone IK: the chain's end on `target` (a world point) where it can reach, the knee or elbow
+  // kept in its current bend plane, the end's world rotation kept (a planted foot stays flat).
+  const chain = limbOf(bvh, end);
+  if (!chain) return values;
+  const [top, mid] = chain;
+  const fk = forward(bvh, values);
+  const v = (j) => new THREE.Vector3(...fk.positions[j]);
+  const a = v(top), b = v(mid), c = v(end), t = new THREE.Vector3(...target);
+  const l1 = b.distanceTo(a), l2 = c.distanceTo(b);
+  const toT = t.clone().sub(a);
+  const d = Math.min(Math.max(toT.length(), Math.abs(l1 - l2) + 1e-4), l1 + l2 - 1e-4);
+  const dir = toT.lengthSq() > 1e-12 ? toT.normalize() : c.clone().sub(a).normalize();
+  // the bend plane: the current knee's offset from the top-to-target line
+  let bend = b.clone().sub(a);
+  bend.sub(dir.clone().multiplyScalar(bend.dot(dir)));
+  if (bend.lengthSq() < 1e-10) bend = new THREE.Vector3(0, 0, 1).cross(dir).cross(dir).negate();
+  bend.normalize();
+  const cosA = (l1 * l1 + d * d - l2 * l2) / (2 * l1 * d);
+  const angle = Math.acos(Math.min(1, Math.max(-1, cosA)));
+  const knee = a.clone().add(dir.clone().multiplyScalar(Math.cos(angle) * l1))
+    .add(bend.multiplyScalar(Math.sin(angle) * l1));
+  const goal = a.clone().add(dir.clone().multiplyScalar(d));
+  const endRotation = fk.rotations[end].clone();
+  let out = values;
+  const turn = (j, from, to) => {
+    const f = forward(bvh, out);
+    const delta = new THREE.Quaternion().setFromUnitVectors(from.clone().normalize(), to.clone().normalize());
+    out = withWorldRotation(bvh, out, j, delta.multiply(f.rotations[j]));
+  };
+  turn(top, b.clone().sub(a), knee.clone().sub(a));
+  const f2 = forward(bvh, out);
+  const b2 = new THREE.Vector3(...f2.positions[mid]), c2 = new THREE.Vector3(...f2.positions[end]);
+  turn(mid, c2.clone().sub(b2), goal.clone().sub(b2));
+  return withWorldRotation(bvh, out, end, endRotation);
+}
+
+export function mirrorIndex(names) {
+  // For each joint, its left/right counterpart (itself for a centre joint): _L/_R, Left/Right, .L/.R names.
+  const swap = (n) => n.replace(/(_|\.|\b)([LR])$/, (m, s, side) => s + (side === "L" ? "R" : "L"))
+    .replace(/Left|Right/g, (m) => (m === "Left" ? "Right" : "Left"));
+  return names.map((n) => {
+    const k = names.indexOf(swap(n));
+    return k >= 0 ? k : names.indexOf(n);
+  });
+}
+
+function reflection(normal) {
+  const n = normal.clone().normalize();
+  return new THREE.Matrix4().set(
+    1 - 2 * n.x * n.x, -2 * n.x * n.y, -2 * n.x * n.z, 0,
+    -2 * n.y * n.x, 1 - 2 * n.y * n.y, -2 * n.y * n.z, 0,
+    -2 * n.z * n.x, -2 * n.z * n.y, 1 - 2 * n.z * n.z, 0,
+    0, 0, 0, 1);
+}
+
+function lateral(bvh, positions, swap) {
+  // The figure's left-right axis: from the right to the left member of the first pair of mirrored joints.
+  const j = swap.findIndex((k, i) => k !== i && /_L$|Left|\.L$/.test(bvh.names[i]));
+  if (j < 0) return new THREE.Vector3(1, 0, 0);
+  const v = new THREE.Vector3(...positions[j]).sub(new THREE.Vector3(...positions[swap[j]]));
+  v.y = 0;
+  return v.lengthSq() > 1e-12 ? v.normalize() : new THREE.Vector3(1, 0, 0);
+}
+
+export function mirrorPose(bvh, values) {
+  // Left and right swapped, mirrored about the figure's own middle plane: each joint's turn from the rest pose
+  // D_j (world) becomes M D_swap(j) M_rest, with M the reflection about the pose's middle plane and M_rest the
+  // rest pose's; the root stays where it is.
+  const swap = mirrorIndex(bvh.names);
+  const rest = forward(bvh, restValues(bvh, values)), pose = forward(bvh, values);
+  const M = reflection(lateral(bvh, pose.positions, swap));
+  const Mr = reflection(lateral(bvh, rest.positions, swap));
+  const turned = bvh.names.map((_, j) => {
+    const s = swap[j];
+    const D = new THREE.Matrix4().makeRotationFromQuaternion(
+      pose.rotations[s].clone().multiply(rest.rotations[s].clone().invert()));
+    const mirrored = M.clone().multiply(D).multiply(Mr);
+    const q = new THREE.Quaternion().setFromRotationMatrix(mirrored);
+    return q.multiply(rest.rotations[j]);  // the new world rotation of joint j
+  });
+  const out = values.slice();
+  bvh.names.forEach((_, j) => {
+    const p = bvh.parents[j];
+    const parent = p < 0 ? new THREE.Quaternion() : turned[p];
+    setLocalRotation(bvh, out, j, parent.clone().invert().multiply(turned[j]));
+  });
+  return out;
+}
