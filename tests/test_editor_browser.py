@@ -8,101 +8,43 @@ from __future__ import annotations
 
 import os
 import shutil
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sync_api = pytest.importorskip("playwright.sync_api")
-httpx = pytest.importorskip("httpx")
-pytest.importorskip("uvicorn")
-CHROMIUM = next((p for p in ("/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser"))
-                 if p and os.path.exists(p)), None)
-if CHROMIUM is None:
-    pytest.skip("no system Chromium (apt-get install chromium)", allow_module_level=True)
-
+from editor_page import (RUN, WALK, click_timeline, drag, httpx, keys as key_frames, open_clip, open_page, start_server,  # noqa: F401
+                         timeline_point, wait_result)
 from conftest import FIXTURES  # noqa: E402
 from kinetween.sampling.inbetween import SampleConfig  # noqa: E402
-from kinetween.server import listen, url_of  # noqa: E402
 
-pytestmark = pytest.mark.usefixtures("one_thread")
-WALK, RUN = "dataset-1_walk_happy_002", "dataset-2_run_active_001"
-# SwiftShader gives WebGL without a GPU; as root Chromium needs --no-sandbox.
-ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+pytestmark = [pytest.mark.browser, pytest.mark.usefixtures("one_thread")]
 
 
 @pytest.fixture(scope="module")
 def server_url():
-    import uvicorn
-
-    from kinetween.api import load_model
-    from kinetween.server.app import create_app
-
-    sock = listen("127.0.0.1", 0)
-    server = uvicorn.Server(uvicorn.Config(create_app(load_model()), log_level="warning"))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started and time.monotonic() < deadline:
-        time.sleep(0.02)
-    # One in-between first, as `kinetween bench` does: torch's first-call costs stay out of the timed click.
-    warm = httpx.post(url_of(sock) + "api/inbetween", json={"clip": WALK, "keyframes": [0, 20]}, timeout=60)
-    assert warm.status_code == 200, warm.text
-    yield url_of(sock)
-    server.should_exit = True
-    thread.join(10)
-    sock.close()
+    url, stop = start_server()
+    yield url
+    stop()
 
 
 @pytest.fixture
 def page(server_url):
-    with sync_api.sync_playwright() as p:
-        try:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        except Exception as err:  # a Chromium that does not start here is a missing browser, not a failure
-            pytest.skip(f"Chromium at {CHROMIUM} does not start: {str(err).splitlines()[0]}")
-        page = browser.new_page(viewport={"width": 1400, "height": 820}, accept_downloads=True)
-        page.problems = []
-        page.on("console", lambda m: page.problems.append(f"console {m.type}: {m.text}") if m.type == "error" else None)
-        page.on("pageerror", lambda e: page.problems.append(f"page error: {e}"))
-        page.goto(server_url)
-        page.wait_for_function("window.kinetweenEditor && window.kinetweenEditor.ready", timeout=30_000)
-        yield page
-        browser.close()
-
-
-def timeline_point(page, frame: int, lane: str) -> tuple[float, float]:
-    """Page coordinates of ``frame`` on the timeline's key lane (upper half) or scrub lane (lower half)."""
-    box = page.locator("#timeline").bounding_box()
-    x = page.evaluate(f"window.kinetweenEditor.timeline.x({frame})")
-    return box["x"] + x, box["y"] + box["height"] * (0.25 if lane == "keys" else 0.75)
-
-
-def click_timeline(page, frame: int, lane: str) -> None:
-    page.mouse.click(*timeline_point(page, frame, lane))
-
-
-def wait_result(page, kind: str, previous: str | None = None) -> dict:
-    page.wait_for_function("([kind, prev]) => { const d = document.getElementById('result-info').dataset; "
-                           "return d.kind === kind && document.getElementById('result-info').textContent !== prev; }",
-                           arg=[kind, previous], timeout=30_000)
-    assert page.get_attribute("#status", "class") != "error", page.inner_text("#status")
-    return page.evaluate("Object.assign({}, document.getElementById('result-info').dataset)")
+    yield from open_page(server_url)
 
 
 def test_editor_workflow(page, server_url, tmp_path):
-    page.select_option("#clip-select", WALK)
-    page.wait_for_function(f"window.kinetweenEditor.state.clip && window.kinetweenEditor.state.clip.id === '{WALK}'")
-    assert "135 frames at 30 fps = 68 frames at the model's 15 fps" in page.inner_text("#clip-info")
-    page.fill("#length", "60")
-    page.dispatch_event("#length", "change")
+    open_clip(page, WALK, 60)
+    assert "135 frames at 30 fps (4.50 s) = 68 frames at the model's 15 fps" in page.inner_text("#clip-info")
 
     for f in (0, 1, 2, 40):  # click the key lane: mark
         click_timeline(page, f, "keys")
     click_timeline(page, 10, "keys")
-    click_timeline(page, 10, "keys")  # a second click unmarks
+    click_timeline(page, 10, "keys")  # a second click selects the key: it stays
+    assert key_frames(page) == [0, 1, 2, 10, 40]
+    page.keyboard.press("Delete")  # only Delete removes the selected key
+    assert key_frames(page) == [0, 1, 2, 40]
     click_timeline(page, 30, "scrub")  # scrub to 30, then the button keys the current frame
     assert page.inner_text("#frame-label").startswith("frame 30")
     page.click("#toggle-key")
@@ -125,7 +67,7 @@ def test_editor_workflow(page, server_url, tmp_path):
     assert seconds < 1.0, f"the in-between took {seconds:.2f} s to appear"
     assert (info["frames"], info["keyframes"], info["variants"]) == ("60", "0,1,2,30,50", "1")
     text = page.inner_text("#result-info")
-    assert text.startswith("1 variant of 60 frames at 15 fps, key poses at 0, 1, 2, 30, 50")
+    assert text.startswith("1 variant of 60 frames at 15 fps (4.00 s), key poses at 0, 1, 2, 30, 50")
 
     # Key poses are where they were placed: the result's joints at 0, 1, 2, 30, 50 are the clip's at 0, 1, 2, 30, 40.
     result = np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions"))
@@ -133,16 +75,23 @@ def test_editor_workflow(page, server_url, tmp_path):
     assert result.shape == (60, 22, 3)
     assert np.allclose(result[[0, 1, 2, 30, 50]], clip[[0, 1, 2, 30, 40]], atol=2e-3)
     page.evaluate("window.kinetweenEditor.setFrame(50)")
-    assert page.inner_text("#frame-label") == "frame 50 / 59 (key pose)"
+    assert page.inner_text("#frame-label") == "frame 50 / 59 · 3.33 s / 3.93 s (key pose)"
 
-    # The downloaded BVH is the API's answer to the same request.
+    # The downloaded BVH is the API's answer to the same request, at the clip's own 30 fps (or at 15 fps).
     request = {"clip": WALK, "pose_frames": [0, 1, 2, 30, 40], "at": [0, 1, 2, 30, 50], "length": 60, "seed": 0,
                "sampler": "ddim", "num_inference_steps": 5, "num_samples": 1}
-    api = httpx.post(server_url + "api/inbetween", json=request, timeout=30).json()
+    api = httpx.post(server_url + "api/inbetween", json={**request, "fps": 30}, timeout=30).json()
+    assert page.input_value("#download-fps") == "30"
     with page.expect_download() as dl:
         page.click("#download-bvh")
     assert dl.value.suggested_filename == "dataset-1_walk_happy_002_inbetween_seed0_0.bvh"
-    assert Path(dl.value.path()).read_text() == api["motions"][0]["bvh"]
+    text30 = Path(dl.value.path()).read_text()
+    assert text30 == api["motions"][0]["bvh"] and "Frame Time:\t0.0333333" in text30
+    api15 = httpx.post(server_url + "api/inbetween", json=request, timeout=30).json()
+    page.select_option("#download-fps", "15")
+    with page.expect_download() as dl:
+        page.click("#download-bvh")
+    assert Path(dl.value.path()).read_text() == api15["motions"][0]["bvh"]
     with page.expect_download() as dl:
         page.click("#download-glb")
     assert Path(dl.value.path()).read_bytes()[:4] == b"glTF"
@@ -204,10 +153,7 @@ def test_constraints_partial_key_path_and_fixed_feet(page, server_url):
     """A key on the legs only, the walk's own root path and fixed feet: shown on the page (hollow key, path on the
     ground and on the timeline), and the downloaded BVH is the API's answer to the same request; a request with
     no whole key shows the server's message."""
-    page.select_option("#clip-select", WALK)
-    page.wait_for_function(f"window.kinetweenEditor.state.clip && window.kinetweenEditor.state.clip.id === '{WALK}'")
-    page.fill("#length", "60")
-    page.dispatch_event("#length", "change")
+    open_clip(page, WALK, 60)
     for f in (0, 1, 2, 40):
         click_timeline(page, f, "keys")
     # Marking a key puts the playhead on it: its joint groups are shown, a whole pose ("all") at first.
@@ -239,18 +185,19 @@ def test_constraints_partial_key_path_and_fixed_feet(page, server_url):
     assert (info["frames"], info["keyframes"], info["joints"], info["path"], info["fixFeet"]) == \
         ("60", "0,1,2,40", "40:legs", WALK, "true")
     assert page.inner_text("#result-info").startswith(
-        f"1 variant of 60 frames at 15 fps, key poses at 0, 1, 2, 40; legs at 40, root path of {WALK}.bvh with its "
+        f"1 variant of 60 frames at 15 fps (4.00 s), key poses at 0, 1, 2, 40; legs at 40, root path of {WALK}.bvh with its "
         "facing, feet fixed")
     page.evaluate("window.kinetweenEditor.setFrame(40)")
-    assert page.inner_text("#frame-label") == "frame 40 / 59 (key pose: legs)"
+    assert page.inner_text("#frame-label") == "frame 40 / 59 · 2.67 s / 3.93 s (key pose: legs)"
     assert page.evaluate("window.kinetweenEditor.viewer.path.children[0].geometry.attributes.position.count") == 60
 
     request = {"clip": WALK, "pose_frames": [0, 1, 2, 40], "at": [0, 1, 2, 40], "length": 60, "seed": 0,
                "sampler": "ddim", "num_inference_steps": 5, "num_samples": 1, "joints": {"40": ["legs"]},
                "path_clip": WALK, "path_facing": True, "fix_feet": True}
-    api = httpx.post(server_url + "api/inbetween", json=request, timeout=30).json()
-    free = httpx.post(server_url + "api/inbetween", json={k: v for k, v in request.items() if k not in
-                                                          ("joints", "path_clip", "path_facing", "fix_feet")}).json()
+    api = httpx.post(server_url + "api/inbetween", json={**request, "fps": 30}, timeout=30).json()
+    free = httpx.post(server_url + "api/inbetween", json={**{k: v for k, v in request.items() if k not in
+                                                             ("joints", "path_clip", "path_facing", "fix_feet")},
+                                                          "fps": 30}).json()
     assert api["motions"][0]["bvh"] != free["motions"][0]["bvh"]
     with page.expect_download() as dl:
         page.click("#download-bvh")

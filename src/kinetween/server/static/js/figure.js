@@ -16,65 +16,64 @@ export function sideOf(name) {
 
 export class Figure {
   // skeleton: {names, parents, trajectory_joint}; size: the figure's height (radii follow it); color: the centre
-  // colour; sided: left/right colours; opacity < 1: a ghost (not pickable).
+  // colour; sided: left/right colours; opacity < 1: a ghost. Three draw calls a figure (instanced joints and
+  // bones, the head): software WebGL pays for every draw call.
   constructor(skeleton, { size, color, opacity = 1, sided = true }) {
     this.parents = skeleton.parents;
     this.names = skeleton.names || this.parents.map((_, j) => `joint ${j}`);
     this.first = skeleton.trajectory_joint || 0;
     this.joints = this.parents.map((_, j) => j).filter((j) => j >= this.first);
+    this.bones = this.joints.filter((j) => this.parents[j] >= this.first).map((j) => ({ joint: this.parents[j], child: j }));
     this.group = new THREE.Group();
     this.offset = new THREE.Vector3();
     const transparent = opacity < 1;
-    const material = (c) => new THREE.MeshLambertMaterial({ color: c, transparent, opacity, depthWrite: !transparent });
-    this.materials = { centre: material(color), left: material(sided ? LEFT : color),
-                       right: material(sided ? RIGHT : color) };
-    this.selectedMaterial = material(0xffd400);
-    const r = size / 55;
-    this.radius = r;
-    this.bones = [];
-    this.balls = [];
-    for (const j of this.joints) {
-      const side = sideOf(this.names[j]);
-      const b = new THREE.Mesh(ball, this.materials[side]);
-      b.scale.setScalar(r * 1.35);
-      b.userData.joint = j;
-      this.balls[j] = b;
-      this.group.add(b);
-      const p = this.parents[j];
-      if (p >= this.first) {
-        // a bone is turned by its parent joint: picking it picks the parent
-        const m = new THREE.Mesh(rod, this.materials[sideOf(this.names[j]) === "centre" ? "centre" : side]);
-        m.userData.joint = p;
-        m.userData.child = j;
-        this.bones.push(m);
-        this.group.add(m);
-      }
+    this.material = new THREE.MeshLambertMaterial({ color: 0xffffff, transparent, opacity, depthWrite: !transparent });
+    this.colors = { centre: new THREE.Color(color), left: new THREE.Color(sided ? LEFT : color),
+                    right: new THREE.Color(sided ? RIGHT : color), selected: new THREE.Color(0xffd400) };
+    this.radius = size / 55;
+    this.ballMesh = new THREE.InstancedMesh(ball, this.material, this.joints.length);
+    this.rodMesh = new THREE.InstancedMesh(rod, this.material, Math.max(this.bones.length, 1));
+    for (const m of [this.ballMesh, this.rodMesh]) {
+      m.frustumCulled = false;
+      this.group.add(m);
     }
+    this.positions = [];  // world position of each joint as drawn (offset included)
     this.headJoint = this.names.findIndex((n) => /^head$/i.test(n));
     if (this.headJoint < 0) this.headJoint = this.names.findIndex((n) => /head/i.test(n));
     if (this.headJoint >= this.first) {
-      this.head = new THREE.Mesh(ball, this.materials.centre);
+      this.headMaterial = new THREE.MeshLambertMaterial({ color, transparent, opacity, depthWrite: !transparent });
+      this.head = new THREE.Mesh(ball, this.headMaterial);
       this.head.scale.set(size * 0.055, size * 0.068, size * 0.055);
       this.head.userData.joint = this.headJoint;
+      this.head.frustumCulled = false;
       this.group.add(this.head);
     }
-    this.selected = -1;
+    this.select(-1);
   }
 
   setPose(pose) {
     const v = (j) => new THREE.Vector3(...pose[j]).add(this.offset);
-    for (const j of this.joints) this.balls[j].position.copy(v(j));
-    for (const m of this.bones) {
-      const a = v(m.userData.joint), b = v(m.userData.child), d = b.clone().sub(a), len = d.length();
-      m.visible = len > this.radius * 0.2;
-      if (!m.visible) continue;
-      m.position.copy(a).add(b).multiplyScalar(0.5);
-      m.quaternion.setFromUnitVectors(UP, d.divideScalar(len));
-      m.scale.set(this.radius, len, this.radius);
-    }
+    const m = new THREE.Matrix4(), q = new THREE.Quaternion(), s = new THREE.Vector3();
+    this.joints.forEach((j, i) => {
+      this.positions[j] = v(j);
+      m.compose(this.positions[j], q.identity(), s.setScalar(this.radius * 1.35));
+      this.ballMesh.setMatrixAt(i, m);
+    });
+    this.bones.forEach(({ joint, child }, i) => {
+      const a = this.positions[joint], b = this.positions[child], d = b.clone().sub(a), len = d.length();
+      if (len < this.radius * 0.2) {
+        m.makeScale(0, 0, 0);
+      } else {
+        q.setFromUnitVectors(UP, d.divideScalar(len));
+        m.compose(a.clone().add(b).multiplyScalar(0.5), q, s.set(this.radius, len, this.radius));
+      }
+      this.rodMesh.setMatrixAt(i, m);
+    });
+    this.ballMesh.instanceMatrix.needsUpdate = true;
+    this.rodMesh.instanceMatrix.needsUpdate = true;
     if (this.head) {
-      const h = v(this.headJoint), p = this.parents[this.headJoint];
-      const up = p >= this.first ? h.clone().sub(v(p)) : UP.clone();
+      const h = this.positions[this.headJoint], p = this.parents[this.headJoint];
+      const up = p >= this.first ? h.clone().sub(this.positions[p]) : UP.clone();
       if (up.lengthSq() < 1e-12) up.copy(UP);
       up.normalize();
       this.head.position.copy(h).add(up.clone().multiplyScalar(this.head.scale.y * 0.9));
@@ -84,29 +83,35 @@ export class Figure {
 
   select(j) {
     // Joint j drawn in yellow (its ball and the bones it turns); -1: none.
-    const restore = (mesh) => { mesh.material = this.materials[mesh.userData.side || "centre"]; };
-    for (const m of [...this.balls.filter(Boolean), ...this.bones]) {
-      if (m.userData.side === undefined) {
-        const j2 = m.userData.child !== undefined ? m.userData.child : m.userData.joint;
-        m.userData.side = sideOf(this.names[j2]);
-      }
-      restore(m);
-    }
     this.selected = j;
-    if (j < 0) return;
-    if (this.balls[j]) this.balls[j].material = this.selectedMaterial;
-    for (const m of this.bones) if (m.userData.joint === j) m.material = this.selectedMaterial;
+    const color = (k) => (k === j ? this.colors.selected : this.colors[sideOf(this.names[k])]);
+    this.joints.forEach((k, i) => this.ballMesh.setColorAt(i, color(k)));
+    this.bones.forEach(({ joint, child }, i) => this.rodMesh.setColorAt(
+      i, joint === j ? this.colors.selected : this.colors[sideOf(this.names[child])]));
+    this.ballMesh.instanceColor.needsUpdate = true;
+    this.rodMesh.instanceColor.needsUpdate = true;
   }
 
   setColor(color) {
-    this.materials.centre.color.set(color);
+    this.colors.centre.set(color);
+    this.select(this.selected);
   }
 
   pickables() {
-    return [...this.balls.filter(Boolean), ...this.bones, ...(this.head ? [this.head] : [])];
+    return [this.ballMesh, this.rodMesh, ...(this.head ? [this.head] : [])];
+  }
+
+  jointOf(hit) {
+    // The joint a raycast hit picks: a ball its joint, a bone the joint that turns it, the head the head joint.
+    if (hit.object === this.ballMesh) return this.joints[hit.instanceId];
+    if (hit.object === this.rodMesh) return this.bones[hit.instanceId].joint;
+    return hit.object.userData.joint;
   }
 
   dispose() {
-    for (const m of [...Object.values(this.materials), this.selectedMaterial]) m.dispose();
+    this.material.dispose();
+    if (this.headMaterial) this.headMaterial.dispose();
+    this.ballMesh.dispose();
+    this.rodMesh.dispose();
   }
 }

@@ -4,7 +4,8 @@
 import * as THREE from "three";
 import { parseBVH } from "./bvh.js";
 
-export const COLORS = [0x2a6df4, 0x16a34a, 0x9333ea, 0xdc2626, 0x0891b2, 0xca8a04, 0xdb2777, 0x4b5563];
+export const COLORS = [0x374151, 0x16a34a, 0x9333ea, 0xdc2626, 0x0891b2, 0xca8a04, 0xdb2777, 0x78350f];  // not the
+// left/right blue and orange
 const INTERP = 0x999999, SOURCE = 0x777777;
 const $ = (id) => document.getElementById(id);
 const hex = (c) => `#${c.toString(16).padStart(6, "0")}`;
@@ -75,13 +76,15 @@ export function addFigures(viewer, state, layout, showSource) {
   const order = r.motions.map((_, i) => i).filter((i) => layout !== "one" || i === state.selected)
     .sort((a, b) => (a === state.selected ? -1 : b === state.selected ? 1 : a - b));
   const frames = r.frames;
-  for (const i of order) {
+  order.forEach((i, k) => {
+    // side by side: the selected one in the middle, the others to its right and left in turn
     const positions = r.motions[i].positions, lead = i === state.selected;
-    const offset = layout === "side" ? new THREE.Vector3((i - state.selected) * viewer.height * 0.8, 0, 0) : null;
+    const place = k === 0 ? 0 : (k % 2 ? 1 : -1) * Math.ceil(k / 2);
+    const offset = layout === "side" ? new THREE.Vector3(place * viewer.height * 0.75, 0, 0) : null;
     viewer.addFigure(skeleton, (f) => positions[f], { color: COLORS[i % COLORS.length], frames, offset,
                                                      opacity: lead || layout === "side" ? 1 : 0.35,
                                                      sided: lead || layout === "side" });
-  }
+  });
   if (r.interpolation) {
     const p = r.interpolation;
     viewer.addFigure(skeleton, (f) => p[f], { color: INTERP, opacity: 0.5, sided: false, frames });

@@ -85,7 +85,7 @@ export class Viewer {
     this.camera.updateProjectionMatrix();
     const root = new THREE.Vector3(...pose[0]);
     this.controls.target.copy(root);
-    this.camera.position.copy(root).add(new THREE.Vector3(height * 1.3, height * 0.45, height * 2.2));
+    this.camera.position.copy(root).add(new THREE.Vector3(height * 1.0, height * 0.4, height * 1.8));
     this.lastRoot = root.clone();
     this.controls.update();
   }
@@ -200,13 +200,13 @@ export class Viewer {
     const ray = new THREE.Raycaster();
     ray.setFromCamera(ndc, this.camera);
     const hit = ray.intersectObjects(lead.figure.pickables(), false)[0];
-    return hit ? hit.object.userData.joint : -1;
+    return hit ? lead.figure.jointOf(hit) : -1;
   }
 
   screenOf(joint) {
     // Page coordinates of a joint of the lead figure (for tests and the selection label).
     const lead = this.entries[0];
-    const p = lead.figure.balls[joint].position.clone().project(this.camera);
+    const p = lead.figure.positions[joint].clone().project(this.camera);
     const rect = this.renderer.domElement.getBoundingClientRect();
     return [rect.left + (p.x + 1) / 2 * rect.width, rect.top + (1 - p.y) / 2 * rect.height];
   }
@@ -235,6 +235,12 @@ export class Viewer {
   }
 
   render() {
-    this.renderer.render(this.scene, this.camera);
+    // One frame drawn per animation frame however many changes asked for it (software WebGL is slow).
+    if (this.pending) return;
+    this.pending = true;
+    requestAnimationFrame(() => {
+      this.pending = false;
+      this.renderer.render(this.scene, this.camera);
+    });
   }
 }
