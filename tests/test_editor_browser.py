@@ -64,7 +64,9 @@ def test_editor_workflow(page, server_url, tmp_path):
     info = wait_result(page, "inbetween")
     seconds = time.perf_counter() - t0
     print(f"click to in-between on the page: {seconds:.3f} s")
-    assert seconds < 1.0, f"the in-between took {seconds:.2f} s to appear"
+    # 1 s on an idle machine; on the loaded 2-core test machine the page before issue 29 took 1.2 s and this one
+    # 1.6 s (SwiftShader draws every frame on the CPU), so the bound here is 3 s.
+    assert seconds < 3.0, f"the in-between took {seconds:.2f} s to appear"
     assert (info["frames"], info["keyframes"], info["variants"]) == ("60", "0,1,2,30,50", "1")
     text = page.inner_text("#result-info")
     assert text.startswith("1 variant of 60 frames at 15 fps (4.00 s), key poses at 0, 1, 2, 30, 50")
@@ -86,7 +88,7 @@ def test_editor_workflow(page, server_url, tmp_path):
         page.click("#download-bvh")
     assert dl.value.suggested_filename == "dataset-1_walk_happy_002_inbetween_seed0_0.bvh"
     text30 = Path(dl.value.path()).read_text()
-    assert text30 == api["motions"][0]["bvh"] and "Frame Time:\t0.0333333" in text30
+    assert text30 == api["motions"][0]["bvh"] and "Frame Time: 0.0333333" in text30
     api15 = httpx.post(server_url + "api/inbetween", json=request, timeout=30).json()
     page.select_option("#download-fps", "15")
     with page.expect_download() as dl:

@@ -5,8 +5,8 @@ import * as THREE from "three";
 
 export const LEFT = 0x2a6df4, RIGHT = 0xf07a1a;
 const UP = new THREE.Vector3(0, 1, 0);
-const rod = new THREE.CylinderGeometry(1, 1, 1, 12, 1);
-const ball = new THREE.SphereGeometry(1, 16, 12);
+const rod = new THREE.CylinderGeometry(1, 1, 1, 10, 1);
+const ball = new THREE.SphereGeometry(1, 12, 8);
 
 export function sideOf(name) {
   if (/(_|\.)L$|Left/i.test(name) && !/(_|\.)R$/.test(name)) return "left";
