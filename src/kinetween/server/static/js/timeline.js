@@ -165,7 +165,13 @@ export class Timeline {
       if (drag.moved) this.onRange(this.range);
       else {
         this.range = null;
-        this.onAdd(drag.from);
+        const there = this.keys.find((k) => k.at === drag.from);  // a frame with a key: select it, never replace it
+        if (there) {
+          this.selected = new Set([there.at]);
+          this.onSelect(there);
+        } else {
+          this.onAdd(drag.from);
+        }
       }
     }
     this.draw();
