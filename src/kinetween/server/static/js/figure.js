@@ -69,8 +69,11 @@ export class Figure {
       }
       this.rodMesh.setMatrixAt(i, m);
     });
-    this.ballMesh.instanceMatrix.needsUpdate = true;
-    this.rodMesh.instanceMatrix.needsUpdate = true;
+    for (const mesh of [this.ballMesh, this.rodMesh]) {
+      mesh.instanceMatrix.needsUpdate = true;
+      mesh.boundingSphere = null;  // recomputed when a raycast needs it (a stale one misses the moved figure)
+      mesh.boundingBox = null;
+    }
     if (this.head) {
       const h = this.positions[this.headJoint], p = this.parents[this.headJoint];
       const up = p >= this.first ? h.clone().sub(this.positions[p]) : UP.clone();
@@ -98,7 +101,8 @@ export class Figure {
   }
 
   pickables() {
-    return [this.ballMesh, this.rodMesh, ...(this.head ? [this.head] : [])];
+    // [joints and head, bones]
+    return [[this.ballMesh, ...(this.head ? [this.head] : [])], [this.rodMesh]];
   }
 
   jointOf(hit) {

@@ -212,7 +212,9 @@ export class Viewer {
                                   -((clientY - rect.top) / rect.height) * 2 + 1);
     const ray = new THREE.Raycaster();
     ray.setFromCamera(ndc, this.camera);
-    const hit = ray.intersectObjects(lead.figure.pickables(), false)[0];
+    // a joint's ball (or the head) before a bone: a click on a joint picks it even where a bone is in front
+    const [balls, bones] = lead.figure.pickables();
+    const hit = ray.intersectObjects(balls, false)[0] || ray.intersectObjects(bones, false)[0];
     return hit ? lead.figure.jointOf(hit) : -1;
   }
 
