@@ -304,11 +304,13 @@ def test_the_exported_jobs_run_in_the_library(page, tmp_path, monkeypatch):
         click_timeline(page, f, "keys")
     page.evaluate(f"{E}.setFrame(39)")
     drag_gizmo(page, pick_joint(page, "UpperArm_R"), (30, 30))
-    files = {}
-    with page.expect_download() as first:
-        with page.expect_download() as second:
-            page.click("#export-jobs")
-    for dl in (first.value, second.value):
+    files, downloads = {}, []
+    page.on("download", downloads.append)
+    page.click("#export-jobs")
+    deadline = time.monotonic() + 10
+    while len(downloads) < 2 and time.monotonic() < deadline:
+        page.wait_for_timeout(50)
+    for dl in downloads:
         dl.save_as(tmp_path / dl.suggested_filename)
         files[dl.suggested_filename] = tmp_path / dl.suggested_filename
     name = "dataset-1_walk_happy_002_shot"
