@@ -236,3 +236,56 @@ export function mirrorPose(bvh, values) {
   });
   return out;
 }
+
+function boneTarget(name, left) {
+  // The world direction of a joint's bone in the standing pose (facing +Z, Y up, the left side toward +X).
+  const side = left === null ? 0 : left ? 1 : -1;
+  if (/toe/i.test(name)) return new THREE.Vector3(0, 0, 1);
+  if (/foot|ankle/i.test(name)) return new THREE.Vector3(0, -0.35, 1).normalize();
+  if (/leg|thigh|shin|knee|calf/i.test(name)) return new THREE.Vector3(0, -1, 0);
+  if (/shoulder|clavicle|collar/i.test(name)) return new THREE.Vector3(side, 0, 0);
+  if (/arm|elbow|hand|wrist/i.test(name)) return new THREE.Vector3(side * 0.4, -1, 0).normalize();
+  return new THREE.Vector3(0, 1, 0);
+}
+
+export function standingPose(bvh, like) {
+  // A neutral standing pose (arms down and out, feet forward) on this skeleton, the root where it is in `like`
+  // (a frame) and the feet on its ground: what "the rest pose" is for skeletons whose zero rotations lie flat.
+  // The root turns the rest pose's up and left onto the world's; every other bone takes the least turn onto its
+  // direction, so twists follow the rest pose.
+  const names = bvh.names, swap = mirrorIndex(names);
+  const children = names.map((_, j) => names.map((__, c) => c).filter((c) => bvh.parents[c] === j));
+  const primary = (j) => children[j].find((c) => /spine|chest|neck|head/i.test(names[c])) ?? children[j][0];
+  const isLeft = (j) => (swap[j] === j ? null : /(_|\.)L$|Left/.test(names[j]));
+  let values = restValues(bvh, like);
+  const root = names.findIndex((n, j) => children[j].length > 1);
+  if (root < 0) return values;
+  const rest = forward(bvh, values).positions;
+  const v = (p, a, b) => new THREE.Vector3(...p[b]).sub(new THREE.Vector3(...p[a]));
+  const up = v(rest, root, primary(root)).normalize();
+  const legL = names.findIndex((n, j) => bvh.parents[j] === root && isLeft(j) === true);
+  let leftRest = legL >= 0 ? v(rest, swap[legL], legL) : new THREE.Vector3(1, 0, 0);
+  leftRest.sub(up.clone().multiplyScalar(leftRest.dot(up))).normalize();
+  const basis = (u, l) => new THREE.Matrix4().makeBasis(l, u, new THREE.Vector3().crossVectors(l, u));
+  const turn = new THREE.Quaternion().setFromRotationMatrix(
+    basis(new THREE.Vector3(0, 1, 0), new THREE.Vector3(1, 0, 0)).multiply(basis(up, leftRest).invert()));
+  values = withWorldRotation(bvh, values, root, turn.multiply(forward(bvh, values).rotations[root]));
+  names.forEach((name, j) => {
+    if (j === root || bvh.parents[j] < 0 || !children[j].length || bvh.order[j].length !== 3) return;
+    if (!isDescendant(bvh, j, root)) return;
+    const fk = forward(bvh, values), bone = v(fk.positions, j, primary(j));
+    if (bone.lengthSq() < 1e-10) return;
+    const delta = new THREE.Quaternion().setFromUnitVectors(bone.normalize(), boneTarget(name, isLeft(j)));
+    values = withWorldRotation(bvh, values, j, delta.multiply(fk.rotations[j]));
+  });
+  // the lowest joint on the ground of `like`
+  const ground = Math.min(...forward(bvh, like).positions.map((p) => p[1]));
+  const low = Math.min(...forward(bvh, values).positions.map((p) => p[1]));
+  const at = forward(bvh, values).positions[root];
+  return withWorldPosition(bvh, values, root, [at[0], at[1] + ground - low, at[2]]);
+}
+
+function isDescendant(bvh, j, of) {
+  for (let p = j; p >= 0; p = bvh.parents[p]) if (p === of) return true;
+  return false;
+}

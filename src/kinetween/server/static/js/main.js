@@ -4,7 +4,7 @@
 // work is kept in the browser (work.js). The generating is the server's (/static/help.html).
 
 import { api, download } from "./api.js";
-import { forward, mirrorPose, parseBVH, positionsOf, restValues, writeBVH } from "./bvh.js";
+import { forward, mirrorPose, parseBVH, positionsOf, standingPose, writeBVH } from "./bvh.js";
 import { Posing } from "./posing.js";
 import { Timeline } from "./timeline.js";
 import { Viewer } from "./viewer.js";
@@ -85,9 +85,9 @@ function editPose(f) {
 }
 
 function restAt(f) {
-  // The rest pose (zero rotations) standing where the clip's frame f has its root.
+  // The rest pose (standing, arms down) where the clip's frame f has its root, on its ground.
   const bvh = state.clip.bvh;
-  return restValues(bvh, bvh.frames[Math.min(f, bvh.frames.length - 1)]);
+  return standingPose(bvh, bvh.frames[Math.min(f, bvh.frames.length - 1)]);
 }
 
 function valuesOnScreen(f = state.frame) {
