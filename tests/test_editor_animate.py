@@ -340,20 +340,38 @@ def test_cancel_stops_the_servers_work(page, server_url):
     page.dispatch_event("#samples", "change")
     page.click("#generate")
     page.wait_for_selector("#cancel", state="visible", timeout=10_000)
-    page.wait_for_function("!document.getElementById('progress-bar').hasAttribute('value') || "
-                           "document.getElementById('progress-bar').value >= 0", timeout=10_000)
-    t0 = time.perf_counter()
-    page.click("#cancel")
-    page.wait_for_function("document.getElementById('status').className === 'error'", timeout=10_000)
-    assert "cancelled" in page.inner_text("#status")
+    # the progress bar and the steps done of the job's total, as the server reports them
+    page.wait_for_function("document.getElementById('progress-bar').value > 0", timeout=30_000)
+    assert " steps (" in page.inner_text("#status")
     jobs = page.evaluate("performance.getEntriesByType('resource').map((r) => r.name)"
                          ".filter((n) => /\\/api\\/jobs\\/[^/]+$/.test(n))")
     job = jobs[-1].rsplit("/", 1)[1]
-    deadline = t0 + 1.0
-    while True:
-        status = httpx.get(server_url + f"api/jobs/{job}").json()["status"]
-        if status == "cancelled" or time.perf_counter() > deadline:
+    state = httpx.get(server_url + f"api/jobs/{job}").json()
+    assert state["status"] == "running" and 0 < state["done"] < state["total"], state
+    t0 = time.perf_counter()
+    page.click("#cancel")
+    while True:  # the server's work stops within a second of the click
+        state = httpx.get(server_url + f"api/jobs/{job}").json()
+        if state["status"] != "running" or time.perf_counter() - t0 > 5:
             break
-        time.sleep(0.05)
-    assert status == "cancelled", status
-    assert page.is_hidden("#cancel")
+        time.sleep(0.02)
+    stopped = time.perf_counter() - t0
+    assert state["status"] == "cancelled" and stopped < 1.0, (state, stopped)
+    assert httpx.get(server_url + "api/health").json()["running"] is False
+    page.wait_for_function("document.getElementById('status').className === 'error'", timeout=10_000)
+    assert "cancelled" in page.inner_text("#status") and page.is_hidden("#cancel")
+    print(f"cancel to stopped: {stopped:.3f} s")
+
+    # Behind another client's job the page shows its place in the queue, then its result.
+    other = httpx.post(server_url + "api/jobs", json={"kind": "inbetween", "request": {
+        "clip": WALK, "keyframes": [0, 59], "length": 4000, "num_samples": 4, "include_bvh": False}}).json()
+    page.fill("#length", "60")
+    page.dispatch_event("#length", "change")
+    page.fill("#samples", "1")
+    page.dispatch_event("#samples", "change")
+    page.click("#generate")
+    page.wait_for_function("document.getElementById('status-text').textContent.includes('queued, 1 ahead')",
+                           timeout=10_000)
+    httpx.delete(server_url + f"api/jobs/{other['id']}")
+    assert wait_result(page, "inbetween")["frames"] == "60"
+    assert page.problems == []

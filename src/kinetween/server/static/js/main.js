@@ -462,7 +462,8 @@ async function running(kind, request) {
       bar.max = j.total || 1;
       if (j.total) bar.value = j.done; else bar.removeAttribute("value");
       $("status-text").textContent = j.status === "queued" ? `${kind}: queued, ${j.position} ahead`
-        : `${kind}: ${j.total ? `${j.done} of ${j.total} windows` : "generating"}…`;
+        : `${kind}: ${j.total ? `${j.done} of ${j.total} steps (${Math.round(100 * j.done / j.total)} %)`
+          : "generating"}…`;
     } });
   } finally {
     $("progress").hidden = true;
