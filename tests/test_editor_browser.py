@@ -215,8 +215,9 @@ def test_constraints_partial_key_path_and_fixed_feet(page, server_url):
     assert page.inner_text("#status") == ("joints: at least one key frame must be a whole pose (the model places "
                                           "the motion from it)")
     assert page.get_attribute("#result-info", "data-joints") == "40:legs"
-    assert page.problems == ["console error: Failed to load resource: the server responded with a status of 400 "
-                             "(Bad Request)"]
+    # A 400 from POST /api/inbetween is logged by Chromium; through the job API the error is a failed job's.
+    assert page.problems in ([], ["console error: Failed to load resource: the server responded with a status of "
+                                  "400 (Bad Request)"])
 
 
 def _check_screenshot(path: Path) -> None:
