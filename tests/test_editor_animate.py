@@ -231,6 +231,11 @@ def test_a_shot_from_the_rest_pose_and_work_restored_after_reload(page):
     assert np.linalg.norm(positions(page, key_values(page, 30))[hips] - positions(page, rest)[hips]) > 5
     page.fill("#seed", "7")
     page.dispatch_event("#seed", "change")
+    page.fill("#steps", "3")
+    page.dispatch_event("#steps", "change")
+    page.evaluate("document.activeElement.blur()")
+    page.keyboard.press("Control+z")  # settings are undone too
+    assert page.input_value("#steps") == "5" and page.input_value("#seed") == "7"
     page.click("#generate")
     info = wait_result(page, "inbetween")
     assert info["keyframes"] == "0,30" and info["frames"] == "45"
@@ -262,6 +267,16 @@ def test_onion_skin_key_ghost_and_variants(page, tmp_path):
     page.dispatch_event("#samples", "change")
     page.click("#generate")
     assert wait_result(page, "inbetween")["variants"] == "3"
+    # K on a generated frame keys the pose on screen (the variant's frame), not the clip's
+    page.evaluate(f"{E}.setFrame(12)")
+    page.keyboard.press("k")
+    generated = page.evaluate("(() => { const r = window.kinetweenEditor.state.result; "
+                              "return import('/static/js/result.js').then((m) => m.values(r, 0, 12)); })()")
+    clip12 = page.evaluate(f"{E}.state.clip.bvh.frames[12]")
+    assert keys(page) == [0, 12, 30, 59] and np.allclose(key_values(page, 12), generated)
+    assert not np.allclose(key_values(page, 12), clip12, atol=0.5)
+    page.keyboard.press("Control+z")
+    assert keys(page) == [0, 30, 59]
     page.evaluate(f"{E}.setFrame(30)")
     assert page.evaluate(f"{E}.viewer.keyGhost.group.visible")  # the key's ghost at its key only
     page.evaluate(f"{E}.setFrame(16)")

@@ -166,6 +166,8 @@ function rebuildScene() {
                  spans: state.mode === "stitch" ? state.result.transitions : [],
                  path: path ? [0, path.length - 1] : null });
   if (timeline.loop && timeline.loop[1] >= frames) timeline.loop = null;
+  $("back").disabled = !state.result;
+  $("back").textContent = state.mode === "edit" ? "Show the result" : "Back to the shot";
   setFrame(Math.min(state.frame, frames - 1));
   posing.place();
 }

@@ -205,7 +205,6 @@ function wire() {
   }
   click("back", () => {
     state.mode = state.mode === "edit" && state.result ? state.result.kind : "edit";
-    $("back").textContent = state.mode === "edit" ? "Show the result" : "Back to the shot";
     M.rebuildScene();
     M.persist();
   });
