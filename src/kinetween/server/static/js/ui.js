@@ -2,6 +2,7 @@
 // the help overlay, `?`), and start-up (the saved work restored).
 
 import { api, download } from "./api.js";
+import * as G from "./generate.js";
 import * as M from "./main.js";
 import { selectVariant } from "./result.js";
 
@@ -174,17 +175,17 @@ function wire() {
   click("redo", () => undo(true));
   click("help-button", () => { $("help").hidden = !$("help").hidden; });
   click("help-close", closeHelp);
-  click("generate", () => M.guarded("generating", M.generate));
+  click("generate", () => M.guarded("generating", G.generate));
   click("variant", () => {
     $("seed").value = (Number($("seed").value) || 0) + 1;
     history.commit("seed");
-    M.guarded("generating", M.generate);
+    M.guarded("generating", G.generate);
   });
-  click("stitch", () => M.guarded("stitching", M.stitch));
+  click("stitch", () => M.guarded("stitching", G.stitch));
   click("cancel", async () => {
     $("cancel").disabled = true;
     M.status("cancelling…");
-    if (M.task && M.task.cancel) await M.task.cancel();
+    if (G.task && G.task.cancel) await G.task.cancel();
   });
   click("play", () => play());
   click("loop", toggleLoop);
@@ -209,16 +210,16 @@ function wire() {
     M.persist();
   });
   click("download-bvh", () => M.guarded("preparing the BVH", async () => {
-    const { bvh, name } = await M.resultBVH();
+    const { bvh, name } = await G.resultBVH();
     download(new Blob([bvh], { type: "text/plain" }), `${name}.bvh`);
     M.status(`downloaded ${name}.bvh at ${$("download-fps").value || state.result.fps} fps`);
   }));
   click("download-glb", () => M.guarded("converting", async () => {
-    const { bvh, name } = await M.resultBVH();
+    const { bvh, name } = await G.resultBVH();
     download(await api.convert({ motion: bvh, format: "glb", name }), `${name}.glb`);
     M.status(`downloaded ${name}.glb`);
   }));
-  click("export-jobs", () => M.guarded("exporting", async () => M.exportJobs()));
+  click("export-jobs", () => M.guarded("exporting", async () => G.exportJobs()));
   document.addEventListener("keydown", keydown);
 }
 
