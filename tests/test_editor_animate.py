@@ -185,8 +185,18 @@ def test_posing_reaches_the_downloaded_bvh(page, server_url, tmp_path):
     # Mirror twice is the pose again; copy the pose at 0 and paste it at 20: a third key.
     page.keyboard.press("Escape")
     page.keyboard.press("m")
-    mirrored = key_values(page, 40)
-    assert not np.allclose(mirrored, after40, atol=1)
+    mirrored = positions(page, key_values(page, 40))
+    # left and right swapped, reflected about the figure's own middle plane through the hips, which stay (joint 0,
+    # the static joint_Root on the ground, is not part of the figure)
+    names = page.evaluate(f"{E}.state.clip.skeleton.names")
+    swap = [names.index(n[:-1] + {"L": "R", "R": "L"}[n[-1]]) if n[-2:] in ("_L", "_R") else i
+            for i, n in enumerate(names)]
+    across = p1[names.index("Shoulder_L")] - p1[names.index("Shoulder_R")]
+    across[1] = 0
+    across /= np.linalg.norm(across)
+    rel = p1[swap] - p1[hips]
+    reflected = rel - 2 * (rel @ across)[:, None] * across
+    assert np.allclose(mirrored[hips], p1[hips]) and np.allclose((mirrored - p1[hips])[1:], reflected[1:], atol=0.05)
     page.keyboard.press("m")
     assert np.allclose(positions(page, key_values(page, 40)), p1, atol=1e-3)
     page.evaluate(f"{E}.setFrame(0)")

@@ -213,14 +213,18 @@ function lateral(bvh, positions, swap) {
 }
 
 export function mirrorPose(bvh, values) {
-  // Left and right swapped, mirrored about the figure's own middle plane: each joint's turn from the rest pose
-  // D_j (world) becomes M D_swap(j) M_rest, with M the reflection about the pose's middle plane and M_rest the
-  // rest pose's; the root stays where it is.
+  // Left and right swapped, mirrored about the figure's own middle plane: each joint's turn from a symmetric
+  // reference pose D_j (world) becomes M D_swap(j) M_ref, with M the reflection about the pose's middle plane and
+  // M_ref the reference's; the root stays where it is. The reference is the standing pose (standingPose): zero
+  // rotations are not symmetric on every skeleton (this dataset's right limbs point the other way).
   const swap = mirrorIndex(bvh.names);
-  const rest = forward(bvh, restValues(bvh, values)), pose = forward(bvh, values);
+  const rest = forward(bvh, standingPose(bvh, values)), pose = forward(bvh, values);
   const M = reflection(lateral(bvh, pose.positions, swap));
   const Mr = reflection(lateral(bvh, rest.positions, swap));
+  const body = bvh.names.findIndex((n, j) => bvh.parents.filter((p) => p === j).length > 1);
+  const above = (j) => j !== body && body >= 0 && isDescendant(bvh, body, j);  // a static joint_Root: kept
   const turned = bvh.names.map((_, j) => {
+    if (above(j)) return pose.rotations[j].clone();
     const s = swap[j];
     const D = new THREE.Matrix4().makeRotationFromQuaternion(
       pose.rotations[s].clone().multiply(rest.rotations[s].clone().invert()));
@@ -230,6 +234,7 @@ export function mirrorPose(bvh, values) {
   });
   const out = values.slice();
   bvh.names.forEach((_, j) => {
+    if (above(j)) return;
     const p = bvh.parents[j];
     const parent = p < 0 ? new THREE.Quaternion() : turned[p];
     setLocalRotation(bvh, out, j, parent.clone().invert().multiply(turned[j]));
@@ -275,8 +280,20 @@ export function standingPose(bvh, like) {
     if (!isDescendant(bvh, j, root)) return;
     const fk = forward(bvh, values), bone = v(fk.positions, j, primary(j));
     if (bone.lengthSq() < 1e-10) return;
-    const delta = new THREE.Quaternion().setFromUnitVectors(bone.normalize(), boneTarget(name, isLeft(j)));
+    const target = boneTarget(name, isLeft(j));
+    const delta = new THREE.Quaternion().setFromUnitVectors(bone.normalize(), target);
     values = withWorldRotation(bvh, values, j, delta.multiply(fk.rotations[j]));
+    // a joint with a left and a right child (the chest): turned about its bone until they are level left-right
+    const pair = children[j].find((c) => swap[c] !== c && isLeft(c));
+    if (pair === undefined) return;
+    const f2 = forward(bvh, values), across = (x) => x.sub(target.clone().multiplyScalar(x.dot(target)));
+    const lat = across(v(f2.positions, swap[pair], pair)), want = across(new THREE.Vector3(1, 0, 0));
+    if (lat.lengthSq() < 1e-10 || want.lengthSq() < 1e-10) return;
+    lat.normalize();
+    want.normalize();
+    const twist = lat.dot(want) < -0.9999 ? new THREE.Quaternion().setFromAxisAngle(target, Math.PI)
+      : new THREE.Quaternion().setFromUnitVectors(lat, want);
+    values = withWorldRotation(bvh, values, j, twist.multiply(f2.rotations[j]));
   });
   // the lowest joint on the ground of `like`
   const ground = Math.min(...forward(bvh, like).positions.map((p) => p[1]));
