@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from editor_page import (RUN, WALK, click_timeline, drag, httpx, keys as key_frames, open_clip, open_page, start_server,  # noqa: F401
-                         timeline_point, wait_result)
-from conftest import FIXTURES  # noqa: E402
-from kinetween.sampling.inbetween import SampleConfig  # noqa: E402
+from conftest import FIXTURES
+from editor_page import RUN, WALK, click_timeline, httpx, open_clip, open_page, start_server, timeline_point, wait_result
+from editor_page import keys as key_frames
+from kinetween.sampling.inbetween import SampleConfig
 
 pytestmark = [pytest.mark.browser, pytest.mark.usefixtures("one_thread")]
 
@@ -187,8 +187,8 @@ def test_constraints_partial_key_path_and_fixed_feet(page, server_url):
     assert (info["frames"], info["keyframes"], info["joints"], info["path"], info["fixFeet"]) == \
         ("60", "0,1,2,40", "40:legs", WALK, "true")
     assert page.inner_text("#result-info").startswith(
-        f"1 variant of 60 frames at 15 fps (4.00 s), key poses at 0, 1, 2, 40; legs at 40, root path of {WALK}.bvh with its "
-        "facing, feet fixed")
+        f"1 variant of 60 frames at 15 fps (4.00 s), key poses at 0, 1, 2, 40; legs at 40, root path of {WALK}.bvh "
+        "with its facing, feet fixed")
     page.evaluate("window.kinetweenEditor.setFrame(40)")
     assert page.inner_text("#frame-label") == "frame 40 / 59 · 2.67 s / 3.93 s (key pose: legs)"
     assert page.evaluate("window.kinetweenEditor.viewer.path.children[0].geometry.attributes.position.count") == 60

@@ -23,7 +23,8 @@ export class Figure {
     this.names = skeleton.names || this.parents.map((_, j) => `joint ${j}`);
     this.first = skeleton.trajectory_joint || 0;
     this.joints = this.parents.map((_, j) => j).filter((j) => j >= this.first);
-    this.bones = this.joints.filter((j) => this.parents[j] >= this.first).map((j) => ({ joint: this.parents[j], child: j }));
+    this.bones = this.joints.filter((j) => this.parents[j] >= this.first)
+      .map((j) => ({ joint: this.parents[j], child: j }));
     this.group = new THREE.Group();
     this.offset = new THREE.Vector3();
     const transparent = opacity < 1;

@@ -167,6 +167,10 @@ function rebuildScene() {
                  spans: state.mode === "stitch" ? state.result.transitions : [],
                  path: path ? [0, path.length - 1] : null });
   if (timeline.loop && timeline.loop[1] >= frames) timeline.loop = null;
+  const modelFps = state.info.model.fps, clipFps = state.clip.sourceFps;
+  $("length-s").textContent = `(${((Number($("length").value) || 0) / modelFps).toFixed(2)} s at ${modelFps} fps)`;
+  const transition = Number($("transition").value) || 0;
+  $("transition-s").textContent = `(${(transition / clipFps).toFixed(2)} s at ${clipFps} fps)`;
   $("back").disabled = !state.result;
   $("back").textContent = state.mode === "edit" ? "Show the result" : "Back to the shot";
   setFrame(Math.min(state.frame, frames - 1));
@@ -404,7 +408,9 @@ async function restoreSaved(saved) {
   // The work of the last visit: its clip (uploaded again when the server no longer has it), keys and result.
   const doc = saved.doc;
   if (doc.clip && !state.clips.some((c) => c.id === doc.clip)) {
-    if (!saved.upload || !saved.upload.text) throw new Error(`the saved shot's clip ${doc.clip} is gone from the server`);
+    if (!saved.upload || !saved.upload.text) {
+      throw new Error(`the saved shot's clip ${doc.clip} is gone from the server`);
+    }
     const clip = await api.upload({ name: saved.upload.name, bvh: saved.upload.text });
     state.upload = { ...saved.upload, id: clip.id };
     await refreshClips(clip.id);

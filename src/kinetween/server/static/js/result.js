@@ -26,9 +26,11 @@ export function show(state, result, { silent = false } = {}) {
     ? `stitched: ${result.frames} frames at ${result.fps} fps (${secs(result.frames)}), transition`
       + `${result.transitions.length > 1 ? "s" : ""} ` + result.transitions.map(([a, b]) => `${a}-${b}`).join(", ")
     : `${result.motions.length} variant${result.motions.length > 1 ? "s" : ""} of ${result.frames} frames at `
-      + `${result.fps} fps (${secs(result.frames)}), key poses at ${result.keyframes.join(", ")}${constraintsText(result)}`;
+      + `${result.fps} fps (${secs(result.frames)}), key poses at ${result.keyframes.join(", ")}`
+      + constraintsText(result);
   const info = $("result-info");
-  info.textContent = `${what}; generated in ${result.seconds.toFixed(3)} s (round trip ${result.roundTrip.toFixed(3)} s)`;
+  info.textContent = `${what}; generated in ${result.seconds.toFixed(3)} s `
+    + `(round trip ${result.roundTrip.toFixed(3)} s)`;
   Object.assign(info.dataset, { kind: result.kind, frames: result.frames, variants: result.motions.length,
                                 keyframes: result.keyframes.join(","),
                                 joints: Object.entries(result.joints).map(([f, g]) => `${f}:${g.join(",")}`).join(";"),

@@ -39,8 +39,8 @@ function toggleLoop() {
     timeline.set({ loop: null });
     return M.status("no loop range: playback loops over the whole shot");
   }
-  const r = timeline.range || (timeline.selected.size > 1 ? [Math.min(...timeline.selected), Math.max(...timeline.selected)]
-    : null);
+  const sel = [...timeline.selected];
+  const r = timeline.range || (sel.length > 1 ? [Math.min(...sel), Math.max(...sel)] : null);
   if (!r) return M.status("drag over frames in the key lane first, then L loops them", true);
   timeline.set({ loop: r });
   M.status(`playback loops over frames ${r[0]}-${r[1]}`);
@@ -118,7 +118,8 @@ const HANDLERS = {
   l: toggleLoop, L: toggleLoop, r: () => posing.setMode("rotate"), g: () => posing.setMode("move") ||
     M.status("move works on the root, a hand or a foot; other joints rotate", true),
   m: mirror, o: () => { $("onion").checked = !$("onion").checked; onionChanged(); },
-  v: () => selectVariant(state, state.selected + 1, M.rebuildScene), Escape: () => { posing.select(-1); closeHelp(); },
+  v: () => selectVariant(state, state.selected + 1, M.rebuildScene),
+  Escape: () => { posing.select(-1); closeHelp(); timeline.set({ range: null, selected: new Set() }); },
   "?": () => { $("help").hidden = !$("help").hidden; },
   f: () => { timeline.set({ view: null }); }, "=": () => timeline.zoom(0.8, state.frame),
   "+": () => timeline.zoom(0.8, state.frame), "-": () => timeline.zoom(1.25, state.frame),
@@ -200,7 +201,7 @@ function wire() {
   for (const id of ["length", "samples", "seed", "sampler", "steps", "noise-scale", "fix-feet", "interp",
                     "path-facing", "transition", "stitch-select", "download-fps"]) {
     $(id).addEventListener("change", () => {
-      if (id === "length") M.rebuildScene();
+      if (id === "length" || id === "transition") M.rebuildScene();
       history.commit(`setting ${id}`);
     });
   }
