@@ -1,7 +1,8 @@
 """The editor as an animator's tool, in a real Chromium (issue 29): a timeline no click can lose a key on (zoom,
 range, multi-key drag, loop, real-time playback), posing on the figure (rotate a joint, foot IK, mirror, copy and
 paste) that reaches the downloaded BVH, undo/redo, the work restored after a reload, a confirm before keys are
-dropped, onion skin and variants, an upload refused from its size, the jobs export run by the library, and a
+dropped, onion skin and variants, an upload refused from its size, an uploaded clip restored to a server that lost it,
+the jobs export run by the library, and a
 cancelled job (where the server has the job API).
 
 KINETWEEN_EDITOR_SCREENSHOT=docs/editor.png also writes docs/editor_posing.png, editor_onion.png and
@@ -399,4 +400,24 @@ def test_cancel_stops_the_servers_work(page, server_url):
                            timeout=10_000)
     httpx.delete(server_url + f"api/jobs/{other['id']}")
     assert wait_result(page, "inbetween")["frames"] == "60"
+    assert page.problems == []
+
+
+def test_an_uploaded_clip_is_restored_to_a_server_that_lost_it(page, server_url):
+    from conftest import FIXTURES
+
+    page.set_input_files("#file-input", str(FIXTURES / "real" / "dataset-1_bow_sad_001.bvh"))
+    page.wait_for_function(f"{E}.state.clip && {E}.state.clip.id.startsWith('upload-')", timeout=10_000)
+    first = page.evaluate(f"{E}.state.clip.id")
+    page.evaluate("document.activeElement.blur()")
+    for f in (0, 20):
+        click_timeline(page, f, "keys")
+    shot = page.evaluate(f"{E}.state.keys")
+    assert httpx.delete(server_url + f"api/clips/{first}").status_code == 204  # as a restarted server would
+    page.reload()
+    wait_ready(page)
+    again = page.evaluate(f"{E}.state.clip")
+    assert again["id"].startswith("upload-") and again["id"] != first and again["name"] == "dataset-1_bow_sad_001.bvh"
+    assert page.evaluate(f"{E}.state.keys") == shot
+    assert page.inner_text("#status").startswith("restored the saved shot: 2 key poses on dataset-1_bow_sad_001.bvh")
     assert page.problems == []
