@@ -2,8 +2,7 @@
 range, multi-key drag, loop, real-time playback), posing on the figure (rotate a joint, foot IK, mirror, copy and
 paste) that reaches the downloaded BVH, undo/redo, the work restored after a reload, a confirm before keys are
 dropped, onion skin and variants, an upload refused from its size, an uploaded clip restored to a server that lost it,
-the jobs export run by the library, and a
-cancelled job (where the server has the job API).
+the jobs export run by the library, and a cancelled job (where the server has the job API).
 
 KINETWEEN_EDITOR_SCREENSHOT=docs/editor.png also writes docs/editor_posing.png, editor_onion.png and
 editor_variants.png."""
