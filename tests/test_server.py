@@ -78,11 +78,15 @@ def test_health_version_and_schema(client, model):
 
 def test_editor_and_vendored_three_are_served(client):
     page = client.get("/")
-    assert page.status_code == 200 and "importmap" in page.text and "/static/js/main.js" in page.text
-    for path in ("js/main.js", "js/viewer.js", "js/timeline.js", "js/api.js", "vendor/three/three.module.js",
-                 "vendor/three/three.core.js", "vendor/three/OrbitControls.js"):
+    assert page.status_code == 200 and "importmap" in page.text and "/static/js/ui.js" in page.text
+    for path in ("js/ui.js", "js/main.js", "js/generate.js", "js/viewer.js", "js/figure.js", "js/posing.js",
+                 "js/bvh.js", "js/timeline.js", "js/result.js", "js/work.js", "js/api.js",
+                 "vendor/three/three.module.js", "vendor/three/three.core.js", "vendor/three/OrbitControls.js",
+                 "vendor/three/TransformControls.js"):
         r = client.get(f"/static/{path}")
         assert r.status_code == 200 and "javascript" in r.headers["content-type"], path
+    help_page = client.get("/static/help.html")  # the page's API help: works offline, unlike /docs
+    assert help_page.status_code == 200 and "/openapi.json" in help_page.text
     licence = client.get("/static/vendor/three/LICENSE")
     assert licence.status_code == 200 and "MIT License" in licence.text
     assert refused(client, "GET", "/static/../app.py", 404)

@@ -111,6 +111,7 @@ function edit(label, fn) {
 function keyOnScreen(frames = null) {
   // Key the pose on screen at the playhead (or at each frame of the selected range); a key there is replaced.
   if (!state.clip) return status("open a clip first", true);
+  if (state.mode === "stitch") return status("a stitched result has no key poses: Back to the shot first", true);
   const list = frames || [state.frame];
   const past = list.find((f) => f >= shownFrames());
   if (past !== undefined) return status(`frame ${past} is past the end of the shot (${shownFrames()} frames)`, true);
