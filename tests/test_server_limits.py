@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import pytest
 
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 from fastapi.testclient import TestClient  # noqa: E402
 
-from kinetween.data.bvh import bvh_text, load_bvh  # noqa: E402
+from kinetween.data.bvh import load_bvh  # noqa: E402
 from kinetween.server import limits  # noqa: E402
 from kinetween.server.app import create_app  # noqa: E402
 from kinetween.server.clips import SHIPPED_CLIPS  # noqa: E402
