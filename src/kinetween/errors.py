@@ -67,3 +67,7 @@ def write_reason(err: OSError) -> str:
 def write_error(path, err: OSError) -> KinetweenError:
     """The one-line KinetweenError for a failed write of ``path``."""
     return KinetweenError(f"{path}: cannot write file: {write_reason(err)}")
+
+
+class RetargetError(KinetweenError):
+    """A rig whose joints cannot be mapped onto the model's body, or a mapping file that does not fit the rig."""

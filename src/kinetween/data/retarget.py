@@ -1,0 +1,402 @@
+"""Retargeting between a user's rig and the model's body (the 22-joint training skeleton).
+
+    mapping = detect_mapping(clip.skeleton)           # or load_mapping("map.json")
+    body, mask = rig_to_body(clip, mapping)           # the motion on the training skeleton; mask: joints present
+    back = body_to_rig(body, mapping, clip)           # the user's rig again: joints, names, channels, units
+
+Correspondence: ``RigMapping`` maps each body joint to an ordered chain of rig joints (``rig_names.find_body_parts``
+finds it from the names and the hierarchy). The last joint of a chain (its *driver*) carries the body joint's
+rotation; the others (extra spine joints, a hip bone, a collar split in two) share it when the motion goes back;
+twist bones after the chain, and joints outside the body (fingers, eyes, props), follow the key poses.
+
+Rest pose and bone axes: rotations travel as changes from a reference pose common to both skeletons. Each rig's
+reference is its rest pose (zero rotations; or a frame of a clip, ``reference=``) with every mapped bone turned to
+point where the body's reference bone points (the body's reference is a standing pose, ``BODY_STANDING_POSE``), the
+twist about the bone fixed by the character's forward (or left) direction. With W the rotation from the rig's world
+axes to the body's (up axis and facing from the rest pose: a Z-up rig turns Y-up), a body joint's global rotation is
+
+    G_body(t) = W · G_rig(t) · M,   M = G_rig_rest⁻¹ · W⁻¹ · A⁻¹ · G_body_ref
+
+(A: the alignment of the rig's rest bone onto the body's reference bone), which is G_rig · G_rig_ref⁻¹ · G_body_ref
+written in one world; it is exactly invertible, so the driver joints come back exactly. Positions: the root's
+world position is scaled by the ratio of the leg lengths (body / rig), so units (metres, centimetres, CMU units)
+need no setting; every other body bone keeps the body's length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from kinetween.data.kinematics import forward_kinematics
+from kinetween.data.motion import Motion, interpolate_poses
+from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain, check_mapping,  # noqa: F401
+                                        detect_mapping, is_body_skeleton, load_mapping, mapping_from_json,
+                                        mapping_to_json, save_mapping, standing_height, units_of)
+from kinetween.data.rig_names import BODY_AIMS, BODY_JOINTS, BODY_STANDING_POSE
+from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
+from kinetween.data.skeleton import Skeleton
+from kinetween.errors import RetargetError
+
+def describe_mapping(mapping: RigMapping, skeleton: Skeleton | None = None) -> str:
+    """The mapping as text for ``kinetween map``: each body joint and its rig joints (the driver last in the
+    chain, twist bones marked), the body joints the rig lacks, the unmapped joints and the notes."""
+    lines = []
+    if skeleton is not None:
+        plan = _plan(skeleton, mapping, default_body(), None)
+        up = "XYZ"[int(np.argmax(np.abs(plan.up)))]
+        lines.append(f"rig: {skeleton.num_joints} joints, {up}-up, standing height "
+                     f"{standing_height(skeleton, plan.up):.4g} ({units_of(standing_height(skeleton, plan.up))}); "
+                     f"root translation scaled x{plan.scale:.4g} to the body")
+    groups = mapping.groups
+    for b in BODY_JOINTS[1:]:
+        g = groups.get(b)
+        if g is None:
+            lines.append(f"  {b:<11} -  (absent: reference pose, left out of scoring)")
+            continue
+        marks = []
+        chain = set(skeleton.names[j] for j in _chain(skeleton, g)) if skeleton is not None else set(g)
+        for n in g:
+            marks.append(n if n in chain else f"{n} (twist, follows the key poses)")
+        lines.append(f"  {b:<11} <- {', '.join(marks)}")
+    un = mapping.unmapped
+    lines.append(f"unmapped ({len(un)}, follow the key poses): {', '.join(un) if un else 'none'}")
+    for n in mapping.notes:
+        lines.append(f"note: {n}")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------- the body
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """The model's skeleton with its per-joint translations (B, 3) and its reference pose (B, 4) local XYZW."""
+
+    skeleton: Skeleton
+    local_positions: np.ndarray
+    reference_rotations: np.ndarray
+
+    @property
+    def trajectory_joint(self) -> int:
+        return self.skeleton.index("Hips")
+
+
+def make_body(skeleton: Skeleton, local_positions=None) -> Body:
+    """The body of a model (``model.skeleton``, ``model.layout.local_positions``)."""
+    if tuple(skeleton.names) != BODY_JOINTS:
+        raise RetargetError(f"body: retargeting needs the training skeleton ({', '.join(BODY_JOINTS[:4])}, ...), "
+                            f"got {', '.join(skeleton.names[:4])}, ...")
+    pos = skeleton.offsets if local_positions is None else np.asarray(local_positions, dtype=np.float64)
+    return Body(skeleton, pos, np.asarray(BODY_STANDING_POSE, dtype=np.float64) /
+                np.linalg.norm(BODY_STANDING_POSE, axis=1, keepdims=True))
+
+
+@lru_cache(maxsize=1)
+def default_body() -> Body:
+    """The training body from a bundled clip (the model's body when no model is at hand)."""
+    from kinetween.data.bvh import load_bvh
+
+    clip = load_bvh(Path(__file__).resolve().parent.parent / "assets" / "clips" / "dataset-1_walk_happy_002.bvh")
+    return make_body(clip.skeleton, clip.local_positions.mean(axis=0))
+
+
+def body_of_model(model) -> Body:
+    return make_body(model.skeleton, model.layout.local_positions)
+
+
+# ----------------------------------------------------------------------------------------------- the plan
+
+def _frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
+    """(3, 3) orthonormal columns: the primary direction, the secondary made perpendicular to it, their cross."""
+    p = primary / max(np.linalg.norm(primary), 1e-12)
+    s = secondary - p * (p @ secondary)
+    if np.linalg.norm(s) < 1e-6 * max(np.linalg.norm(secondary), 1e-12):
+        s = np.eye(3)[int(np.argmin(np.abs(p)))]
+        s = s - p * (p @ s)
+    s /= np.linalg.norm(s)
+    return np.stack([p, s, np.cross(p, s)], axis=1)
+
+
+def _snap(v: np.ndarray, exclude: int | None = None) -> np.ndarray:
+    """The world axis (+-X, Y or Z) nearest ``v``, never axis ``exclude``."""
+    a = np.abs(v).astype(float)
+    if exclude is not None:
+        a[exclude] = -1
+    k = int(np.argmax(a))
+    out = np.zeros(3)
+    out[k] = np.sign(v[k]) or 1.0
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    drivers: np.ndarray  # (B,) rig joint carrying each body joint's rotation, -1 where absent
+    chains: dict  # body joint index -> [rig joints of its chain, driver last]
+    W: np.ndarray  # (3, 3) rig world -> body world
+    scale: float  # rig units -> body units (ratio of leg lengths)
+    M: np.ndarray  # (B, 3, 3) G_body = W @ G_rig[driver] @ M
+    ref_globals: np.ndarray  # (J, 3, 3) the rig's rest (or reference frame) global rotations
+    rig_root: int  # the rig joint placed at the body's hips
+    up: np.ndarray  # the rig's up axis
+    spread: frozenset  # body joints whose chain shares their rotation (spine, chest, neck)
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.drivers >= 0
+
+
+def _char_frame(pos: np.ndarray, bottom: int, top: int, left_joint: int, right_joint: int):
+    """(left, forward) of a pose from joint positions: left from the right joint to the left one, made
+    perpendicular to bottom -> top (up); forward = left x up (X left, Y up, Z forward is right-handed)."""
+    up = pos[top] - pos[bottom]
+    up = up / max(np.linalg.norm(up), 1e-12)
+    left = pos[left_joint] - pos[right_joint]
+    left = left - up * (left @ up)
+    left /= max(np.linalg.norm(left), 1e-12)
+    return left, np.cross(left, up)
+
+
+def _frames_of(P: np.ndarray, joint) -> dict:
+    """The lower (hips, legs) and upper (chest, arms) body frames of a pose: {"lower"|"upper": (left, fwd)}.
+    Two, because a rest pose may twist between them (the training skeleton's rest has its shoulders a quarter
+    turn from its hips)."""
+    shoulder = "Shoulder" if joint("Shoulder_L") >= 0 and joint("Shoulder_R") >= 0 else "UpperArm"
+    return {"lower": _char_frame(P, joint("Hips"), joint("Head"), joint("UpperLeg_L"), joint("UpperLeg_R")),
+            "upper": _char_frame(P, joint("Hips"), joint("Head"), joint(f"{shoulder}_L"), joint(f"{shoulder}_R"))}
+
+
+def _turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation taking unit vector ``a`` onto unit vector ``b`` about their common perpendicular (a half
+    turn about a perpendicular axis when they are opposite)."""
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-9:
+        axis = np.eye(3)[int(np.argmin(np.abs(a)))]
+        axis = axis - a * (a @ axis)
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K / (1 + c)
+
+
+def _world_up(skeleton, P, hips, head, thigh, knee, frames) -> np.ndarray:
+    """The rig's up axis (a world axis): hips -> head in the reference pose when that pose stands (the thigh
+    points away from the head), else the median over the frames of ``frames`` (a rest pose such as the training
+    skeleton's, with every bone along X, says nothing about the world)."""
+    spine, thigh_dir = P[head] - P[hips], P[knee] - P[thigh]
+    cos = spine @ thigh_dir / max(np.linalg.norm(spine) * np.linalg.norm(thigh_dir), 1e-12)
+    if cos < -0.5 or frames is None:
+        return _snap(spine)
+    _, Pm = forward_kinematics(frames.local_rotations, frames.local_positions, skeleton.parents)
+    return _snap(np.median(Pm[:, head] - Pm[:, hips], axis=0))
+
+
+def _leg_length(pos, thigh_l, knee_l, foot_l, thigh_r, knee_r, foot_r) -> float:
+    return 0.5 * sum(np.linalg.norm(pos[k] - pos[t]) + np.linalg.norm(pos[f] - pos[k])
+                     for t, k, f in ((thigh_l, knee_l, foot_l), (thigh_r, knee_r, foot_r)))
+
+
+def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames: Motion | None = None) -> _Plan:
+    """Everything rig <-> body needs that does not change with the frame. ``reference``: None (the rest pose) or
+    ((J, 4) local rotations, (J, 3) local translations) of the rig's reference pose; ``frames``: a motion on the
+    rig, for the up axis when the rest pose is not a standing pose."""
+    check_mapping(mapping, skeleton)
+    J, B = skeleton.num_joints, body.skeleton.num_joints
+    if reference is None:
+        ref_rot, ref_pos = np.tile([0.0, 0.0, 0.0, 1.0], (J, 1)), skeleton.offsets
+    else:
+        ref_rot, ref_pos = reference
+    G, P = forward_kinematics(np.asarray(ref_rot, dtype=np.float64), np.asarray(ref_pos, dtype=np.float64),
+                              skeleton.parents)
+    Gb, Pb = forward_kinematics(body.reference_rotations, body.local_positions, body.skeleton.parents)
+    bidx = {n: i for i, n in enumerate(body.skeleton.names)}
+    chains, drivers, starts = {}, np.full(B, -1), np.full(B, -1)
+    for b, g in mapping.body:
+        ch = _chain(skeleton, g)
+        chains[bidx[b]], drivers[bidx[b]], starts[bidx[b]] = ch, ch[-1], ch[0]
+    d = lambda b: int(drivers[bidx[b]])  # noqa: E731
+    bi = lambda b: bidx[b]  # noqa: E731
+    rig_frames = _frames_of(P, lambda b: int(starts[bidx[b]]) if b in ("Shoulder_L", "Shoulder_R") else
+                            (int(drivers[bidx[b]]) if b in bidx else -1))
+    has_collars = starts[bidx["Shoulder_L"]] >= 0 and starts[bidx["Shoulder_R"]] >= 0
+    body_frames = _frames_of(Pb, lambda b: -1 if b.startswith("Shoulder") and not has_collars else bidx[b])
+    up = _world_up(skeleton, P, d("Hips"), d("Head"), d("UpperLeg_L"), int(starts[bi("LowerLeg_L")]), frames)
+    W = _turn_onto(up, np.array([0.0, 1.0, 0.0]))
+    legs = [(d(f"UpperLeg_{s}"), int(starts[bi(f"LowerLeg_{s}")]), int(starts[bi(f"Foot_{s}")])) for s in "LR"]
+    rig_leg = _leg_length(P, *legs[0], *legs[1])
+    body_leg = _leg_length(Pb, *[bi(f"{p}_{s}") for s in "LR" for p in ("UpperLeg", "LowerLeg", "Foot")])
+    if rig_leg < 1e-9:
+        raise RetargetError("rig: the legs have no length in the rest pose")
+    A = np.tile(np.eye(3), (B, 1, 1))
+    M = np.tile(np.eye(3), (B, 1, 1))
+    for b in range(B):  # parents first, so a joint without an aim can take its parent's alignment
+        name, parent = body.skeleton.names[b], body.skeleton.parents[b]
+        A[b] = A[parent] if parent >= 0 else np.eye(3)
+        if drivers[b] < 0:
+            continue
+        aims, axis = BODY_AIMS.get(name, ((), None))
+        aim = next((a for a in aims if drivers[bidx[a]] >= 0), None)
+        if aim is not None:
+            rig_dir = W @ (P[starts[bidx[aim]]] - P[drivers[b]])
+            if np.linalg.norm(rig_dir) < 1e-9 * rig_leg:
+                rig_dir = W @ (P[starts[bidx[aim]]] - P[starts[b]])
+            body_dir = Pb[bidx[aim]] - Pb[b]
+            part = "lower" if name == "Hips" or "Leg" in name or "Foot" in name else "upper"
+            k = 0 if axis == "left" else 1
+            rs, bs = W @ rig_frames[part][k], body_frames[part][k]
+            if np.linalg.norm(rig_dir) > 1e-9 * rig_leg:
+                A[b] = _frame(body_dir, bs) @ _frame(rig_dir, rs).T
+        M[b] = G[drivers[b]].T @ W.T @ A[b].T @ Gb[b]
+    spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
+    return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread)
+
+
+def _reference_pose(motion_or_pose, frame):
+    """None, a frame index of ``motion_or_pose``, or a one-frame Motion -> the plan's reference argument."""
+    if frame is None:
+        return None
+    if isinstance(frame, Motion):
+        return frame.local_rotations[0], frame.local_positions[0]
+    if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)) or \
+            not 0 <= frame < motion_or_pose.num_frames:
+        raise RetargetError(f"reference_frame: {frame!r} is outside the clip's frames 0..{motion_or_pose.num_frames - 1}")
+    return motion_or_pose.local_rotations[frame], motion_or_pose.local_positions[frame]
+
+
+def _to_quat(R: np.ndarray) -> np.ndarray:
+    return quat_fix_sign_flips(np.asarray(rotmat_to_quat(R)), dim=0)
+
+
+def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None, reference_frame=None):
+    """A motion on the user's rig -> (the motion on the body, mask (B,) of the body joints the rig has).
+
+    Body joints the rig lacks keep the body's reference pose relative to their parent (the mask says they are
+    absent, so scoring can leave them out). ``reference_frame``: a frame of ``motion`` (or a one-frame Motion) to
+    use as the rig's reference pose instead of its rest offsets."""
+    body = body or default_body()
+    plan = _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
+    G, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
+    T, B = motion.num_frames, body.skeleton.num_joints
+    ref_local = quat_to_rotmat(body.reference_rotations)
+    Gb = np.empty((T, B, 3, 3))
+    Lb = np.empty((T, B, 3, 3))
+    for b, p in enumerate(body.skeleton.parents):
+        if plan.drivers[b] >= 0:
+            Gb[:, b] = plan.W @ G[:, plan.drivers[b]] @ plan.M[b]
+            Lb[:, b] = Gb[:, b] if p < 0 else np.swapaxes(Gb[:, p], -1, -2) @ Gb[:, b]
+        else:
+            Lb[:, b] = ref_local[b]
+            Gb[:, b] = ref_local[b] if p < 0 else Gb[:, p] @ ref_local[b]
+    pos = np.broadcast_to(body.local_positions, (T, B, 3)).copy()
+    h = body.trajectory_joint
+    world = plan.scale * (P[:, plan.rig_root] @ plan.W.T)
+    hp = body.skeleton.parents[h]
+    if hp >= 0:
+        _, Pb = forward_kinematics(Lb[:, :h], pos[:, :h], body.skeleton.parents[:h])
+        world = (np.swapaxes(Gb[:, hp], -1, -2) @ (world - Pb[:, hp])[..., None])[..., 0]
+    pos[:, h] = world
+    return Motion(body.skeleton, motion.fps, _to_quat(Lb), pos), plan.mask
+
+
+def _rotmat_power(R: np.ndarray, f: float) -> np.ndarray:
+    """(..., 3, 3) -> the rotation by the fraction ``f`` of each one's angle about the same axis."""
+    q = np.asarray(rotmat_to_quat(R))  # w >= 0: the shorter way
+    s = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, q[..., 3:])
+    axis = np.where(s > 1e-12, q[..., :3] / np.maximum(s, 1e-12), 0.0)
+    half = 0.5 * f * angle
+    return quat_to_rotmat(np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1))
+
+
+def _base_frames(template: Motion, T: int, at, fps: float):
+    """The rig's own values on every output frame, for the joints the body does not drive: the template's frames
+    (``at`` None: T frames or one) or its key poses placed at output frames ``at``, interpolated between them."""
+    if at is None:
+        if template.num_frames not in (1, T):
+            raise RetargetError(f"template: {template.num_frames} frames for a body motion of {T} frames "
+                                "(give one frame, the same count, or at=)")
+        rot = np.broadcast_to(template.local_rotations, (T,) + template.local_rotations.shape[1:]).copy()
+        pos = np.broadcast_to(template.local_positions, (T,) + template.local_positions.shape[1:]).copy()
+        return rot, pos
+    at = np.asarray(at, dtype=np.int64)
+    if len(at) != template.num_frames or len(set(at.tolist())) != len(at):
+        raise RetargetError(f"at: {len(at)} distinct output frames expected for the template's {template.num_frames} "
+                            "key poses")
+    order = np.argsort(at)
+    return interpolate_poses(at[order] / fps, template.local_rotations[order], template.local_positions[order],
+                             np.arange(T) / fps, degree=3)
+
+
+def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Body):
+    """Body globals (T, B, 3, 3) and positions (T, B, 3) -> the rig's local rotation matrices and translations."""
+    T, J = base_rot.shape[:2]
+    L = quat_to_rotmat(base_rot)
+    G = np.empty((T, J, 3, 3))
+    member = {c[0]: b for b, c in plan.chains.items()}
+    in_chain = {j for c in plan.chains.values() for j in c}
+    for j, p in enumerate(sk.parents):
+        if j in member:
+            b = member[j]
+            chain = plan.chains[b]
+            Gp = G[:, p] if p >= 0 else np.eye(3)
+            target = plan.W.T @ Gb[:, b] @ plan.M[b].T
+            ref_p = plan.ref_globals[p] if p >= 0 else np.eye(3)
+            X = [ref_p.T @ plan.ref_globals[c] for c in chain]
+            delta = np.swapaxes(Gp, -1, -2) @ target @ X[-1].T
+            n = len(chain)
+            for k, c in enumerate(chain[:-1]):
+                if b in plan.spread:  # a spine or neck bent evenly along its joints
+                    G[:, c] = Gp @ _rotmat_power(delta, (k + 1) / n) @ X[k]
+                else:  # a limb's hip bone or collar ahead of its driver keeps the rig's own values
+                    G[:, c] = (G[:, sk.parents[c]] if sk.parents[c] >= 0 else np.eye(3)) @ L[:, c]
+            G[:, chain[-1]] = target
+        elif j not in in_chain:
+            G[:, j] = L[:, j] if p < 0 else G[:, p] @ L[:, j]
+    for j in in_chain:
+        p = sk.parents[j]
+        L[:, j] = G[:, j] if p < 0 else np.swapaxes(G[:, p], -1, -2) @ G[:, j]
+    pos = base_pos.copy()
+    r = plan.rig_root
+    world = (Pb[:, body.trajectory_joint] / plan.scale) @ plan.W  # W orthonormal: W.T @ x, row-wise
+    p = sk.parents[r]
+    if p >= 0:
+        _, Pr = forward_kinematics(L[:, :r], pos[:, :r], sk.parents[:r])
+        world = (np.swapaxes(G[:, p], -1, -2) @ (world - Pr[:, p])[..., None])[..., 0]
+    pos[:, r] = world
+    return L, pos
+
+
+def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, at=None, body: Body | None = None,
+                reference_frame=None) -> Motion:
+    """A motion on the body -> the same motion on the user's rig (``template``'s skeleton: its joints, names,
+    channel layout, rest offsets and units; the body motion's frames and fps).
+
+    Driver joints take the body's rotations; the other joints of a chain share the rotation from the chain's
+    parent to its driver evenly; twist bones and joints outside the body take the template's values: its frames
+    (``at`` None: as many frames as the body motion, or one), or its key poses placed at output frames ``at`` and
+    interpolated between them. With ``at``, every key pose is exact on every joint: the difference between each key
+    pose and its retargeted version is interpolated between the keys and added back, then the keys are copied."""
+    body = body or default_body()
+    sk = template.skeleton
+    plan = _plan(sk, mapping, body, _reference_pose(template, reference_frame), template)
+    T = body_motion.num_frames
+    Gb, Pb = forward_kinematics(body_motion.local_rotations, body_motion.local_positions, body_motion.skeleton.parents)
+    base_rot, base_pos = _base_frames(template, T, at, body_motion.fps)
+    L, pos = _rig_frames(plan, Gb, Pb, sk, base_rot, base_pos, body)
+    if at is not None:
+        at = np.asarray(at, dtype=np.int64)
+        order = np.argsort(at)
+        keys = at[order]
+        key_L = quat_to_rotmat(template.local_rotations[order])
+        res_rot = _to_quat(np.swapaxes(L[keys], -1, -2) @ key_L)  # (K, J, 4) what the key adds to the retargeted pose
+        res_pos = template.local_positions[order] - pos[keys]
+        r_rot, r_pos = interpolate_poses(keys / body_motion.fps, res_rot, res_pos, np.arange(T) / body_motion.fps,
+                                         degree=3)
+        L = L @ quat_to_rotmat(r_rot)
+        pos = pos + r_pos
+    rot = _to_quat(L)
+    if at is not None:
+        rot[keys], pos[keys] = template.local_rotations[order], template.local_positions[order]
+    return Motion(sk, body_motion.fps, rot, pos)
