@@ -36,7 +36,7 @@ from kinetween.data.motion import Motion, interpolate_poses
 from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain, check_mapping,  # noqa: F401
                                         detect_mapping, is_body_skeleton, load_mapping, mapping_from_json,
                                         mapping_to_json, save_mapping, standing_height, units_of)
-from kinetween.data.rig_names import BODY_AIMS, BODY_JOINTS, BODY_STANDING_POSE
+from kinetween.data.rig_names import BODY_AIMS, BODY_ANKLE_HEIGHT, BODY_JOINTS, BODY_STANDING_POSE
 from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError
@@ -142,6 +142,7 @@ class _Plan:
     rig_root: int  # the rig joint placed at the body's hips
     up: np.ndarray  # the rig's up axis
     spread: frozenset  # body joints whose chain shares their rotation (spine, chest, neck)
+    feet: tuple  # body indices of the feet
 
     @property
     def mask(self) -> np.ndarray:
@@ -250,7 +251,7 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
                 A[b] = _frame(body_dir, bs) @ _frame(rig_dir, rs).T
         M[b] = G[drivers[b]].T @ W.T @ A[b].T @ Gb[b]
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
-    return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread)
+    return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread, (bi("Foot_L"), bi("Foot_R")))
 
 
 def _reference_pose(motion_or_pose, frame):
@@ -269,12 +270,29 @@ def _to_quat(R: np.ndarray) -> np.ndarray:
     return quat_fix_sign_flips(np.asarray(rotmat_to_quat(R)), dim=0)
 
 
-def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None, reference_frame=None):
+def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None) -> float:
+    """The height of the rig's floor along its up axis (file units): where its lowest ankle is over the motion's
+    frames (its feet touch the floor at least once). Rigs put their world origin anywhere (ReActIdle's is at the
+    hips), so the body is stood on its own floor from this."""
+    plan = plan or _plan(motion.skeleton, mapping, default_body(), None, motion)
+    _, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
+    feet = [int(plan.drivers[i]) for i in plan.feet]
+    return float((P[:, feet] @ plan.up).min())
+
+
+def _lift(plan: _Plan, floor: float) -> np.ndarray:
+    """(3,) the body-world offset that puts the rig's floor at the body's: the lowest ankle at BODY_ANKLE_HEIGHT."""
+    return np.array([0.0, BODY_ANKLE_HEIGHT - plan.scale * floor, 0.0])
+
+
+def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None, reference_frame=None,
+                floor: float | None = None):
     """A motion on the user's rig -> (the motion on the body, mask (B,) of the body joints the rig has).
 
     Body joints the rig lacks keep the body's reference pose relative to their parent (the mask says they are
     absent, so scoring can leave them out). ``reference_frame``: a frame of ``motion`` (or a one-frame Motion) to
-    use as the rig's reference pose instead of its rest offsets."""
+    use as the rig's reference pose instead of its rest offsets. ``floor``: the rig's floor height (``rig_floor``;
+    default: from ``motion``); give the same to ``body_to_rig``."""
     body = body or default_body()
     plan = _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
     G, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
@@ -291,7 +309,9 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
             Gb[:, b] = ref_local[b] if p < 0 else Gb[:, p] @ ref_local[b]
     pos = np.broadcast_to(body.local_positions, (T, B, 3)).copy()
     h = body.trajectory_joint
-    world = plan.scale * (P[:, plan.rig_root] @ plan.W.T)
+    if floor is None:
+        floor = rig_floor(motion, mapping, plan)
+    world = plan.scale * (P[:, plan.rig_root] @ plan.W.T) + _lift(plan, floor)
     hp = body.skeleton.parents[h]
     if hp >= 0:
         _, Pb = forward_kinematics(Lb[:, :h], pos[:, :h], body.skeleton.parents[:h])
@@ -329,7 +349,7 @@ def _base_frames(template: Motion, T: int, at, fps: float):
                              np.arange(T) / fps, degree=3)
 
 
-def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Body):
+def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Body, lift):
     """Body globals (T, B, 3, 3) and positions (T, B, 3) -> the rig's local rotation matrices and translations."""
     T, J = base_rot.shape[:2]
     L = quat_to_rotmat(base_rot)
@@ -359,7 +379,7 @@ def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Bod
         L[:, j] = G[:, j] if p < 0 else np.swapaxes(G[:, p], -1, -2) @ G[:, j]
     pos = base_pos.copy()
     r = plan.rig_root
-    world = (Pb[:, body.trajectory_joint] / plan.scale) @ plan.W  # W orthonormal: W.T @ x, row-wise
+    world = ((Pb[:, body.trajectory_joint] - lift) / plan.scale) @ plan.W  # W orthonormal: W.T @ x, row-wise
     p = sk.parents[r]
     if p >= 0:
         _, Pr = forward_kinematics(L[:, :r], pos[:, :r], sk.parents[:r])
@@ -369,7 +389,7 @@ def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Bod
 
 
 def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, at=None, body: Body | None = None,
-                reference_frame=None) -> Motion:
+                reference_frame=None, floor: float | None = None) -> Motion:
     """A motion on the body -> the same motion on the user's rig (``template``'s skeleton: its joints, names,
     channel layout, rest offsets and units; the body motion's frames and fps).
 
@@ -384,7 +404,8 @@ def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, a
     T = body_motion.num_frames
     Gb, Pb = forward_kinematics(body_motion.local_rotations, body_motion.local_positions, body_motion.skeleton.parents)
     base_rot, base_pos = _base_frames(template, T, at, body_motion.fps)
-    L, pos = _rig_frames(plan, Gb, Pb, sk, base_rot, base_pos, body)
+    floor = rig_floor(template, mapping, plan) if floor is None else floor
+    L, pos = _rig_frames(plan, Gb, Pb, sk, base_rot, base_pos, body, _lift(plan, floor))
     if at is not None:
         at = np.asarray(at, dtype=np.int64)
         order = np.argsort(at)
