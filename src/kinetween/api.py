@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -234,10 +235,16 @@ def path_from_clip(model, clip, *, length: int | None = None, facing: bool = Tru
 
     where = str(clip) if not isinstance(clip, Motion) else "path clip"
     clip = _as_motion(clip)
-    check_skeleton_layout(model, clip, f"{where}: path_from")  # another rig would give another joint's path
     check_values(clip, where)
     check_resample(clip, model.fps, "path_from", source=where)
-    return path_from_motion(clip, model.layout, model.fps, facing=facing, length=length)
+    from kinetween.sampling.on_rig import rig_context
+
+    rig = rig_context(model, clip, where=where)  # another rig: its hips' path, in its own units
+    if rig is None:
+        check_skeleton_layout(model, clip, f"{where}: path_from")
+        return path_from_motion(clip, model.layout, model.fps, facing=facing, length=length)
+    path = path_from_motion(rig.to_body(clip), model.layout, model.fps, facing=facing, length=length)
+    return dataclasses.replace(path, xz=np.asarray(path.xz) / rig.scale(clip))
 
 
 def _constraints(model, keys, kwargs: dict) -> dict:
@@ -262,7 +269,8 @@ def _constraints(model, keys, kwargs: dict) -> dict:
     return kwargs
 
 
-def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) -> list[Motion]:
+def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, map=None, reference_frame: int | None = None,
+                   **kwargs) -> list[Motion]:
     """Key poses taken from ``clip`` (resampled to the model's fps from source frame ``start_frame``) at the
     output frames ``keyframes``; the clip need only reach the last key frame.
 
@@ -270,7 +278,11 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     or a (len(keyframes), J) bool mask: the joints each key pose constrains (others generated); ``path`` — a
     RootPath, a ``frame, x, z[, yaw]`` CSV file or those rows as a list (``path_from_rows``); ``path_from`` — a
     clip whose root path (and facing, unless ``path_facing=False``) is followed from output frame 0; ``fix_feet``
-    — lock planted feet."""
+    — lock planted feet.
+
+    A clip on another rig (or with ``map``: a mapping file or RigMapping) is retargeted onto the model's body and
+    back (``sampling.on_rig``): the output is on the clip's rig, every key pose exact on every joint;
+    ``reference_frame``: a frame of the clip as the rig's reference pose (default its rest pose)."""
     where = str(clip) if not isinstance(clip, Motion) else "clip"
     clip = _as_motion(clip)
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
@@ -289,14 +301,30 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
                             f"at {model.fps:g} fps from source frame {start_frame})")
     take = np.clip(keys, 0, source.num_frames - 1)
     poses = Motion(source.skeleton, model.fps, source.local_rotations[take], source.local_positions[take])
+    from kinetween.sampling.on_rig import rig_context
+
+    rig = rig_context(model, clip, map, reference_frame, floor_from=source, where=where)
+    return _inbetween_on(model, rig, poses, keys, source, kwargs)
+
+
+def _inbetween_on(model, rig, poses: Motion, keys, floor_clip: Motion, kwargs) -> list[Motion]:
+    """``inbetween`` on the model's body, and back onto the rig when ``rig`` (a RigContext) is given."""
     from kinetween.sampling.inbetween import inbetween
 
-    return inbetween(model, poses, keys, **kwargs)
+    if rig is None:
+        return inbetween(model, poses, keys, **kwargs)
+    from kinetween.sampling.on_rig import path_to_body
+
+    if kwargs.get("path") is not None:
+        kwargs = dict(kwargs, path=path_to_body(kwargs["path"], rig, floor_clip))
+    outs = inbetween(model, rig.to_body(poses), keys, **kwargs)
+    return [rig.to_rig(o, poses, keys) for o in outs]
 
 
-def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
+def inbetween_poses(model, poses, at, *, map=None, reference_frame: int | None = None, **kwargs) -> list[Motion]:
     """Every frame of ``poses`` is a key pose, placed at the output frame given in ``at``; the constraints of
-    ``inbetween_clip`` (``joints``, ``path``, ``path_from``, ``fix_feet``) apply."""
+    ``inbetween_clip`` (``joints``, ``path``, ``path_from``, ``fix_feet``) apply, and so does another rig
+    (``map``, ``reference_frame``: a frame of ``poses``)."""
     where = str(poses) if not isinstance(poses, Motion) else "key poses"
     poses = _as_motion(poses)
     at = [int(a) for a in at]
@@ -305,14 +333,18 @@ def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
     check_request(at, kwargs.get("length"), kwargs.get("num_samples", 1))
     kwargs = _constraints(model, at, kwargs)
     check_values(poses, where)
-    from kinetween.sampling.inbetween import inbetween
+    from kinetween.sampling.on_rig import rig_context
 
-    return inbetween(model, poses, at, **kwargs)
+    rig = rig_context(model, poses, map, reference_frame, where=where)
+    return _inbetween_on(model, rig, poses.with_frames(poses.local_rotations, poses.local_positions, model.fps), at,
+                         poses, kwargs)
 
 
-def stitch(model, clips, **kwargs) -> Motion:
+def stitch(model, clips, *, map=None, reference_frame: int | None = None, **kwargs) -> Motion:
     """``sampling.stitch.stitch`` with its inputs checked first: every clip has finite values within range,
-    ``transition`` and ``context`` are positive, the output is not larger than kinetween makes."""
+    ``transition`` and ``context`` are positive, the output is not larger than kinetween makes. Clips of another
+    rig (all of one) are stitched on the model's body and come back on the rig, every clip frame exact
+    (``map``, ``reference_frame``: a frame of the first clip)."""
     clips = list(clips)
     for i, c in enumerate(clips, start=1):
         check_values(c, f"clip {i}")
@@ -325,8 +357,12 @@ def stitch(model, clips, **kwargs) -> Motion:
         if total * clips[0].skeleton.num_joints > MAX_JOINT_FRAMES:
             raise KeyframeError(f"stitch: the output would be {total:,} frames of {clips[0].skeleton.num_joints} "
                                 f"joints, more than kinetween makes ({MAX_JOINT_FRAMES:,} frames x joints)")
+    from kinetween.sampling.on_rig import rig_context, stitch_on_rig
     from kinetween.sampling.stitch import stitch as _stitch
 
+    rig = rig_context(model, clips[0], map, reference_frame, where="clip 1") if clips and model is not None else None
+    if rig is not None:
+        return stitch_on_rig(model, clips, rig, **kwargs)
     return _stitch(model, clips, **kwargs)
 
 
@@ -361,7 +397,7 @@ def parse_frames(text, what: str = "keyframes", limit: int = MAX_OUTPUT_FRAMES) 
 
 
 JOB_KEYS = ("clip", "start_frame", "keyframes", "poses", "at", "out", "length", "seed", "joints", "path", "path_from",
-            "fix_feet")
+            "fix_feet", "map", "reference_frame")
 
 
 MAX_JOBS = 1000
@@ -403,7 +439,7 @@ def read_jobs(path) -> list[dict]:
         if unknown:
             raise KinetweenError(f"{where}: unknown key(s) {', '.join(quote(u) for u in unknown[:5])}; expected "
                                  f"{', '.join(JOB_KEYS)}")
-        for key in ("clip", "poses", "out", "path", "path_from"):
+        for key in ("clip", "poses", "out", "path", "path_from", "map"):
             if job.get(key) is not None and (not isinstance(job[key], str) or not job[key].strip()
                                              or "\0" in job[key]):
                 raise KinetweenError(f"{where}: {key} must be a path, got {quote(job[key])}")
@@ -424,7 +460,8 @@ def read_jobs(path) -> list[dict]:
         if job.get(other) is not None or (need == "at" and job.get("start_frame") is not None):
             extra = other if job.get(other) is not None else "start_frame"
             raise KinetweenError(f"{where}: {extra} does not go with {'clip' if need == 'keyframes' else 'poses'}")
-        for key, lo, hi in (("start_frame", 0, None), ("length", 1, MAX_OUTPUT_FRAMES), ("seed", 0, MAX_SEED)):
+        for key, lo, hi in (("start_frame", 0, None), ("length", 1, MAX_OUTPUT_FRAMES), ("seed", 0, MAX_SEED),
+                            ("reference_frame", 0, None)):
             v = job.get(key)
             if v is None:
                 continue
@@ -454,7 +491,7 @@ def read_jobs(path) -> list[dict]:
             check_motion_path(job["out"], "out")
         except KinetweenError as err:
             raise KinetweenError(f"{where}: {err}") from None
-    inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from") if j.get(k)]
+    inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from", "map") if j.get(k)]
     check_outputs([j["out"] for j in jobs], inputs + [path], "out")
     return jobs
 
@@ -496,7 +533,7 @@ def run_inbetween_job(model, job: dict, *, defaults: dict | None = None, **kwarg
     length = job.get("length")
     kw = dict(kwargs, length=length if length is not None else defaults.get("length"),
               seed=job["seed"] if job.get("seed") is not None else defaults.get("seed", 0))
-    for key in ("path", "path_from", "fix_feet"):
+    for key in ("path", "path_from", "fix_feet", "map", "reference_frame"):
         if job.get(key) is not None:
             kw[key] = job[key]
     if job.get("joints") is not None:

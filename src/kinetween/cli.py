@@ -256,11 +256,12 @@ def cmd_inbetween(args) -> int:
     plans = [(job, _output_paths(job["out"], args.samples)) for job in jobs]
     outputs = [q for _, paths in plans for p in paths for q in [p, *_preview_paths(p, args)]]
     inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from") if j.get(k)]
-    check_outputs(outputs, inputs + [args.jobs, args.checkpoint])
+    check_outputs(outputs, inputs + [args.jobs, args.checkpoint, args.map])
     model = _load(args)
     cfg = _sample_config(args)
     defaults = dict(length=args.length, seed=args.seed)
-    constraint_kw = dict(fix_feet=args.fix_feet, path_facing=not args.path_no_facing)
+    constraint_kw = dict(fix_feet=args.fix_feet, path_facing=not args.path_no_facing, map=args.map,
+                         reference_frame=args.reference_frame)
 
     def where(i, err):
         return KinetweenError(f"job {i + 1}: {err}" if args.jobs else str(err))
@@ -295,7 +296,8 @@ def cmd_stitch(args) -> int:
     model = _load(args)
     clips = [load_motion(c) for c in args.clips]
     m = stitch(model, clips, transition=args.transition, context=args.context, keep_placement=args.keep_placement,
-               seed=args.seed, config=_sample_config(args), method=args.method, device=args.device)
+               seed=args.seed, config=_sample_config(args), method=args.method, device=args.device, map=args.map,
+               reference_frame=args.reference_frame)
     if args.fps:
         m = resample(m, args.fps, "--fps")
     save_motion(m, args.out)
@@ -318,6 +320,22 @@ def _check_stitch_io(args) -> None:
 
     check_motion_path(args.out, "--out")
     check_outputs([args.out, *_preview_paths(args.out, args)], [*args.clips, args.checkpoint])
+
+
+def cmd_map(args) -> int:
+    from kinetween.api import load_motion
+    from kinetween.data.retarget import describe_mapping, save_mapping
+    from kinetween.sampling.on_rig import resolve_mapping
+
+    if args.out:
+        check_outputs([args.out], [args.clip, args.map])
+    clip = load_motion(args.clip)
+    mapping = resolve_mapping(args.map, clip.skeleton)
+    print(describe_mapping(mapping, clip.skeleton))
+    if args.out:
+        save_mapping(mapping, args.out)
+        print(f"wrote {args.out}")
+    return 0
 
 
 def cmd_demo(args) -> int:
@@ -666,6 +684,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "model's fps, from output frame 0")
     p.add_argument("--path-no-facing", action="store_true", help="with --path-from, take the ground path only")
     p.add_argument("--fix-feet", action="store_true", help="lock planted feet (two-bone IK on the legs; key poses kept)")
+    _add_rig_options(p)
     _add_sampling_options(p)
     p.set_defaults(func=cmd_inbetween)
 
@@ -676,12 +695,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--context", type=_int_in(1, 1000), default=10, help="key frames taken from each side (model frames)")
     p.add_argument("--keep-placement", action="store_true", help="do not move the next clip to continue the last")
     p.add_argument("--out", required=True)
+    _add_rig_options(p)
     _add_sampling_options(p)
     for action in p._actions:  # stitching also has the clip-rate crossfade baseline (sampling/stitch.py)
         if action.dest == "method":
             action.choices = [*action.choices, "crossfade"]
     p.set_defaults(func=cmd_stitch)
+
+    p = sub.add_parser("map", help="how a clip's rig maps onto the model's body (the starting point of a --map file)",
+                       formatter_class=fmt)
+    p.add_argument("clip")
+    p.add_argument("--map", default=None, help="check this mapping file against the clip instead of detecting one")
+    p.add_argument("--out", default=None, help="write the mapping as JSON (edit it, then pass it as --map)")
+    p.set_defaults(func=cmd_map)
     return parser
+
+
+def _add_rig_options(p):
+    p.add_argument("--map", default=None, metavar="MAP.json",
+                   help="joint mapping of the clip's rig onto the model's body (default: detected; see `kinetween map`)")
+    p.add_argument("--reference-frame", type=_int_in(0, 10**9), default=None, metavar="N",
+                   help="a frame of the clip as the rig's reference pose (default: its rest pose)")
 
 
 # The library names its parameters; on the command line they are flags.
@@ -691,7 +725,7 @@ _FLAGS = {"keyframes": "--keyframes", "at": "--at", "length": "--length", "start
           "sampler": "--sampler", "blend_frames": "--blend-frames", "transition": "--transition",
           "context": "--context", "method": "--method", "config": "--config", "override": "--set",
           "out_dir": "--out", "resume": "--resume", "batch_size": "--batch-size", "joints": "--joints",
-          "path": "--path", "path_from": "--path-from"}
+          "path": "--path", "path_from": "--path-from", "reference_frame": "--reference-frame", "map": "--map"}
 _PARAM = re.compile(r"(^|: )(" + "|".join(_FLAGS) + r")(?=[: ])")
 
 

@@ -421,3 +421,28 @@ def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, a
     if at is not None:
         rot[keys], pos[keys] = template.local_rotations[order], template.local_positions[order]
     return Motion(sk, body_motion.fps, rot, pos)
+
+
+def move_rig(rig_motion: Motion, body_before: Motion, body_after: Motion, mapping: RigMapping, *,
+             body: Body | None = None, reference_frame=None, floor: float | None = None) -> Motion:
+    """``rig_motion`` moved as its body version was (``body_before`` -> ``body_after``, a turn about the vertical
+    and a shift, as stitching places a clip): the same rigid motion applied at the rig's top joint."""
+    body = body or default_body()
+    plan = _plan(rig_motion.skeleton, mapping, body, _reference_pose(rig_motion, reference_frame), rig_motion)
+    floor = rig_floor(rig_motion, mapping, plan) if floor is None else floor
+    h = body.trajectory_joint
+    Ga, Pa = forward_kinematics(body_before.local_rotations[:1], body_before.local_positions[:1],
+                                body.skeleton.parents)
+    Gc, Pc = forward_kinematics(body_after.local_rotations[:1], body_after.local_positions[:1], body.skeleton.parents)
+    R = Gc[0, h] @ Ga[0, h].T
+    t = Pc[0, h] - R @ Pa[0, h]
+    lift = _lift(plan, floor)
+    R_rig = plan.W.T @ R @ plan.W
+    t_rig = plan.W.T @ (R @ lift + t - lift) / plan.scale
+    rot = rig_motion.local_rotations.copy()
+    pos = rig_motion.local_positions.copy()
+    for j, p in enumerate(rig_motion.skeleton.parents):
+        if p < 0:
+            rot[:, j] = _to_quat(R_rig @ quat_to_rotmat(rot[:, j]))
+            pos[:, j] = pos[:, j] @ R_rig.T + t_rig
+    return rig_motion.with_frames(rot, pos)

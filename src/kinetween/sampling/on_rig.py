@@ -1,0 +1,108 @@
+"""In-betweening and stitching on the user's own rig: the key poses go onto the model's body
+(``data.retarget.rig_to_body``), the model works there, and the result comes back onto the rig with every key
+pose exact on every joint (``body_to_rig`` with ``at=``). ``api.inbetween_clip`` / ``inbetween_poses`` /
+``stitch`` call this when a clip is not on the model's own skeleton (or a mapping is given)."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kinetween.data.motion import Motion
+from kinetween.data.retarget import (Body, RigMapping, body_of_model, body_to_rig, check_mapping, detect_mapping,
+                                     is_body_skeleton, load_mapping, move_rig, rig_floor, rig_to_body)
+from kinetween.errors import RetargetError
+
+
+@dataclass(frozen=True, eq=False)
+class RigContext:
+    """What carries motion between one rig and the model's body: the mapping, the body, the rig's reference pose
+    (None: its rest pose) and its floor height (file units)."""
+
+    mapping: RigMapping
+    body: Body
+    reference: Motion | None
+    floor: float
+
+    def to_body(self, motion: Motion) -> Motion:
+        return rig_to_body(motion, self.mapping, body=self.body, reference_frame=self.reference, floor=self.floor)[0]
+
+    def mask(self, motion: Motion) -> np.ndarray:
+        """(B,) the body joints this rig has."""
+        return rig_to_body(motion.slice(0, 1), self.mapping, body=self.body, reference_frame=self.reference,
+                           floor=self.floor)[1]
+
+    def to_rig(self, body_motion: Motion, keys: Motion, at) -> Motion:
+        return body_to_rig(body_motion, self.mapping, keys, at=at, body=self.body, reference_frame=self.reference,
+                           floor=self.floor)
+
+    def scale(self, motion: Motion) -> float:
+        """Body units per rig unit."""
+        from kinetween.data.retarget import _plan
+
+        return _plan(motion.skeleton, self.mapping, self.body, None, motion).scale
+
+
+def resolve_mapping(map, skeleton) -> RigMapping:
+    """``map``: None (detect from the skeleton), a RigMapping, or the path of a mapping file."""
+    if map is None:
+        return detect_mapping(skeleton)
+    mapping = map if isinstance(map, RigMapping) else load_mapping(map)
+    check_mapping(mapping, skeleton, str(map) if isinstance(map, (str, Path)) else "map")
+    return mapping
+
+
+def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from: Motion | None = None,
+                where: str = "clip") -> RigContext | None:
+    """None when ``clip`` is on the model's own skeleton and no mapping is given; else the RigContext.
+    ``reference_frame``: a frame of ``clip`` as the rig's reference pose; ``floor_from``: the motion whose lowest
+    ankle is the floor (default ``clip``)."""
+    if map is None and is_body_skeleton(clip.skeleton, model.skeleton):
+        if reference_frame is not None:
+            warnings.warn(f"{where}: on the model's own skeleton; reference_frame {reference_frame} is not used")
+        return None
+    mapping = resolve_mapping(map, clip.skeleton)
+    reference = None
+    if reference_frame is not None:
+        if isinstance(reference_frame, bool) or not isinstance(reference_frame, (int, np.integer)) or \
+                not 0 <= reference_frame < clip.num_frames:
+            raise RetargetError(f"reference_frame: {reference_frame!r} is outside {where}'s frames "
+                                f"0..{clip.num_frames - 1}")
+        reference = clip.slice(int(reference_frame), int(reference_frame) + 1)
+    body = body_of_model(model)
+    return RigContext(mapping, body, reference, rig_floor(floor_from if floor_from is not None else clip, mapping))
+
+
+def path_to_body(path, ctx: RigContext, clip: Motion):
+    """A RootPath in the rig's units (x, z on the model's Y-up axes) -> in the body's."""
+    if path is None:
+        return None
+    return dataclasses.replace(path, xz=np.asarray(path.xz, dtype=np.float64) * ctx.scale(clip))
+
+
+def stitch_on_rig(model, clips: list[Motion], ctx: RigContext, **kwargs) -> Motion:
+    """``sampling.stitch.stitch`` for clips of one rig: each clip onto the body, stitched there, and back, with
+    every frame of every clip exact on every joint (B and the clips after it moved only by their placement)."""
+    from kinetween.sampling.stitch import stitch
+
+    names = clips[0].skeleton.names
+    for i, c in enumerate(clips[1:], start=2):
+        if c.skeleton.names != names or c.skeleton.parents != clips[0].skeleton.parents:
+            raise RetargetError(f"clip {i}: not on the same rig as clip 1 (stitch clips of one skeleton)")
+    bodies = [ctx.to_body(c) for c in clips]
+    out = stitch(model, bodies, **kwargs)
+    transition = kwargs["transition"]
+    keys_rot, keys_pos, at, start = [], [], [], 0
+    for c, b in zip(clips, bodies):
+        placed = out.slice(start, start + b.num_frames)
+        rig = move_rig(c, b, placed, ctx.mapping, body=ctx.body, reference_frame=ctx.reference, floor=ctx.floor)
+        keys_rot.append(rig.local_rotations)
+        keys_pos.append(rig.local_positions)
+        at += list(range(start, start + c.num_frames))
+        start += c.num_frames + transition
+    keys = Motion(clips[0].skeleton, clips[0].fps, np.concatenate(keys_rot), np.concatenate(keys_pos))
+    return ctx.to_rig(out, keys, at)
