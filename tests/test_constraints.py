@@ -172,11 +172,13 @@ def test_cli_bad_groups_are_one_line_and_write_nothing(model, tmp_path, capsys, 
 
 # --------------------------------------------------------------------------------------- root paths
 
-def test_a_path_clip_on_another_skeleton_is_refused(model):
-    from kinetween.errors import CheckpointError
+def test_a_path_clip_on_a_skeleton_that_is_not_a_body_is_refused(model):
+    """Another rig's path is followed once it maps onto the body (tests/test_on_rig.py); a skeleton without
+    legs (the synthetic fixture) is refused, naming the file."""
+    from kinetween.errors import RetargetError
 
     other = REAL.parent / "synthetic_root_positions.bvh"
-    with pytest.raises(CheckpointError, match=r"synthetic_root_positions\.bvh: path_from: skeleton does not match"):
+    with pytest.raises(RetargetError, match=r"synthetic_root_positions\.bvh: path_from: left arm: no forearm"):
         path_from_clip(model, other, length=30)
 
 

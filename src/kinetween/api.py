@@ -239,7 +239,7 @@ def path_from_clip(model, clip, *, length: int | None = None, facing: bool = Tru
     check_resample(clip, model.fps, "path_from", source=where)
     from kinetween.sampling.on_rig import rig_context
 
-    rig = rig_context(model, clip, where=where)  # another rig: its hips' path, in its own units
+    rig = rig_context(model, clip, where=f"{where}: path_from")  # another rig: its hips' path, in its own units
     if rig is None:
         check_skeleton_layout(model, clip, f"{where}: path_from")
         return path_from_motion(clip, model.layout, model.fps, facing=facing, length=length)

@@ -65,7 +65,10 @@ def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from:
         if reference_frame is not None:
             warnings.warn(f"{where}: on the model's own skeleton; reference_frame {reference_frame} is not used")
         return None
-    mapping = resolve_mapping(map, clip.skeleton)
+    try:
+        mapping = resolve_mapping(map, clip.skeleton)
+    except RetargetError as err:
+        raise RetargetError(f"{where}: {err}" if map is None else str(err)) from None
     reference = None
     if reference_frame is not None:
         if isinstance(reference_frame, bool) or not isinstance(reference_frame, (int, np.integer)) or \
