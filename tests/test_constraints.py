@@ -178,7 +178,7 @@ def test_a_path_clip_on_a_skeleton_that_is_not_a_body_is_refused(model):
     from kinetween.errors import RetargetError
 
     other = REAL.parent / "synthetic_root_positions.bvh"
-    with pytest.raises(RetargetError, match=r"synthetic_root_positions\.bvh: path_from: left arm: no forearm"):
+    with pytest.raises(RetargetError, match=r"synthetic_root_positions\.bvh: path_from: not the model.s skeleton.*left arm: no forearm"):
         path_from_clip(model, other, length=30)
 
 

@@ -252,7 +252,8 @@ BAD_INBETWEEN = [
     ({"clip": WALK, "motion": OTHER_SKELETON, "keyframes": [0]}, 400, "motion: give exactly one of a clip id"),
     ({"clip": "walk", "keyframes": [0]}, 404, "clip: no clip with id 'walk'"),
     ({"motion": "HIERARCHY\n", "keyframes": [0]}, 400, "motion:1: unexpected end of file inside HIERARCHY"),
-    ({"motion": OTHER_SKELETON, "keyframes": [0, 5]}, 400, "key poses: skeleton does not match the checkpoint's"),
+    ({"motion": OTHER_SKELETON, "keyframes": [0, 5]}, 400, "not the model's skeleton, and it does not map onto the "
+     "model's body: left arm: no forearm/elbow joint"),
     ({"clip": WALK, "keyframes": "0-x"}, 400, "keyframes: cannot read '0-x' in the frame list"),
     ({"clip": WALK, "keyframes": [0, 99999]}, 400, "keyframes: frame 99999 is outside 0..9999"),
     ({"clip": WALK, "keyframes": []}, 400, "keyframes: no key frame given"),

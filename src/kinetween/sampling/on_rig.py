@@ -68,7 +68,8 @@ def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from:
     try:
         mapping = resolve_mapping(map, clip.skeleton)
     except RetargetError as err:
-        raise RetargetError(f"{where}: {err}" if map is None else str(err)) from None
+        raise RetargetError(f"{where}: not the model's skeleton, and it does not map onto the model's body: {err}"
+                            if map is None else str(err)) from None
     reference = None
     if reference_frame is not None:
         if isinstance(reference_frame, bool) or not isinstance(reference_frame, (int, np.integer)) or \
