@@ -20,9 +20,9 @@ from kinetween.data.skeleton import Skeleton
 from kinetween.errors import KinetweenError, RetargetError
 
 FIXTURES = Path(__file__).parent / "fixtures" / "real"
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-if not SHARED.exists():
-    SHARED = Path("/work/shared/data")
+# ../shared/data above the repository (a worktree may sit deeper than the main checkout)
+SHARED = next((d / "shared" / "data" for d in Path(__file__).resolve().parents[1].parents
+               if (d / "shared" / "data").is_dir()), Path("/nonexistent"))
 
 
 @pytest.fixture(scope="module")

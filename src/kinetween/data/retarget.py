@@ -160,13 +160,23 @@ def _char_frame(pos: np.ndarray, bottom: int, top: int, left_joint: int, right_j
     return left, np.cross(left, up)
 
 
-def _frames_of(P: np.ndarray, joint) -> dict:
+def _frames_of(P: np.ndarray, joint, shoulder: str) -> dict:
     """The lower (hips, legs) and upper (chest, arms) body frames of a pose: {"lower"|"upper": (left, fwd)}.
     Two, because a rest pose may twist between them (the training skeleton's rest has its shoulders a quarter
-    turn from its hips)."""
-    shoulder = "Shoulder" if joint("Shoulder_L") >= 0 and joint("Shoulder_R") >= 0 else "UpperArm"
+    turn from its hips). The upper one is from the collars' roots (``shoulder`` "Shoulder"), or from the upper
+    arms' tops ("UpperArm") where the collars start together on the spine (CMU's)."""
     return {"lower": _char_frame(P, joint("Hips"), joint("Head"), joint("UpperLeg_L"), joint("UpperLeg_R")),
             "upper": _char_frame(P, joint("Hips"), joint("Head"), joint(f"{shoulder}_L"), joint(f"{shoulder}_R"))}
+
+
+def _t_pose_direction(name: str, standing: np.ndarray, up: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """Where a limb bone points in the common reference (a T-pose): arms and collars out to the side, legs
+    straight down, the feet as the body's standing pose has them."""
+    if "Arm" in name or "Shoulder" in name:
+        return left if name.endswith("_L") else -left
+    if "Leg" in name:
+        return -up
+    return standing / np.linalg.norm(standing)
 
 
 def _turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -219,10 +229,12 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
         chains[bidx[b]], drivers[bidx[b]], starts[bidx[b]] = ch, ch[-1], ch[0]
     d = lambda b: int(drivers[bidx[b]])  # noqa: E731
     bi = lambda b: bidx[b]  # noqa: E731
-    rig_frames = _frames_of(P, lambda b: int(starts[bidx[b]]) if b in ("Shoulder_L", "Shoulder_R") else
-                            (int(drivers[bidx[b]]) if b in bidx else -1))
-    has_collars = starts[bidx["Shoulder_L"]] >= 0 and starts[bidx["Shoulder_R"]] >= 0
-    body_frames = _frames_of(Pb, lambda b: -1 if b.startswith("Shoulder") and not has_collars else bidx[b])
+    cl, cr = starts[bidx["Shoulder_L"]], starts[bidx["Shoulder_R"]]
+    apart = cl >= 0 and cr >= 0 and np.linalg.norm(P[cl] - P[cr]) > 0.05 * np.linalg.norm(P[d("Head")] - P[d("Hips")])
+    shoulder = "Shoulder" if apart else "UpperArm"
+    rig_frames = _frames_of(P, lambda b: int(starts[bidx[b]] if b.startswith("Shoulder") else drivers[bidx[b]]),
+                            shoulder)
+    body_frames = _frames_of(Pb, lambda b: bidx[b], shoulder)
     up = _world_up(skeleton, P, d("Hips"), d("Head"), d("UpperLeg_L"), int(starts[bi("LowerLeg_L")]), frames)
     W = _turn_onto(up, np.array([0.0, 1.0, 0.0]))
     legs = [(d(f"UpperLeg_{s}"), int(starts[bi(f"LowerLeg_{s}")]), int(starts[bi(f"Foot_{s}")])) for s in "LR"]
@@ -230,26 +242,33 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
     body_leg = _leg_length(Pb, *[bi(f"{p}_{s}") for s in "LR" for p in ("UpperLeg", "LowerLeg", "Foot")])
     if rig_leg < 1e-9:
         raise RetargetError("rig: the legs have no length in the rest pose")
-    A = np.tile(np.eye(3), (B, 1, 1))
+    up_b = Pb[bi("Head")] - Pb[bi("Hips")]
+    up_b /= np.linalg.norm(up_b)
+    A = np.tile(np.eye(3), (B, 1, 1))  # rig rest -> reference, per body joint (world)
+    S = np.tile(np.eye(3), (B, 1, 1))  # body standing pose -> reference
     M = np.tile(np.eye(3), (B, 1, 1))
     for b in range(B):  # parents first, so a joint without an aim can take its parent's alignment
         name, parent = body.skeleton.names[b], body.skeleton.parents[b]
         A[b] = A[parent] if parent >= 0 else np.eye(3)
-        if drivers[b] < 0:
-            continue
+        S[b] = S[parent] if parent >= 0 else np.eye(3)
         aims, axis = BODY_AIMS.get(name, ((), None))
-        aim = next((a for a in aims if drivers[bidx[a]] >= 0), None)
+        aim = next((a for a in aims if drivers[bidx[a]] >= 0), None) if drivers[b] >= 0 else None
         if aim is not None:
             rig_dir = W @ (P[starts[bidx[aim]]] - P[drivers[b]])
             if np.linalg.norm(rig_dir) < 1e-9 * rig_leg:
                 rig_dir = W @ (P[starts[bidx[aim]]] - P[starts[b]])
             body_dir = Pb[bidx[aim]] - Pb[b]
-            part = "lower" if name == "Hips" or "Leg" in name or "Foot" in name else "upper"
-            k = 0 if axis == "left" else 1
-            rs, bs = W @ rig_frames[part][k], body_frames[part][k]
             if np.linalg.norm(rig_dir) > 1e-9 * rig_leg:
-                A[b] = _frame(body_dir, bs) @ _frame(rig_dir, rs).T
-        M[b] = G[drivers[b]].T @ W.T @ A[b].T @ Gb[b]
+                if axis == "left":  # torso and feet: the bone and the hips' (or shoulders') line
+                    part = "upper" if name in ("Spine", "Chest", "Neck") else "lower"
+                    A[b] = _frame(body_dir, body_frames[part][0]) @ _frame(rig_dir, W @ rig_frames[part][0]).T
+                    S[b] = np.eye(3)
+                else:  # a limb: swung (shortest turn) onto the T-pose, as a person lifts the arms sideways
+                    target = _t_pose_direction(name, body_dir, up_b, body_frames["upper"][0])
+                    A[b] = _turn_onto(rig_dir / np.linalg.norm(rig_dir), target)
+                    S[b] = _turn_onto(body_dir / np.linalg.norm(body_dir), target)
+        if drivers[b] >= 0:
+            M[b] = G[drivers[b]].T @ W.T @ A[b].T @ S[b] @ Gb[b]
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
     return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread, (bi("Foot_L"), bi("Foot_R")))
 
