@@ -4,7 +4,6 @@ goes in, the rig comes out, every key pose exact on every joint."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -713,7 +713,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_rig_options(p):
     p.add_argument("--map", default=None, metavar="MAP.json",
-                   help="joint mapping of the clip's rig onto the model's body (default: detected; see `kinetween map`)")
+                   help="joint mapping of the clip's rig onto the model's body (default: detected; see "
+                   "`kinetween map`)")
     p.add_argument("--reference-frame", type=_int_in(0, 10**9), default=None, metavar="N",
                    help="a frame of the clip as the rig's reference pose (default: its rest pose)")
 

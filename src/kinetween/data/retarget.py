@@ -33,8 +33,8 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, interpolate_poses
-from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain, check_mapping,  # noqa: F401
-                                        detect_mapping, is_body_skeleton, load_mapping, mapping_from_json,
+from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain,  # noqa: F401
+                                        check_mapping, detect_mapping, is_body_skeleton, load_mapping, mapping_from_json,
                                         mapping_to_json, save_mapping, standing_height, units_of)
 from kinetween.data.rig_names import BODY_AIMS, BODY_ANKLE_HEIGHT, BODY_JOINTS, BODY_STANDING_POSE
 from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
@@ -253,10 +253,15 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
         S[b] = S[parent] if parent >= 0 else np.eye(3)
         aims, axis = BODY_AIMS.get(name, ((), None))
         aim = next((a for a in aims if drivers[bidx[a]] >= 0), None) if drivers[b] >= 0 else None
-        if aim is not None:
+        end = skeleton.end_sites.get(int(drivers[b])) if drivers[b] >= 0 else None
+        if aim is None and aims and end is not None and np.linalg.norm(end) > 1e-9 * rig_leg:
+            aim = aims[0]  # the rig stops here (a forearm without a hand, a foot without toes): its End Site aims
+            rig_dir = W @ G[drivers[b]] @ end
+        elif aim is not None:
             rig_dir = W @ (P[starts[bidx[aim]]] - P[drivers[b]])
             if np.linalg.norm(rig_dir) < 1e-9 * rig_leg:
                 rig_dir = W @ (P[starts[bidx[aim]]] - P[starts[b]])
+        if aim is not None:
             body_dir = Pb[bidx[aim]] - Pb[b]
             if np.linalg.norm(rig_dir) > 1e-9 * rig_leg:
                 if axis == "left":  # torso and feet: the bone and the hips' (or shoulders') line
@@ -281,7 +286,8 @@ def _reference_pose(motion_or_pose, frame):
         return frame.local_rotations[0], frame.local_positions[0]
     if isinstance(frame, bool) or not isinstance(frame, (int, np.integer)) or \
             not 0 <= frame < motion_or_pose.num_frames:
-        raise RetargetError(f"reference_frame: {frame!r} is outside the clip's frames 0..{motion_or_pose.num_frames - 1}")
+        last = motion_or_pose.num_frames - 1
+        raise RetargetError(f"reference_frame: {frame!r} is outside the clip's frames 0..{last}")
     return motion_or_pose.local_rotations[frame], motion_or_pose.local_positions[frame]
 
 
@@ -290,22 +296,29 @@ def _to_quat(R: np.ndarray) -> np.ndarray:
 
 
 def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None) -> float:
-    """The height of the rig's floor along its up axis (file units): where its lowest ankle is over the motion's
-    frames (its feet touch the floor at least once). Rigs put their world origin anywhere (ReActIdle's is at the
-    hips), so the body is stood on its own floor from this."""
+    """The height of the rig's floor along its up axis (file units): where its lower ankle is on the 5th
+    percentile of the motion's frames (the feet touch the floor now and then; a percentile, because a glitch or
+    a calibration frame can put an ankle far below the others). Rigs put their world origin anywhere
+    (ReActIdle's is at the hips), so the body is stood on its own floor from this."""
     plan = plan or _plan(motion.skeleton, mapping, default_body(), None, motion)
     _, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
     feet = [int(plan.drivers[i]) for i in plan.feet]
-    return float((P[:, feet] @ plan.up).min())
+    return float(np.percentile((P[:, feet] @ plan.up).min(axis=1), 5))
 
 
 def _lift(plan: _Plan, floor: float) -> np.ndarray:
-    """(3,) the body-world offset that puts the rig's floor at the body's: the lowest ankle at BODY_ANKLE_HEIGHT."""
+    """(3,) the body-world offset that puts the rig's floor at the body's: its ankles at BODY_ANKLE_HEIGHT."""
     return np.array([0.0, BODY_ANKLE_HEIGHT - plan.scale * floor, 0.0])
 
 
+def make_plan(motion: Motion, mapping: RigMapping, *, body: Body | None = None, reference_frame=None) -> _Plan:
+    """What rig_to_body / body_to_rig compute before the frames, for a rig (``motion``'s skeleton; its frames
+    give the up axis when the rest pose is not a standing pose): pass it as ``plan=`` to repeated calls."""
+    return _plan(motion.skeleton, mapping, body or default_body(), _reference_pose(motion, reference_frame), motion)
+
+
 def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None, reference_frame=None,
-                floor: float | None = None):
+                floor: float | None = None, plan: _Plan | None = None):
     """A motion on the user's rig -> (the motion on the body, mask (B,) of the body joints the rig has).
 
     Body joints the rig lacks keep the body's reference pose relative to their parent (the mask says they are
@@ -313,7 +326,7 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
     use as the rig's reference pose instead of its rest offsets. ``floor``: the rig's floor height (``rig_floor``;
     default: from ``motion``); give the same to ``body_to_rig``."""
     body = body or default_body()
-    plan = _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
+    plan = plan or _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
     G, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
     T, B = motion.num_frames, body.skeleton.num_joints
     ref_local = quat_to_rotmat(body.reference_rotations)
@@ -408,7 +421,7 @@ def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Bod
 
 
 def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, at=None, body: Body | None = None,
-                reference_frame=None, floor: float | None = None) -> Motion:
+                reference_frame=None, floor: float | None = None, plan: _Plan | None = None) -> Motion:
     """A motion on the body -> the same motion on the user's rig (``template``'s skeleton: its joints, names,
     channel layout, rest offsets and units; the body motion's frames and fps).
 
@@ -419,7 +432,7 @@ def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, a
     pose and its retargeted version is interpolated between the keys and added back, then the keys are copied."""
     body = body or default_body()
     sk = template.skeleton
-    plan = _plan(sk, mapping, body, _reference_pose(template, reference_frame), template)
+    plan = plan or _plan(sk, mapping, body, _reference_pose(template, reference_frame), template)
     T = body_motion.num_frames
     Gb, Pb = forward_kinematics(body_motion.local_rotations, body_motion.local_positions, body_motion.skeleton.parents)
     base_rot, base_pos = _base_frames(template, T, at, body_motion.fps)
@@ -443,11 +456,12 @@ def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, a
 
 
 def move_rig(rig_motion: Motion, body_before: Motion, body_after: Motion, mapping: RigMapping, *,
-             body: Body | None = None, reference_frame=None, floor: float | None = None) -> Motion:
+             body: Body | None = None, reference_frame=None, floor: float | None = None,
+             plan: _Plan | None = None) -> Motion:
     """``rig_motion`` moved as its body version was (``body_before`` -> ``body_after``, a turn about the vertical
     and a shift, as stitching places a clip): the same rigid motion applied at the rig's top joint."""
     body = body or default_body()
-    plan = _plan(rig_motion.skeleton, mapping, body, _reference_pose(rig_motion, reference_frame), rig_motion)
+    plan = plan or _plan(rig_motion.skeleton, mapping, body, _reference_pose(rig_motion, reference_frame), rig_motion)
     floor = rig_floor(rig_motion, mapping, plan) if floor is None else floor
     h = body.trajectory_joint
     Ga, Pa = forward_kinematics(body_before.local_rotations[:1], body_before.local_positions[:1],

@@ -52,8 +52,8 @@ BODY_STANDING_POSE = (
     (0.9893, 0.0293, -0.0787, 0.119), (0.0014, 0.1693, -0.0001, 0.9856), (-0.1478, -0.5195, 0.0995, 0.8357),
     (-0.0004, -0.1476, 0.0005, 0.9891))
 
-# The training body's ankles over its floor (cm): the lowest Foot_L / Foot_R over each of the bundled sample clips
-# (11.73-11.74).
+# The training body's ankles over its floor (cm): the lower of Foot_L / Foot_R on the 5th percentile of the frames
+# of each of the five sample clips (11.736-11.739).
 BODY_ANKLE_HEIGHT = 11.74
 
 # Base names (lower case, no separators, no side, trailing digits dropped) for each role.

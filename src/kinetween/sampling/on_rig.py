@@ -14,7 +14,7 @@ import numpy as np
 
 from kinetween.data.motion import Motion
 from kinetween.data.retarget import (Body, RigMapping, body_of_model, body_to_rig, check_mapping, detect_mapping,
-                                     is_body_skeleton, load_mapping, move_rig, rig_floor, rig_to_body)
+                                     is_body_skeleton, load_mapping, make_plan, move_rig, rig_floor, rig_to_body)
 from kinetween.errors import RetargetError
 
 
@@ -27,24 +27,25 @@ class RigContext:
     body: Body
     reference: Motion | None
     floor: float
+    plan: object  # data.retarget.make_plan's, made once for the rig
 
     def to_body(self, motion: Motion) -> Motion:
-        return rig_to_body(motion, self.mapping, body=self.body, reference_frame=self.reference, floor=self.floor)[0]
+        return rig_to_body(motion, self.mapping, body=self.body, floor=self.floor, plan=self.plan)[0]
 
-    def mask(self, motion: Motion) -> np.ndarray:
+    @property
+    def mask(self) -> np.ndarray:
         """(B,) the body joints this rig has."""
-        return rig_to_body(motion.slice(0, 1), self.mapping, body=self.body, reference_frame=self.reference,
-                           floor=self.floor)[1]
+        return self.plan.mask
 
     def to_rig(self, body_motion: Motion, keys: Motion, at) -> Motion:
-        return body_to_rig(body_motion, self.mapping, keys, at=at, body=self.body, reference_frame=self.reference,
-                           floor=self.floor)
+        return body_to_rig(body_motion, self.mapping, keys, at=at, body=self.body, floor=self.floor, plan=self.plan)
 
-    def scale(self, motion: Motion) -> float:
+    def move(self, clip: Motion, body_before: Motion, body_after: Motion) -> Motion:
+        return move_rig(clip, body_before, body_after, self.mapping, body=self.body, floor=self.floor, plan=self.plan)
+
+    def scale(self, motion: Motion | None = None) -> float:
         """Body units per rig unit."""
-        from kinetween.data.retarget import _plan
-
-        return _plan(motion.skeleton, self.mapping, self.body, None, motion).scale
+        return self.plan.scale
 
 
 def resolve_mapping(map, skeleton) -> RigMapping:
@@ -78,7 +79,9 @@ def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from:
                                 f"0..{clip.num_frames - 1}")
         reference = clip.slice(int(reference_frame), int(reference_frame) + 1)
     body = body_of_model(model)
-    return RigContext(mapping, body, reference, rig_floor(floor_from if floor_from is not None else clip, mapping))
+    plan = make_plan(clip, mapping, body=body, reference_frame=reference)
+    floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan)
+    return RigContext(mapping, body, reference, floor, plan)
 
 
 def path_to_body(path, ctx: RigContext, clip: Motion):
@@ -103,7 +106,7 @@ def stitch_on_rig(model, clips: list[Motion], ctx: RigContext, **kwargs) -> Moti
     keys_rot, keys_pos, at, start = [], [], [], 0
     for c, b in zip(clips, bodies):
         placed = out.slice(start, start + b.num_frames)
-        rig = move_rig(c, b, placed, ctx.mapping, body=ctx.body, reference_frame=ctx.reference, floor=ctx.floor)
+        rig = ctx.move(c, b, placed)
         keys_rot.append(rig.local_rotations)
         keys_pos.append(rig.local_positions)
         at += list(range(start, start + c.num_frames))
