@@ -33,9 +33,11 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, interpolate_poses
+from kinetween.data.reference_pose import (body_frames, bone_frame, leg_length, rotmat_power, t_pose_direction,
+                                           turn_onto, world_up)
 from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain,  # noqa: F401
-                                        check_mapping, detect_mapping, is_body_skeleton, load_mapping, mapping_from_json,
-                                        mapping_to_json, save_mapping, standing_height, units_of)
+                                        check_mapping, detect_mapping, is_body_skeleton, load_mapping,
+                                        mapping_from_json, mapping_to_json, save_mapping, standing_height, units_of)
 from kinetween.data.rig_names import BODY_AIMS, BODY_ANKLE_HEIGHT, BODY_JOINTS, BODY_STANDING_POSE
 from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
 from kinetween.data.skeleton import Skeleton
@@ -109,27 +111,6 @@ def body_of_model(model) -> Body:
 
 # ----------------------------------------------------------------------------------------------- the plan
 
-def _frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
-    """(3, 3) orthonormal columns: the primary direction, the secondary made perpendicular to it, their cross."""
-    p = primary / max(np.linalg.norm(primary), 1e-12)
-    s = secondary - p * (p @ secondary)
-    if np.linalg.norm(s) < 1e-6 * max(np.linalg.norm(secondary), 1e-12):
-        s = np.eye(3)[int(np.argmin(np.abs(p)))]
-        s = s - p * (p @ s)
-    s /= np.linalg.norm(s)
-    return np.stack([p, s, np.cross(p, s)], axis=1)
-
-
-def _snap(v: np.ndarray, exclude: int | None = None) -> np.ndarray:
-    """The world axis (+-X, Y or Z) nearest ``v``, never axis ``exclude``."""
-    a = np.abs(v).astype(float)
-    if exclude is not None:
-        a[exclude] = -1
-    k = int(np.argmax(a))
-    out = np.zeros(3)
-    out[k] = np.sign(v[k]) or 1.0
-    return out
-
 
 @dataclass(frozen=True, eq=False)
 class _Plan:
@@ -147,66 +128,6 @@ class _Plan:
     @property
     def mask(self) -> np.ndarray:
         return self.drivers >= 0
-
-
-def _char_frame(pos: np.ndarray, bottom: int, top: int, left_joint: int, right_joint: int):
-    """(left, forward) of a pose from joint positions: left from the right joint to the left one, made
-    perpendicular to bottom -> top (up); forward = left x up (X left, Y up, Z forward is right-handed)."""
-    up = pos[top] - pos[bottom]
-    up = up / max(np.linalg.norm(up), 1e-12)
-    left = pos[left_joint] - pos[right_joint]
-    left = left - up * (left @ up)
-    left /= max(np.linalg.norm(left), 1e-12)
-    return left, np.cross(left, up)
-
-
-def _frames_of(P: np.ndarray, joint, shoulder: str) -> dict:
-    """The lower (hips, legs) and upper (chest, arms) body frames of a pose: {"lower"|"upper": (left, fwd)}.
-    Two, because a rest pose may twist between them (the training skeleton's rest has its shoulders a quarter
-    turn from its hips). The upper one is from the collars' roots (``shoulder`` "Shoulder"), or from the upper
-    arms' tops ("UpperArm") where the collars start together on the spine (CMU's)."""
-    return {"lower": _char_frame(P, joint("Hips"), joint("Head"), joint("UpperLeg_L"), joint("UpperLeg_R")),
-            "upper": _char_frame(P, joint("Hips"), joint("Head"), joint(f"{shoulder}_L"), joint(f"{shoulder}_R"))}
-
-
-def _t_pose_direction(name: str, standing: np.ndarray, up: np.ndarray, left: np.ndarray) -> np.ndarray:
-    """Where a limb bone points in the common reference (a T-pose): arms and collars out to the side, legs
-    straight down, the feet as the body's standing pose has them."""
-    if "Arm" in name or "Shoulder" in name:
-        return left if name.endswith("_L") else -left
-    if "Leg" in name:
-        return -up
-    return standing / np.linalg.norm(standing)
-
-
-def _turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation taking unit vector ``a`` onto unit vector ``b`` about their common perpendicular (a half
-    turn about a perpendicular axis when they are opposite)."""
-    v, c = np.cross(a, b), float(a @ b)
-    if c < -1 + 1e-9:
-        axis = np.eye(3)[int(np.argmin(np.abs(a)))]
-        axis = axis - a * (a @ axis)
-        axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
-    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + K + K @ K / (1 + c)
-
-
-def _world_up(skeleton, P, hips, head, thigh, knee, frames) -> np.ndarray:
-    """The rig's up axis (a world axis): hips -> head in the reference pose when that pose stands (the thigh
-    points away from the head), else the median over the frames of ``frames`` (a rest pose such as the training
-    skeleton's, with every bone along X, says nothing about the world)."""
-    spine, thigh_dir = P[head] - P[hips], P[knee] - P[thigh]
-    cos = spine @ thigh_dir / max(np.linalg.norm(spine) * np.linalg.norm(thigh_dir), 1e-12)
-    if cos < -0.5 or frames is None:
-        return _snap(spine)
-    _, Pm = forward_kinematics(frames.local_rotations, frames.local_positions, skeleton.parents)
-    return _snap(np.median(Pm[:, head] - Pm[:, hips], axis=0))
-
-
-def _leg_length(pos, thigh_l, knee_l, foot_l, thigh_r, knee_r, foot_r) -> float:
-    return 0.5 * sum(np.linalg.norm(pos[k] - pos[t]) + np.linalg.norm(pos[f] - pos[k])
-                     for t, k, f in ((thigh_l, knee_l, foot_l), (thigh_r, knee_r, foot_r)))
 
 
 def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames: Motion | None = None) -> _Plan:
@@ -232,14 +153,14 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
     cl, cr = starts[bidx["Shoulder_L"]], starts[bidx["Shoulder_R"]]
     apart = cl >= 0 and cr >= 0 and np.linalg.norm(P[cl] - P[cr]) > 0.05 * np.linalg.norm(P[d("Head")] - P[d("Hips")])
     shoulder = "Shoulder" if apart else "UpperArm"
-    rig_frames = _frames_of(P, lambda b: int(starts[bidx[b]] if b.startswith("Shoulder") else drivers[bidx[b]]),
+    rig_trunk = body_frames(P, lambda b: int(starts[bidx[b]] if b.startswith("Shoulder") else drivers[bidx[b]]),
                             shoulder)
-    body_frames = _frames_of(Pb, lambda b: bidx[b], shoulder)
-    up = _world_up(skeleton, P, d("Hips"), d("Head"), d("UpperLeg_L"), int(starts[bi("LowerLeg_L")]), frames)
-    W = _turn_onto(up, np.array([0.0, 1.0, 0.0]))
+    trunk = body_frames(Pb, lambda b: bidx[b], shoulder)
+    up = world_up(skeleton, P, d("Hips"), d("Head"), d("UpperLeg_L"), int(starts[bi("LowerLeg_L")]), frames)
+    W = turn_onto(up, np.array([0.0, 1.0, 0.0]))
     legs = [(d(f"UpperLeg_{s}"), int(starts[bi(f"LowerLeg_{s}")]), int(starts[bi(f"Foot_{s}")])) for s in "LR"]
-    rig_leg = _leg_length(P, *legs[0], *legs[1])
-    body_leg = _leg_length(Pb, *[bi(f"{p}_{s}") for s in "LR" for p in ("UpperLeg", "LowerLeg", "Foot")])
+    rig_leg = leg_length(P, *legs[0], *legs[1])
+    body_leg = leg_length(Pb, *[bi(f"{p}_{s}") for s in "LR" for p in ("UpperLeg", "LowerLeg", "Foot")])
     if rig_leg < 1e-9:
         raise RetargetError("rig: the legs have no length in the rest pose")
     up_b = Pb[bi("Head")] - Pb[bi("Hips")]
@@ -266,12 +187,12 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
             if np.linalg.norm(rig_dir) > 1e-9 * rig_leg:
                 if axis == "left":  # torso and feet: the bone and the hips' (or shoulders') line
                     part = "upper" if name in ("Spine", "Chest", "Neck") else "lower"
-                    A[b] = _frame(body_dir, body_frames[part][0]) @ _frame(rig_dir, W @ rig_frames[part][0]).T
+                    A[b] = bone_frame(body_dir, trunk[part][0]) @ bone_frame(rig_dir, W @ rig_trunk[part][0]).T
                     S[b] = np.eye(3)
                 else:  # a limb: swung (shortest turn) onto the T-pose, as a person lifts the arms sideways
-                    target = _t_pose_direction(name, body_dir, up_b, body_frames["upper"][0])
-                    A[b] = _turn_onto(rig_dir / np.linalg.norm(rig_dir), target)
-                    S[b] = _turn_onto(body_dir / np.linalg.norm(body_dir), target)
+                    target = t_pose_direction(name, body_dir, up_b, trunk["upper"][0])
+                    A[b] = turn_onto(rig_dir / np.linalg.norm(rig_dir), target)
+                    S[b] = turn_onto(body_dir / np.linalg.norm(body_dir), target)
         if drivers[b] >= 0:
             M[b] = G[drivers[b]].T @ W.T @ A[b].T @ S[b] @ Gb[b]
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
@@ -352,16 +273,6 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
     return Motion(body.skeleton, motion.fps, _to_quat(Lb), pos), plan.mask
 
 
-def _rotmat_power(R: np.ndarray, f: float) -> np.ndarray:
-    """(..., 3, 3) -> the rotation by the fraction ``f`` of each one's angle about the same axis."""
-    q = np.asarray(rotmat_to_quat(R))  # w >= 0: the shorter way
-    s = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, q[..., 3:])
-    axis = np.where(s > 1e-12, q[..., :3] / np.maximum(s, 1e-12), 0.0)
-    half = 0.5 * f * angle
-    return quat_to_rotmat(np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1))
-
-
 def _base_frames(template: Motion, T: int, at, fps: float):
     """The rig's own values on every output frame, for the joints the body does not drive: the template's frames
     (``at`` None: T frames or one) or its key poses placed at output frames ``at``, interpolated between them."""
@@ -400,7 +311,7 @@ def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Bod
             n = len(chain)
             for k, c in enumerate(chain[:-1]):
                 if b in plan.spread:  # a spine or neck bent evenly along its joints
-                    G[:, c] = Gp @ _rotmat_power(delta, (k + 1) / n) @ X[k]
+                    G[:, c] = Gp @ rotmat_power(delta, (k + 1) / n) @ X[k]
                 else:  # a limb's hip bone or collar ahead of its driver keeps the rig's own values
                     G[:, c] = (G[:, sk.parents[c]] if sk.parents[c] >= 0 else np.eye(3)) @ L[:, c]
             G[:, chain[-1]] = target
