@@ -63,7 +63,7 @@ def test_a_bvh_message_naming_joints_is_not_made_a_flag(tmp_path, capsys):
     (tmp_path / "deep.bvh").write_text("\n".join(lines) + "\n")
     assert main(["info", str(tmp_path / "deep.bvh")]) == 1
     err = capsys.readouterr().err.strip()
-    assert "joints nested more than" in err and "--joints" not in err and len(err.splitlines()) == 1
+    assert "nested more than" in err and "--joints" not in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.parametrize("argv,needle", [

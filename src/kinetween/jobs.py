@@ -14,7 +14,7 @@ from kinetween.fileio import MAX_JSON_BYTES, check_outputs, json_depth_ok, read_
 from kinetween.request import InbetweenRequest
 
 JOB_KEYS = ("clip", "start_frame", "keyframes", "poses", "at", "out", "length", "seed", "joints", "path", "path_from",
-            "fix_feet")
+            "fix_feet", "map", "reference_frame")
 
 
 def read_jobs(path) -> list[dict]:
@@ -42,7 +42,7 @@ def read_jobs(path) -> list[dict]:
         raise KinetweenError(f"{path}: {len(jobs)} jobs, more than {MAX_JOBS} in one list")
     for i, job in enumerate(jobs, start=1):
         _check_job(job, f"{path}: job {i}")
-    inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from") if j.get(k)]
+    inputs = [j.get(k) for j in jobs for k in ("clip", "poses", "path", "path_from", "map") if j.get(k)]
     check_outputs([j["out"] for j in jobs], inputs + [path], "out")
     return jobs
 
@@ -57,7 +57,7 @@ def _check_job(job: dict, where: str) -> None:
     if unknown:
         raise KinetweenError(f"{where}: unknown key(s) {', '.join(quote(u) for u in unknown[:5])}; expected "
                              f"{', '.join(JOB_KEYS)}")
-    for key in ("clip", "poses", "out", "path", "path_from"):
+    for key in ("clip", "poses", "out", "path", "path_from", "map"):
         if job.get(key) is not None and (not isinstance(job[key], str) or not job[key].strip()
                                          or "\0" in job[key]):
             raise KinetweenError(f"{where}: {key} must be a path, got {quote(job[key])}")
@@ -78,7 +78,8 @@ def _check_job(job: dict, where: str) -> None:
     if job.get(other) is not None or (need == "at" and job.get("start_frame") is not None):
         extra = other if job.get(other) is not None else "start_frame"
         raise KinetweenError(f"{where}: {extra} does not go with {'clip' if need == 'keyframes' else 'poses'}")
-    for key, lo, hi in (("start_frame", 0, None), ("length", 1, MAX_OUTPUT_FRAMES), ("seed", 0, MAX_SEED)):
+    for key, lo, hi in (("start_frame", 0, None), ("length", 1, MAX_OUTPUT_FRAMES), ("seed", 0, MAX_SEED),
+                         ("reference_frame", 0, None)):
         v = job.get(key)
         if v is None:
             continue
@@ -130,9 +131,10 @@ def job_joints(job: dict) -> dict[int, str] | None:
 
 def job_request(job: dict, *, number: int, length: int | None = None, seed: int = 0, num_samples: int = 1,
                 config: SampleConfig = SampleConfig(), method: str = "model", fix_feet: bool = False,
-                path_facing: bool = True, fps: float | None = None) -> InbetweenRequest:
+                path_facing: bool = True, fps: float | None = None, map=None,
+                reference_frame: int | None = None) -> InbetweenRequest:
     """Job ``number`` (from 1) of a list ``read_jobs`` checked -> its request; ``length``, ``seed`` and
-    ``fix_feet`` are defaults a job may override, the other settings (the command line's) apply to every job."""
+    ``fix_feet``, ``map`` and ``reference_frame`` are defaults a job may override, the other settings (the command line's) apply to every job."""
     poses = job.get("poses") is not None
     return InbetweenRequest(
         clip=job.get("clip"), keyframes=None if poses else job["keyframes"], start_frame=job.get("start_frame") or 0,
@@ -141,4 +143,6 @@ def job_request(job: dict, *, number: int, length: int | None = None, seed: int 
         seed=job["seed"] if job.get("seed") is not None else seed, num_samples=num_samples, config=config,
         method=method, joints=job_joints(job), path=job.get("path"), path_from=job.get("path_from"),
         path_facing=path_facing, fix_feet=job["fix_feet"] if job.get("fix_feet") is not None else fix_feet,
-        fps=fps, out=job["out"], label=f"job {number}")
+        map=job["map"] if job.get("map") is not None else map,
+        reference_frame=job["reference_frame"] if job.get("reference_frame") is not None else reference_frame, fps=fps, out=job["out"],
+        label=f"job {number}")

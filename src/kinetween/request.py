@@ -20,7 +20,9 @@ class InbetweenRequest:
     or from ``poses``, every frame placed at ``at`` (with ``pose_frames``: those frames of ``poses`` at the
     model's fps from ``start_frame``). ``clip``, ``poses`` and ``path_from`` are Motions or motion files; ``path`` a
     RootPath, a CSV file or its rows; frame lists text ("0-9,40") or integers. ``fps``: the outputs resampled to
-    this rate. ``out``: where ``run_inbetween`` writes them (OUT_0 ... for several samples), all or nothing.
+    this rate. ``map``: the mapping of another rig onto the model's body (a mapping file, its JSON object or a
+    RigMapping; default detected when the clip is not on the model's skeleton); ``reference_frame``: a frame of the
+    clip (or of ``poses``) as that rig's reference pose (``sampling.on_rig``). ``out``: where ``run_inbetween`` writes them (OUT_0 ... for several samples), all or nothing.
     ``label``: the prefix of its error messages ("job 2"); ``name``: the source's name in them."""
 
     clip: object = None
@@ -39,6 +41,8 @@ class InbetweenRequest:
     path_from: object = None
     path_facing: bool = True
     fix_feet: bool = False
+    map: object = None
+    reference_frame: int | None = None
     fps: float | None = None
     out: object = None
     label: str | None = None
@@ -65,7 +69,7 @@ class InbetweenRequest:
         return [q for p in paths for q in [p, *(p.with_suffix(ext) for ext in previews)]]
 
     def inputs(self) -> list:
-        return [v for v in (self.clip, self.poses, self.path, self.path_from) if isinstance(v, (str, Path))]
+        return [v for v in (self.clip, self.poses, self.path, self.path_from, self.map) if isinstance(v, (str, Path))]
 
 
 @dataclass(frozen=True)

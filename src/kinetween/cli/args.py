@@ -116,6 +116,15 @@ def add_sampler_args(p) -> None:
     p.add_argument("--seed", type=seed, default=0)
 
 
+def add_rig_options(p) -> None:
+    """Another rig than the model's (inbetween, stitch): its mapping onto the body and its reference pose."""
+    p.add_argument("--map", default=None, metavar="MAP.json",
+                   help="joint mapping of the clip's rig onto the model's body (default: detected; see "
+                   "`kinetween map`)")
+    p.add_argument("--reference-frame", type=int_in(0, MAX_OUTPUT_FRAMES * 100), default=None, metavar="N",
+                   help="a frame of the clip as the rig's reference pose (default: its rest pose)")
+
+
 def add_sampling_options(p, methods=METHODS) -> None:
     """What inbetween and stitch share: the model, the method, the sampler, the written output."""
     p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the model shipped with kinetween)")
