@@ -21,7 +21,6 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
@@ -30,13 +29,13 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException
 
 from kinetween import __version__
-from kinetween.data.bvh import bvh_text, read_bvh_text
-from kinetween.data.motion import Motion
-from kinetween.errors import KeyframeError, KinetweenError
-from kinetween.config import MAX_OUTPUT_FRAMES, MAX_SAMPLES, SAMPLER_NAMES, STITCH_CONTEXT, SampleConfig, check_seed
+from kinetween.data.bvh import bvh_text
+from kinetween.errors import KinetweenError
+from kinetween.config import MAX_OUTPUT_FRAMES, MAX_SAMPLES, SAMPLER_NAMES, STITCH_CONTEXT, SampleConfig
 from kinetween.server import limits
 from kinetween.server import schemas as S
-from kinetween.server.clips import ClipNotFound, ClipStore, ClipStoreFull, clean_label
+from kinetween.server.clips import ClipNotFound, ClipStore, ClipStoreFull
+from kinetween.server.inputs import file_stem, skeleton_json, source
 from kinetween.server.jobs import JobNotFound, JobQueue
 
 STATIC = Path(__file__).resolve().parent / "static"
@@ -136,82 +135,6 @@ class Server:
         if warned is not None:
             warned.extend(dict.fromkeys(one_line(w.message) for w in caught))
         return out, seconds
-
-
-# --- request helpers ----------------------------------------------------------------------------------------
-
-def _source(server: Server, clip_id, text, what: str) -> tuple[Motion, str]:
-    """The motion a request names: a clip id or BVH text (exactly one); (motion, its label for messages)."""
-    if (clip_id is None) == (text is None):
-        raise KinetweenError(f"{what}: give exactly one of a clip id (clip) or BVH text (motion)")
-    if clip_id is not None:
-        clip = server.clips.get(clip_id)
-        return clip.motion, clip.name
-    from kinetween.server.clips import check_servable
-
-    motion = read_bvh_text(text, what)
-    check_servable(motion, what)
-    return motion, what
-
-
-def _sample_config(req) -> SampleConfig:
-    check_seed(req.seed)
-    return SampleConfig.from_options(sampler=req.sampler, num_inference_steps=req.num_inference_steps, eta=req.eta,
-                                     noise_scale=getattr(req, "noise_scale", None),
-                                     blend_frames=getattr(req, "blend_frames", None))
-
-
-def _constraints(server: Server, req) -> dict:
-    """The request's constraints as keyword arguments of ``inbetween_clip`` / ``inbetween_poses``: ``joints``
-    (jobs.job_joints: the job files' forms), ``path`` rows (checked by the library), ``path_clip`` -> ``path_from``
-    (the clip's motion) and ``path_facing``, ``fix_feet``. Group names and frames are checked by the library."""
-    from kinetween.api import path_from_rows
-    from kinetween.jobs import job_joints
-
-    kw = {}
-    if req.joints is not None:
-        kw["joints"] = job_joints({"joints": req.joints})
-    if req.path is not None and req.path_clip is not None:
-        raise KeyframeError("path: give path (rows of frame, x, z[, yaw]) or path_clip (a clip id), not both")
-    if req.path_facing is not None and req.path_clip is None:
-        raise KeyframeError("path_facing: goes with path_clip (path rows have a yaw column or not)")
-    if req.path is not None:  # rows only: a string must never be opened as a file
-        kw["path"] = path_from_rows(req.path, "path")
-    if req.path_clip is not None:
-        try:
-            clip = server.clips.get(req.path_clip)
-        except ClipNotFound as err:
-            raise ClipNotFound(f"path_clip: {str(err).partition(': ')[2]}") from None
-        if not clip.info(server.model)["matches_model"]:  # its root is found by the model's joint index
-            raise KeyframeError(f"path_clip: {clip.name} is not on the model's skeleton, so its root path cannot "
-                                "be read")
-        kw["path_from"], kw["path_facing"] = clip.motion, req.path_facing is not False
-    if req.fix_feet:
-        kw["fix_feet"] = True
-    return kw
-
-
-def file_stem(label: str) -> str:
-    """A download's file name without a motion extension ("walk.bvh" -> "walk")."""
-    return re.sub(r"\.(bvh|glb|gltf)$", "", clean_label(label, "kinetween"), flags=re.IGNORECASE) or "kinetween"
-
-
-def motion_json(motion: Motion, *, bvh: bool = True, positions: bool = True) -> dict:
-    """A motion for a response: frame count, fps, BVH text, world joint positions (T, J, 3) for display."""
-    from kinetween.data.kinematics import global_positions
-
-    out = {"frames": motion.num_frames, "fps": motion.fps, "bvh": None, "positions": None}
-    if bvh:
-        out["bvh"] = bvh_text(motion)
-    if positions:
-        out["positions"] = np.round(global_positions(motion), 3).tolist()
-    return out
-
-
-def skeleton_json(skeleton, trajectory_joint: int = 0) -> dict:
-    """Names, parents, and the trajectory joint: joints above it (a static ``joint_Root``) are not drawn."""
-    return {"names": list(skeleton.names), "parents": [int(p) for p in skeleton.parents],
-            "trajectory_joint": int(trajectory_joint)}
 
 
 # --- the application ----------------------------------------------------------------------------------------
@@ -371,7 +294,7 @@ def _add_file_routes(app: FastAPI, server: Server) -> None:
     @app.post("/api/convert", response_class=Response, responses=_ERRORS)
     def convert(req: S.ConvertRequest):
         """A motion (clip id or BVH text) as a file to download: ``bvh``, ``glb`` (binary glTF 2.0) or ``gltf``."""
-        motion, label = _source(server, req.clip, req.motion, "motion")
+        motion, label = source(server, req.clip, req.motion, "motion")
         stem = file_stem(req.name or label)
         if req.format == "bvh":
             body, media = bvh_text(motion).encode("utf-8"), "text/plain; charset=utf-8"

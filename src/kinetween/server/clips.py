@@ -37,6 +37,7 @@ class Clip:
     name: str
     source: str  # "shipped" or "upload"
     motion: Motion
+    rig_error: str | None = None  # why the rig does not map onto the model's body (None: it does)
 
     def info(self, model=None) -> dict:
         m = self.motion
@@ -45,7 +46,26 @@ class Clip:
         if model is not None:
             sk = model.skeleton
             out["matches_model"] = m.skeleton.names == sk.names and m.skeleton.parents == sk.parents
+            out["maps_onto_model"] = out["matches_model"] or self.rig_error is None
+            out["rig_error"] = None if out["matches_model"] else self.rig_error
         return out
+
+
+def rig_error(motion: Motion) -> str | None:
+    """None when the clip's rig maps onto the model's body (detected from its names and hierarchy, as
+    ``kinetween map`` does); else the one-line reason."""
+    from kinetween.data.rig_mapping import detect_mapping
+    from kinetween.errors import RetargetError
+
+    try:
+        detect_mapping(motion.skeleton)
+    except RetargetError as err:
+        return str(err)
+    return None
+
+
+def make_clip(clip_id: str, name: str, source: str, motion: Motion) -> Clip:
+    return Clip(clip_id, name, source, motion, rig_error(motion))
 
 
 def clean_label(name, default: str = "upload.bvh") -> str:
@@ -78,7 +98,7 @@ class ClipStore:
         with self._lock:
             if self._shipped is None:
                 files = sorted(self._shipped_dir.glob("*.bvh")) if self._shipped_dir.is_dir() else []
-                self._shipped = {p.stem: Clip(p.stem, p.name, "shipped", load_bvh(p)) for p in files}
+                self._shipped = {p.stem: make_clip(p.stem, p.name, "shipped", load_bvh(p)) for p in files}
             return self._shipped
 
     def list(self) -> list[Clip]:
@@ -111,7 +131,7 @@ class ClipStore:
         else:
             motion = read_bvh_text(bvh, label)
         check_servable(motion, label)
-        clip = Clip("upload-" + secrets.token_hex(6), label, "upload", motion)
+        clip = make_clip("upload-" + secrets.token_hex(6), label, "upload", motion)
         size = motion.num_frames * motion.skeleton.num_joints
         with self._lock:
             if len(self._uploads) >= self.max_clips:  # another upload took the last place while this one parsed

@@ -39,6 +39,9 @@ class ClipInfo(BaseModel):
     duration_s: float
     joints: int
     matches_model: bool = Field(description="same joint names and hierarchy as the model's skeleton")
+    maps_onto_model: bool = Field(True, description="the model can take it: on its skeleton, or another rig whose "
+                                  "joints map onto the model's body (it is retargeted there and back)")
+    rig_error: str | None = Field(None, description="when it does not map: why (the body part not found)")
 
 
 class ClipList(BaseModel):
@@ -102,6 +105,11 @@ class InbetweenRequest(_Sampling):
     path_facing: StrictBool | None = Field(None, description="with path_clip: follow its facing too (default true; "
                                            "false: the CLI's --path-no-facing)")
     fix_feet: StrictBool = Field(False, description="lock planted feet (the CLI's --fix-feet)")
+    map: SkipValidation[dict] | None = Field(None, description="another rig's joint mapping onto the model's body "
+                                             "(the JSON object `kinetween map CLIP --out map.json` writes; default: "
+                                             "detected from the joint names and hierarchy)")
+    reference_frame: StrictInt | None = Field(None, description="a frame of the (first) clip as its rig's reference "
+                                              "pose (default: its rest pose; the CLI's --reference-frame)")
     fps: StrictFloat | StrictInt | None = Field(None, description="return the motions resampled to this frame rate "
                                                 "(the CLI's --fps); keyframes, at and length still count frames at "
                                                 "the model's fps")
@@ -134,6 +142,11 @@ class StitchRequest(_Sampling):
     context: StrictInt = STITCH_CONTEXT
     keep_placement: StrictBool = False
     method: Literal["model", "interpolation", "crossfade", "zero-velocity"] = "model"
+    map: SkipValidation[dict] | None = Field(None, description="another rig's joint mapping onto the model's body "
+                                             "(the JSON object `kinetween map CLIP --out map.json` writes; default: "
+                                             "detected from the joint names and hierarchy)")
+    reference_frame: StrictInt | None = Field(None, description="a frame of the (first) clip as its rig's reference "
+                                              "pose (default: its rest pose; the CLI's --reference-frame)")
 
 
 class StitchResponse(BaseModel):

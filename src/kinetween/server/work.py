@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from kinetween.data.rig_mapping import is_body_skeleton
 from kinetween.errors import KeyframeError, KinetweenError
 from kinetween.server import limits
 
@@ -105,7 +106,8 @@ def inbetween_work(server, req) -> Work:
     from kinetween.api import InbetweenRequest, check_fps, check_request, run_inbetween
     from kinetween.diffusion.keyframes import frame_list
     from kinetween.sampling.progress import inbetween_steps, model_steps, window_count
-    from kinetween.server.app import _constraints, _sample_config, _source, skeleton_json
+    from kinetween.server.inputs import constraints as request_constraints
+    from kinetween.server.inputs import rig_options, sample_config, skeleton_json, source
 
     model = server.model
     if (req.keyframes is None) == (req.at is None):
@@ -121,24 +123,30 @@ def inbetween_work(server, req) -> Work:
     check_request(keys, req.length, req.num_samples)
     length = req.length if req.length is not None else max(keys) + 1
     S = req.num_samples
-    motion, label = _source(server, req.clip, req.motion, "motion")
+    motion, label = source(server, req.clip, req.motion, "motion")
     if req.include_bvh or req.include_positions or fps is not None:  # otherwise the answer holds no frames
         limits.check_response(limits.resampled_frames(length, model.fps, fps), motion.skeleton.num_joints, S)
-    cfg = _sample_config(req)
+    cfg = sample_config(req)
     if req.method == "model":
         windows, steps = window_count(length, model.window, cfg.overlap), model_steps(model, cfg)
         limits.check_work(windows * steps * S, detail=f"{windows} windows x {steps} steps x {S} samples")
-    constraints = _constraints(server, req)
-    if constraints.get("joints") is not None:  # group names, here rather than once the job runs
+    constraints = request_constraints(server, req)
+    rig = rig_options(req)
+    on_body = not rig and is_body_skeleton(motion.skeleton, model.skeleton)
+    if constraints.get("joints") is not None and on_body:  # group names, here rather than once the job runs
         from kinetween.sampling.constraints import key_feature_mask
         from kinetween.sampling.inbetween import check_skeleton_layout
 
         check_skeleton_layout(model, motion, "key poses")
         key_feature_mask(motion.skeleton, model.layout, keys, constraints["joints"])
+    if not on_body:  # another rig: its mapping and reference frame checked now, not once the job runs
+        from kinetween.sampling.on_rig import rig_context
+
+        rig_context(model, motion, rig.get("map"), rig.get("reference_frame"), where=label)
     request = InbetweenRequest(
         clip=motion if clip_form else None, keyframes=req.keyframes, start_frame=req.start_frame,
         poses=None if clip_form else motion, at=req.at, pose_frames=req.pose_frames, length=req.length,
-        num_samples=S, seed=req.seed, config=cfg, method=req.method, fps=fps, name=label, **constraints)
+        num_samples=S, seed=req.seed, config=cfg, method=req.method, fps=fps, name=label, **constraints, **rig)
 
     def run(progress):
         warned: list[str] = []
@@ -148,7 +156,8 @@ def inbetween_work(server, req) -> Work:
                 "seed": req.seed, "method": req.method, "sampler": cfg.sampler,
                 "num_inference_steps": cfg.num_inference_steps, "noise_scale": cfg.noise_scale,
                 "seconds": round(seconds, 4), "warnings": warned,
-                "skeleton": skeleton_json(motions[0].skeleton, model.layout.trajectory_joint),
+                "skeleton": skeleton_json(motions[0].skeleton, motions[0].trajectory_joint()
+                                          if not on_body else model.layout.trajectory_joint),
                 "motions": [MotionBody(m, req.include_bvh, req.include_positions) for m in motions]}
 
     size = limits.resampled_frames(length, model.fps, fps) * motion.skeleton.num_joints * S
@@ -161,13 +170,13 @@ def stitch_work(server, req) -> Work:
     """POST /api/stitch's body -> Work, checked as ``inbetween_work`` checks."""
     from kinetween.api import stitch as stitch_clips
     from kinetween.sampling.stitch import stitch_steps
-    from kinetween.server.app import _sample_config, _source, skeleton_json
+    from kinetween.server.inputs import rig_options, sample_config, skeleton_json, source
 
     if len(req.clips) < 2:
         raise KinetweenError(f"clips: stitching needs two or more clips, got {len(req.clips)}")
     limits.check_stitch_clips(len(req.clips))
-    motions = [_source(server, c.clip, c.motion, f"clip {i}")[0] for i, c in enumerate(req.clips, start=1)]
-    cfg = _sample_config(req)
+    motions = [source(server, c.clip, c.motion, f"clip {i}")[0] for i, c in enumerate(req.clips, start=1)]
+    cfg = sample_config(req)
     frames = [m.num_frames for m in motions]
     total, size = 0, 0
     if 1 <= req.transition <= 1_000_000 and 1 <= req.context <= 1_000:  # otherwise the library refuses them
@@ -182,7 +191,7 @@ def stitch_work(server, req) -> Work:
     def run(progress):
         out, seconds = server.generate(lambda: stitch_clips(
             server.model, motions, transition=req.transition, context=req.context, keep_placement=req.keep_placement,
-            seed=req.seed, config=cfg, method=req.method, progress=progress))
+            seed=req.seed, config=cfg, method=req.method, progress=progress, **rig_options(req)))
         spans, start = [], 0
         for m in motions[:-1]:
             start += m.num_frames

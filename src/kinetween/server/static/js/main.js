@@ -167,7 +167,7 @@ async function refreshClips(selectId) {
     if (sel === $("path-select")) sel.add(new Option("no clip (the root is generated)", ""));
     for (const c of state.clips) {
       const o = new Option(`${c.name} (${c.frames} f, ${c.fps} fps)`, c.id);
-      o.disabled = !c.matches_model;
+      o.disabled = !c.maps_onto_model;
       sel.add(o);
     }
     if (keep && state.clips.some((c) => c.id === keep)) sel.value = keep;
@@ -187,7 +187,7 @@ async function loadClip(id) {
   $("clip-info").textContent = `${data.frames} frames at ${data.fps} fps = ${n} frames at the model's ${fps} fps`;
   viewer.frameScene(state.clip.positions, state.clip.skeleton);
   $("back").disabled = true;
-  const other = state.clips.find((c) => c.matches_model && c.id !== id);
+  const other = state.clips.find((c) => c.maps_onto_model && c.id !== id);
   if ($("stitch-select").value === id && other) $("stitch-select").value = other.id;
   keysChanged();
   status(`loaded ${data.name}`);
@@ -372,7 +372,7 @@ async function start() {
   buildGroupBoxes();
   wire();
   await refreshClips();
-  const first = state.clips.find((c) => c.matches_model);
+  const first = state.clips.find((c) => c.maps_onto_model);
   if (first) await loadClip(first.id);
   window.kinetweenEditor.ready = true;
 }
