@@ -223,3 +223,38 @@ def test_validation_benchmark_scores_ratios_and_both_pops(tiny_model, sample_dat
     penalty = max(0.0, a["pop"] - 1.5) + max(0.0, a["pop_keys"] - 1.5)
     assert a["score"] == pytest.approx(np.mean([a["ratio_5"], a["ratio_15"], a["ratio_30"]]) + 0.1 * penalty)
     assert validation_benchmark(tiny_model, ds, split="train", windows=8) == a  # seeded: the same checkpoint scores the same
+
+
+# ---------------------------------------------------------------- other rigs
+
+def test_a_bvh_folder_of_another_rig_is_retargeted_onto_the_body(tiny_model, tmp_path):
+    """The walk on a Mixamo-named, Z-up, metre, A-pose rig with extra joints (tests/test_retarget.py) is scored
+    on the model's body: the same windows, and the same joint positions to a tenth of a cm, as the walk's own
+    clip; the file is listed as retargeted (no body joint absent); a skeleton that does not map is one error
+    naming the file."""
+    import shutil
+
+    from test_retarget import everything
+    from kinetween.data.bvh import load_bvh, save_bvh
+    from kinetween.data.kinematics import global_positions
+    from kinetween.errors import DatasetError
+    from kinetween.evaluation.evaluate import load_test_data
+
+    walk = REAL / "dataset-1_walk_happy_002.bvh"
+    (tmp_path / "own").mkdir()
+    (tmp_path / "rig").mkdir()
+    shutil.copy(walk, tmp_path / "own" / walk.name)
+    save_bvh(everything(load_bvh(walk)), tmp_path / "rig" / "mixamo_walk.bvh")
+    own, _ = load_test_data(tmp_path / "own", tiny_model)
+    rig, _ = load_test_data(tmp_path / "rig", tiny_model)
+    assert rig.meta["retargeted"] == {str(tmp_path / "rig" / "mixamo_walk.bvh"): []} and own.meta["retargeted"] == {}
+    assert np.array_equal(rig.arrays["windows_test"], own.arrays["windows_test"])
+    pa, pb = (global_positions(features_to_motion(d.arrays["features"], d.layout, d.skeleton, d.fps))
+              for d in (rig, own))
+    assert np.linalg.norm(pa - pb, axis=-1).max() < 0.1
+    r = evaluate(tiny_model, tmp_path / "rig", quick=True, progress=False)
+    assert r["config"]["retargeted"] == rig.meta["retargeted"] and r["config"]["source"] == "bvh"
+    shutil.copy(REAL.parent / "synthetic_root_positions.bvh", tmp_path / "rig" / "no_arms.bvh")
+    with pytest.raises(DatasetError, match=r"no_arms\.bvh: skeleton does not match the checkpoint's and does not "
+                                           r"map onto its body: left arm"):
+        load_test_data(tmp_path / "rig", tiny_model)

@@ -23,6 +23,7 @@ from kinetween.data.dataset import FORMAT_NAME, FORMAT_VERSION, window_frame_ind
 from kinetween.data.features import (WORLD, Normalizer, canonicalize_window, facing_yaw, make_layout,
                                      motion_to_features)
 from kinetween.data.kinematics import forward_kinematics
+from kinetween.data.rig_mapping import is_body_skeleton
 from kinetween.data.skeleton import Skeleton, skeleton_to_json
 from kinetween.data.sources import find_clips, open_clip
 from kinetween.data.splits import RULE as SPLIT_RULE, SPLIT_FRACTIONS, SPLITS, clip_key, split_clips
@@ -51,6 +52,7 @@ class PrepareSummary:
     seconds: float = 0.0
     arrays_mb: float = 0.0
     data_hash: str = ""
+    retargeted: list[str] = field(default_factory=list)  # "path: rig, absent: body joints"
 
     def __str__(self) -> str:
         lines = [f"prepared {self.out_dir} from {self.files} BVH files in {self.seconds:.1f} s: {self.fps:g} fps, "
@@ -59,6 +61,7 @@ class PrepareSummary:
         for s in SPLITS:
             lines.append(f"  {s:<6}{self.clips[s]:>7}{self.sequences[s]:>11}{self.minutes[s]:>9.2f}{self.windows[s]:>9}")
         for what, items in ((f"dropped (shorter than {self.min_frames} frames)", self.dropped),
+                            ("retargeted (another rig onto the body)", self.retargeted),
                             ("refused (skeleton differs from the majority)", self.refused),
                             ("unreadable", self.unreadable)):
             lines.append(f"  {what}: {len(items)}")
@@ -125,6 +128,35 @@ def _comparable(motion, animated) -> Skeleton:
     return Skeleton(sk.names, sk.parents, offsets, sk.channels, sk.end_sites)
 
 
+def _body_of(motion):
+    """The body other rigs are retargeted onto: the majority's skeleton when it is the training skeleton, with
+    the bone lengths of its first clip's first frame (None otherwise: other rigs are refused)."""
+    from kinetween.data.retarget import BODY_JOINTS, make_body
+
+    if tuple(motion.skeleton.names) != BODY_JOINTS:
+        return None
+    return make_body(motion.skeleton, motion.local_positions[0])
+
+
+def _retarget(motion, body):
+    """A clip of another rig -> ((the clip on ``body``, its meta entry), None), or (None, why it does not map).
+    Body joints the rig lacks keep the body's reference (standing) pose relative to their parent."""
+    from kinetween.data.retarget import detect_mapping, rig_to_body
+    from kinetween.errors import RetargetError
+
+    try:
+        mapping = detect_mapping(motion.skeleton)
+        on_body, mask = rig_to_body(motion, mapping, body=body)
+    except RetargetError as err:
+        return None, str(err)
+    if not (np.isfinite(on_body.local_rotations).all() and np.isfinite(on_body.local_positions).all()):
+        return None, "retargeting gave values that are not finite"
+    names = body.skeleton.names
+    absent = [names[b] for b in range(1, len(names)) if not mask[b]]
+    rig = f"{motion.skeleton.num_joints} joints, root {motion.skeleton.names[0]!r}"
+    return (on_body, {"retargeted_from": rig, "absent_joints": absent}), None
+
+
 def _cut(length: int, window: int, stride: int, dense: bool, min_frames: int):
     """(start, length) windows of one sequence: every ``stride`` frames plus one flush with the end (dense), or
     back to back with a shorter last window if it has ``min_frames``. A short sequence is one short window."""
@@ -168,8 +200,11 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     files; BVH and AMASS ``.npz``), resample to ``fps``, split 80/10/10 by clip name (``data.splits``: adding clips
     never moves the ones already there), cut windows and write ``out_dir/arrays.npz`` and ``meta.json``.
 
-    Unreadable files are skipped with a warning; clips whose skeleton differs from the majority's are refused
-    (a differing file named explicitly in ``sources`` raises DatasetError); clips shorter than ``min_frames``
+    Unreadable files are skipped with a warning; a clip of another rig (other joint names or hierarchy) is retargeted
+    onto the majority's skeleton when the majority is the training skeleton and the clip's joints map onto that body
+    (``data.retarget``: its ``meta.json`` entry says ``retargeted_from`` and the ``absent_joints``, which keep the
+    body's standing pose relative to their parent), else refused (a refused file named explicitly in ``sources``
+    raises DatasetError; so is a clip of the majority's rig with other bone lengths); clips shorter than ``min_frames``
     (default window // 5, one second at the paper's 15 fps and 75 frames) at ``fps`` are dropped; shorter than ``window`` they are one short window. Training
     windows start every ``stride`` frames (default window // 8), validation and test windows do not overlap.
     Normalisation statistics come from the training windows canonicalised at their first frame (the training
@@ -225,16 +260,30 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
         group = next((g for g in groups if not comparable[g[0]].same_layout(sk)), None)
         group.append(i) if group is not None else groups.append([i])
     major = max(groups, key=len)
-    refused = []
+    refused, retargeted, moved = [], {}, []
+    body = _body_of(clips[major[0]][1])
     for i in sorted(set(range(len(clips))) - set(major)):
         why = "; ".join(d for d in comparable[major[0]].same_layout(comparable[i]) if d) or "different layout"
         msg = f"{clips[i][0].path}: skeleton differs from the majority of {len(major)} clips ({why})"
+        other_rig = not is_body_skeleton(clips[i][1].skeleton, clips[major[0]][1].skeleton)
+        if body is not None and other_rig:  # another rig (other joints): onto the body when they map there
+            done, reason = _retarget(clips[i][1], body)
+            if done is not None:
+                retargeted[i] = done
+                continue
+            msg += f", and it does not map onto the body: {reason}"
         if clips[i][0].explicit:
             raise DatasetError(msg)
         refused.append(msg)
     if refused:
         warnings.warn(f"refused {len(refused)} clip(s):\n  " + "\n  ".join(refused), stacklevel=2)
-    clips = [clips[i] for i in major]
+    for i, (motion, info) in sorted(retargeted.items()):
+        moved.append(f"{clips[i][0].path}: {info['retargeted_from']}, absent: "
+                     f"{', '.join(info['absent_joints']) or 'none'}")
+        clips[i] = (clips[i][0], motion)
+    keep = sorted(set(major) | set(retargeted))
+    rig_info = {clips[i][0].path: retargeted[i][1] for i in retargeted}
+    clips = [clips[i] for i in keep]
 
     # Resample: every frame phase of an integer ratio is its own sequence.
     resampled, dropped = [], []
@@ -245,7 +294,8 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
         if phases[0].num_frames < min_frames:
             dropped.append(f"{src.path} ({phases[0].num_frames} frames at {fps:g} fps)")
         else:
-            resampled.append(({"root": src.root, "path": src.rel, "source_fps": m.fps, "source_frames": m.num_frames},
+            resampled.append(({"root": src.root, "path": src.rel, "source_fps": m.fps, "source_frames": m.num_frames,
+                               **rig_info.get(src.path, {})},
                               [p for p in phases if p.num_frames >= min_frames]))
     if not resampled:
         raise DatasetError(f"every clip is shorter than min_frames={min_frames} at {fps:g} fps")
@@ -286,13 +336,14 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
 
     digest = data_hash(arrays)
     counts = {"files": len(found), "unreadable": len(unreadable), "refused": len(refused), "dropped": len(dropped),
+              "retargeted": len(moved),
               "clips": clip_count, "sequences": seq_count, "windows": {s: len(arrays[f"windows_{s}"]) for s in SPLITS},
               "minutes": {s: round(v, 4) for s, v in minutes.items()}, "frames": int(offsets[-1])}
     meta = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "fps": fps, "window": window, "stride": stride,
             "min_frames": min_frames, "split_rule": SPLIT_RULE, "split_fractions": list(SPLIT_FRACTIONS),
             "paper_rotations": paper_rotations, "stats_reference": "first frame of each training window",
             "roots": roots, "clips": [info for info, _ in resampled], "dropped": dropped, "refused": refused,
-            "unreadable": unreadable, "skeleton": skeleton_to_json(clips[0][1].skeleton), "layout": layout.to_json(),
+            "retargeted": moved, "unreadable": unreadable, "skeleton": skeleton_to_json(clips[0][1].skeleton), "layout": layout.to_json(),
             "stats": normalizer.to_json(), "counts": counts, "data_hash": digest}
     # One folder swap: a kill leaves the old dataset or the new one, never arrays without their meta.json.
     try:
@@ -302,7 +353,7 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
         raise DatasetError(f"{out}: cannot write file: {write_reason(err)}") from None
     return PrepareSummary(out, len(found), fps, window, stride, clip_count, seq_count, minutes, counts["windows"],
                           dropped, refused, unreadable, min_frames, time.perf_counter() - t0,
-                          (out / "arrays.npz").stat().st_size / 1e6, digest)
+                          (out / "arrays.npz").stat().st_size / 1e6, digest, moved)
 
 
 def _fit_normalizer(arrays, window: int, chunk: int = 256) -> Normalizer:

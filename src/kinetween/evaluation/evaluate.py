@@ -56,7 +56,9 @@ STITCH_QUICK_PAIRS = 4  # pairs of the stitching benchmark with --quick (full: S
 
 def load_test_data(data, conventions) -> tuple[Dataset, str]:
     """A prepared dataset, or a folder (or file) of BVH clips prepared in memory with ``conventions``' (a model or
-    an evaluator) layout, fps and window, every clip a test clip. Returns (dataset, "dataset" | "bvh")."""
+    an evaluator) layout, fps and window, every clip a test clip; a clip of another rig is retargeted onto the
+    body first (``_onto_body``; meta["retargeted"]: {file: absent body joints}). Returns (dataset, "dataset" |
+    "bvh")."""
     path = Path(data)
     if (path / "meta.json").is_file():
         return load_dataset(path), "dataset"
@@ -65,13 +67,13 @@ def load_test_data(data, conventions) -> tuple[Dataset, str]:
         raise DatasetError(f"{path}: neither a prepared dataset (meta.json) nor a folder of .bvh files")
     c = conventions
     window, min_frames = int(c.window), max(2, int(c.window) // 3)
-    feats, yaws, offsets, rows = [], [], [0], []
+    feats, yaws, offsets, rows, retargeted = [], [], [0], [], {}
     for f in files:
         m = load_bvh(f)
+        if m.skeleton.names != c.skeleton.names or m.skeleton.parents != c.skeleton.parents:
+            m, retargeted[str(f)] = _onto_body(m, c, f)
         if hasattr(c, "denoiser"):
             check_skeleton(c, m, str(f))
-        elif m.skeleton.names != c.skeleton.names or m.skeleton.parents != c.skeleton.parents:
-            raise DatasetError(f"{f}: skeleton does not match the evaluator's")
         m = m.resample(c.fps)
         n = m.num_frames
         if n < min_frames:
@@ -93,8 +95,27 @@ def load_test_data(data, conventions) -> tuple[Dataset, str]:
     for split in ("train", "val", "test"):  # every clip is a test clip; "train" only feeds the L2P statistics
         arrays[f"windows_{split}"] = w if split != "val" else w[:0]
         arrays[f"window_yaw_{split}"] = np.zeros(len(arrays[f"windows_{split}"]), dtype=np.float32)
-    meta = {"fps": float(c.fps), "window": window, "source": str(path), "files": len(files)}
+    meta = {"fps": float(c.fps), "window": window, "source": str(path), "files": len(files),
+            "retargeted": retargeted}
     return Dataset(meta, c.layout, c.skeleton, c.normalizer, arrays, path), "bvh"
+
+
+def _onto_body(motion, conventions, path):
+    """A clip of another rig -> (the clip on the conventions' body, the body joints it lacks), through the mapping
+    detected from its joint names and hierarchy (``data.retarget``); those joints keep the body's standing pose
+    relative to their parent, in the truth as in what is scored against it. DatasetError when it does not map."""
+    from kinetween.data.retarget import detect_mapping, make_body, rig_to_body
+    from kinetween.errors import RetargetError
+
+    try:
+        body = make_body(conventions.skeleton, conventions.layout.local_positions)
+        on_body, mask = rig_to_body(motion, detect_mapping(motion.skeleton), body=body)
+    except RetargetError as err:
+        what = "checkpoint" if hasattr(conventions, "denoiser") else "evaluator"
+        raise DatasetError(f"{path}: skeleton does not match the {what}'s and does not map onto its body: "
+                           f"{err}") from None
+    names = body.skeleton.names
+    return on_body, [names[b] for b in range(1, len(names)) if not mask[b]]
 
 
 def _check_compatible(ds: Dataset, other, what: str) -> None:
@@ -308,6 +329,7 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
     result["config"] = {
         "kinetween_version": __version__, "data": display_path(data),
         "data_hash": ds.meta.get("data_hash"), "source": source, "split": split,
+        "retargeted": ds.meta.get("retargeted") or {},
         "model": None if model is None else {"window": model.window, "fps": model.fps, "info": model.info},
         "evaluator": None if evaluator is None else {"path": display_path(evaluator_path),
                                                      "validation": evaluator.info.get("validation")},
