@@ -481,3 +481,21 @@ def test_real_rigs_are_retargeted_with_their_absent_joints_named(tmp_path):
     entry = ds.meta["clips"][_clip_index(ds, "zz_salsa.bvh")]
     assert "retargeted_from" in entry and len(summary.retargeted) == 1
     assert any(j.startswith("Toe") for j in entry["absent_joints"])  # cmu_salsa has no toes (issue 27)
+
+
+def test_clips_on_the_body_are_kept_when_other_rigs_are_more(tmp_path):
+    """One clip on the training skeleton and two on another rig: the body's clip is kept as it is and the other
+    rig's two are retargeted onto it (the body is the target, not the larger group)."""
+    from test_retarget import everything
+
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(REAL / CLIPS[0], src / CLIPS[0])
+    for name in CLIPS[1:3]:
+        save_bvh(everything(load_bvh(REAL / name)), src / f"rig_{name}")
+    summary = prepare(src, tmp_path / "ds", workers=1, progress=False)
+    ds = load_dataset(tmp_path / "ds")
+    assert tuple(ds.skeleton.names) == tuple(load_bvh(REAL / CLIPS[0]).skeleton.names)
+    assert len(summary.retargeted) == 2 and not summary.refused
+    assert sorted(c["path"] for c in ds.meta["clips"] if "retargeted_from" in c) == \
+        sorted(f"rig_{n}" for n in CLIPS[1:3])

@@ -259,7 +259,10 @@ def prepare(sources, out_dir, *, fps: float = 15.0, window: int = 75, stride: in
     for i, sk in enumerate(comparable):
         group = next((g for g in groups if not comparable[g[0]].same_layout(sk)), None)
         group.append(i) if group is not None else groups.append([i])
-    major = max(groups, key=len)
+    # The clips kept as they are: the largest group on the training skeleton (other rigs are retargeted onto it,
+    # even when they are more), else the largest group.
+    on_body = [g for g in groups if _body_of(clips[g[0]][1]) is not None]
+    major = max(on_body or groups, key=len)
     refused, retargeted, moved = [], {}, []
     body = _body_of(clips[major[0]][1])
     for i in sorted(set(range(len(clips))) - set(major)):
