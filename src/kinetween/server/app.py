@@ -15,7 +15,6 @@ only compete for them): parsing and encoding of other requests go on while one g
 from __future__ import annotations
 
 import asyncio
-import re
 import threading
 import time
 import warnings
