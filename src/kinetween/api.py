@@ -137,10 +137,16 @@ def path_from_clip(model, clip, *, length: int | None = None, facing: bool = Tru
 
     where = str(clip) if not isinstance(clip, Motion) else "path clip"
     clip = _as_motion(clip)
-    check_skeleton_layout(model, clip, f"{where}: path_from")  # another rig would give another joint's path
     check_values(clip, where)
     check_resample(clip, model.fps, "path_from", source=where)
-    return path_from_motion(clip, model.layout, model.fps, facing=facing, length=length)
+    from kinetween.sampling.on_rig import rig_context
+
+    rig = rig_context(model, clip, where=f"{where}: path_from")  # another rig: its hips' path, in its own units
+    if rig is None:
+        check_skeleton_layout(model, clip, f"{where}: path_from")
+        return path_from_motion(clip, model.layout, model.fps, facing=facing, length=length)
+    path = path_from_motion(rig.to_body(clip), model.layout, model.fps, facing=facing, length=length)
+    return dataclasses.replace(path, xz=np.asarray(path.xz) / rig.scale(clip))
 
 
 def _constraints(model, keys, kwargs: dict) -> dict:
@@ -211,7 +217,8 @@ def _joint_frames(kwargs: dict, keys: list[int]) -> list[int]:
     return keys + sorted(extra)
 
 
-def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) -> list[Motion]:
+def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, map=None, reference_frame: int | None = None,
+                   **kwargs) -> list[Motion]:
     """Key poses taken from ``clip`` (resampled to the model's fps from source frame ``start_frame``) at the
     output frames ``keyframes``; the clip need only reach the last key frame.
 
@@ -219,7 +226,11 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
     or a (len(keyframes), J) bool mask: the joints each key pose constrains (others generated); ``path`` — a
     RootPath, a ``frame, x, z[, yaw]`` CSV file or those rows as a list (``path_from_rows``); ``path_from`` — a
     clip whose root path (and facing, unless ``path_facing=False``) is followed from output frame 0; ``fix_feet``
-    — lock planted feet."""
+    — lock planted feet.
+
+    A clip on another rig (or with ``map``: a mapping file or RigMapping) is retargeted onto the model's body and
+    back (``sampling.on_rig``): the output is on the clip's rig, every key pose exact on every joint;
+    ``reference_frame``: a frame of the clip as the rig's reference pose (default its rest pose)."""
     where = str(clip) if not isinstance(clip, Motion) else "clip"
     clip = _as_motion(clip)
     keys = [int(k) for k in keyframes]  # validated once, by inbetween(); here only what indexing the clip needs
@@ -244,14 +255,31 @@ def inbetween_clip(model, clip, keyframes, *, start_frame: int = 0, **kwargs) ->
                             f"at {model.fps:g} fps from source frame {start_frame})", param="keyframes")
     take = np.clip(keys, 0, source.num_frames - 1)
     poses = Motion(source.skeleton, model.fps, source.local_rotations[take], source.local_positions[take])
+    from kinetween.sampling.on_rig import rig_context
+
+    rig = rig_context(model, clip, map, reference_frame, floor_from=source, where=where)
+    return _inbetween_on(model, rig, poses, keys, source, kwargs)
+
+
+def _inbetween_on(model, rig, poses: Motion, keys, floor_clip: Motion, kwargs) -> list[Motion]:
+    """``inbetween`` on the model's body, and back onto the rig when ``rig`` (a RigContext) is given."""
     from kinetween.sampling.inbetween import inbetween
 
-    return inbetween(model, poses, keys, **_anchored(model, kwargs, poses, keys))
+    if rig is None:
+        return inbetween(model, poses, keys, **_anchored(model, kwargs, poses, keys))
+    from kinetween.sampling.on_rig import path_to_body
+
+    if kwargs.get("path") is not None:  # in the rig's units: onto the body's, then anchored at the body's keys
+        kwargs = dict(kwargs, path=path_to_body(kwargs["path"], rig, floor_clip))
+    body = rig.to_body(poses)
+    outs = inbetween(model, body, keys, **_anchored(model, kwargs, body, keys))
+    return [rig.to_rig(o, poses, keys) for o in outs]
 
 
-def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
+def inbetween_poses(model, poses, at, *, map=None, reference_frame: int | None = None, **kwargs) -> list[Motion]:
     """Every frame of ``poses`` is a key pose, placed at the output frame given in ``at``; the constraints of
-    ``inbetween_clip`` (``joints``, ``path``, ``path_from``, ``fix_feet``) apply."""
+    ``inbetween_clip`` (``joints``, ``path``, ``path_from``, ``fix_feet``) apply, and so does another rig
+    (``map``, ``reference_frame``: a frame of ``poses``)."""
     where = str(poses) if not isinstance(poses, Motion) else "key poses"
     poses = _as_motion(poses)
     at = [int(a) for a in at]
@@ -260,14 +288,18 @@ def inbetween_poses(model, poses, at, **kwargs) -> list[Motion]:
     check_request(at, kwargs.get("length"), kwargs.get("num_samples", 1))
     kwargs = _constraints(model, at, kwargs)
     check_values(poses, where)
-    from kinetween.sampling.inbetween import inbetween
+    from kinetween.sampling.on_rig import rig_context
 
-    return inbetween(model, poses, at, **_anchored(model, kwargs, poses, at))
+    rig = rig_context(model, poses, map, reference_frame, where=where)
+    return _inbetween_on(model, rig, poses.with_frames(poses.local_rotations, poses.local_positions, model.fps), at,
+                         poses, kwargs)
 
 
-def stitch(model, clips, **kwargs) -> Motion:
+def stitch(model, clips, *, map=None, reference_frame: int | None = None, **kwargs) -> Motion:
     """``sampling.stitch.stitch`` with its inputs checked first: every clip has finite values within range,
-    ``transition`` and ``context`` are positive, the output is not larger than kinetween makes."""
+    ``transition`` and ``context`` are positive, the output is not larger than kinetween makes. Clips of another
+    rig (all of one) are stitched on the model's body and come back on the rig, every clip frame exact
+    (``map``, ``reference_frame``: a frame of the first clip)."""
     clips = list(clips)
     check_seed(kwargs.get("seed", 0))
     for i, c in enumerate(clips, start=1):
@@ -281,8 +313,12 @@ def stitch(model, clips, **kwargs) -> Motion:
         if total * clips[0].skeleton.num_joints > MAX_JOINT_FRAMES:
             raise KeyframeError(f"stitch: the output would be {total:,} frames of {clips[0].skeleton.num_joints} "
                                 f"joints, more than kinetween makes ({MAX_JOINT_FRAMES:,} frames x joints)")
+    from kinetween.sampling.on_rig import rig_context, stitch_on_rig
     from kinetween.sampling.stitch import stitch as _stitch
 
+    rig = rig_context(model, clips[0], map, reference_frame, where="clip 1") if clips and model is not None else None
+    if rig is not None:
+        return stitch_on_rig(model, clips, rig, **kwargs)
     return _stitch(model, clips, **kwargs)
 
 
@@ -358,7 +394,7 @@ def _generate(model, r: InbetweenRequest, device: str, progress=None) -> list[Mo
     if r.fps is not None:
         check_fps(r.fps, "fps")
     kw = dict(length=r.length, num_samples=r.num_samples, seed=r.seed, config=r.config, method=r.method,
-              device=device, fix_feet=r.fix_feet)
+              device=device, fix_feet=r.fix_feet, map=r.map, reference_frame=r.reference_frame)
     if progress is not None:
         kw["progress"] = progress
     if r.joints is not None:

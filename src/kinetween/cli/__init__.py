@@ -20,7 +20,8 @@ FLAGS = {"keyframes": "--keyframes", "at": "--at", "length": "--length", "start_
          "noise_scale": "--noise-scale", "sampler": "--sampler", "blend_frames": "--blend-frames",
          "transition": "--transition", "context": "--context", "method": "--method", "config": "--config",
          "override": "--set", "out_dir": "--out", "resume": "--resume", "batch_size": "--batch-size",
-         "joints": "--joints", "path": "--path", "path_from": "--path-from", "fps": "--fps", "seed": "--seed"}
+         "joints": "--joints", "path": "--path", "path_from": "--path-from", "fps": "--fps", "seed": "--seed",
+         "reference_frame": "--reference-frame", "map": "--map"}
 
 
 def build_parser() -> argparse.ArgumentParser:

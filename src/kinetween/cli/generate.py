@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from kinetween.cli.args import FORMAT, add_sampling_options, context, frames, int_in, previews, sample_config
+from kinetween.cli.args import FORMAT, add_rig_options, add_sampling_options, context, frames, int_in, previews, sample_config
 from kinetween.config import MAX_OUTPUT_FRAMES, MAX_SAMPLES, METHODS, STITCH_CONTEXT
 from kinetween.errors import KinetweenError
 from kinetween.fileio import StagedFiles, check_outputs
@@ -36,6 +36,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--path-no-facing", action="store_true", help="with --path-from, take the ground path only")
     p.add_argument("--fix-feet", action="store_true", help="lock planted feet (two-bone IK on the legs; key poses "
                    "kept)")
+    add_rig_options(p)
     add_sampling_options(p)
     p.set_defaults(func=cmd_inbetween)
 
@@ -47,6 +48,7 @@ def add_parsers(sub) -> None:
                    help="key frames taken from each side (model frames)")
     p.add_argument("--keep-placement", action="store_true", help="do not move the next clip to continue the last")
     p.add_argument("--out", required=True)
+    add_rig_options(p)
     add_sampling_options(p, methods=[*METHODS, "crossfade"])  # and the clip-rate crossfade (sampling/stitch.py)
     p.set_defaults(func=cmd_stitch)
 
@@ -58,7 +60,8 @@ def _requests(args) -> list:
 
     cfg = sample_config(args)
     common = dict(num_samples=args.samples, config=cfg, method=args.method, fix_feet=args.fix_feet,
-                  path_facing=not args.path_no_facing, fps=args.fps)
+                  path_facing=not args.path_no_facing, fps=args.fps, map=args.map,
+                  reference_frame=args.reference_frame)
     if args.jobs:
         jobs = read_jobs(args.jobs)
         given = [k for k in ("clip", "poses", "keyframes", "at", "out", "joints", "path", "path_from") if getattr(args, k)]
@@ -108,11 +111,12 @@ def cmd_stitch(args) -> int:
     from kinetween.api import check_motion_path, load_model, load_motion, resample, save_motion, stitch
 
     check_motion_path(args.out, "--out")
-    check_outputs([args.out, *(Path(args.out).with_suffix(e) for e in previews(args))], [*args.clips, args.checkpoint])
+    check_outputs([args.out, *(Path(args.out).with_suffix(e) for e in previews(args))], [*args.clips, args.checkpoint, args.map])
     model = load_model(args.checkpoint, device=args.device)
     clips = [load_motion(c) for c in args.clips]
     m = stitch(model, clips, transition=args.transition, context=args.context, keep_placement=args.keep_placement,
-               seed=args.seed, config=sample_config(args), method=args.method, device=args.device)
+               seed=args.seed, config=sample_config(args), method=args.method, device=args.device, map=args.map,
+               reference_frame=args.reference_frame)
     if args.fps:
         m = resample(m, args.fps, "--fps")
     a = clips[0].num_frames

@@ -1,5 +1,5 @@
-"""Commands on motion files that need no model: ``info``, ``convert``, ``render``, and ``blender-addon``. None of
-them imports torch."""
+"""Commands on motion files that need no model: ``info``, ``convert``, ``render``, ``map`` (a rig's mapping onto
+the model's body) and ``blender-addon``. None of them imports torch."""
 
 from __future__ import annotations
 
@@ -32,6 +32,13 @@ def add_parsers(sub) -> None:
     p.add_argument("--body-model", default=None,
                    help="AMASS input: the subject's SMPL-H/SMPL-X model .npz for its bone lengths (default: neutral)")
     p.set_defaults(func=cmd_convert)
+
+    p = sub.add_parser("map", help="how a clip's rig maps onto the model's body (the starting point of a --map file)",
+                       formatter_class=FORMAT)
+    p.add_argument("clip")
+    p.add_argument("--map", default=None, help="check this mapping file against the clip instead of detecting one")
+    p.add_argument("--out", default=None, help="write the mapping as JSON (edit it, then pass it as --map)")
+    p.set_defaults(func=cmd_map)
 
     p = sub.add_parser("render", help="stick-figure preview as GIF, MP4 or a PNG strip", formatter_class=FORMAT)
     p.add_argument("clip")
@@ -112,4 +119,20 @@ def cmd_blender_addon(args) -> int:
         raise write_error(args.out, err) from None
     print(f"wrote {args.out}: the kinetween add-on ({len(files)} files); install it in Blender with Edit > "
           "Preferences > Add-ons > Install (4.2+: Install from Disk)")
+    return 0
+
+
+def cmd_map(args) -> int:
+    from kinetween.api import load_motion
+    from kinetween.data.retarget import describe_mapping, save_mapping
+    from kinetween.sampling.on_rig import resolve_mapping
+
+    if args.out:
+        check_outputs([args.out], [args.clip, args.map])
+    clip = load_motion(args.clip)
+    mapping = resolve_mapping(args.map, clip.skeleton)
+    print(describe_mapping(mapping, clip.skeleton))
+    if args.out:
+        save_mapping(mapping, args.out)
+        print(f"wrote {args.out}")
     return 0

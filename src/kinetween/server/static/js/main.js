@@ -293,7 +293,7 @@ async function refreshClips(selectId) {
     if (sel === $("path-select")) sel.add(new Option("no clip (the root is generated)", ""));
     for (const c of state.clips) {
       const o = new Option(`${c.name} (${c.frames} f, ${c.fps} fps, ${c.duration_s.toFixed(1)} s)`, c.id);
-      o.disabled = !c.matches_model;
+      o.disabled = !c.maps_onto_model;
       sel.add(o);
     }
     if (keep && state.clips.some((c) => c.id === keep)) sel.value = keep;
@@ -322,7 +322,7 @@ async function loadClip(id, { keep = false } = {}) {
   if (data.fps !== 15) dl.add(new Option("15 fps", "15"));
   if (data.fps !== modelFps && modelFps !== 15) dl.add(new Option(`the model's ${modelFps} fps`, String(modelFps)));
   viewer.frameScene(state.clip.positions, state.clip.skeleton);
-  const other = state.clips.find((c) => c.matches_model && c.id !== id);
+  const other = state.clips.find((c) => c.maps_onto_model && c.id !== id);
   if ($("stitch-select").value === id && other) $("stitch-select").value = other.id;
   keysChanged();
   status(`loaded ${data.name}`);
