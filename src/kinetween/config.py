@@ -235,7 +235,9 @@ class TrainConfig:
     min_lr_ratio: float = 0.05  # cosine decay ends at lr * this
     grad_clip: float = 1.0
     ema_decay: float = 0.999  # the EMA weights are the ones used for sampling
-    bf16: bool = False  # autocast to bfloat16 (CPU or GPU)
+    # autocast to bfloat16: true, false, or "auto" = measured on the machine at the start of the run
+    # (training/precision.py: bf16 only where it is clearly faster; the resolved choice is saved with the run)
+    bf16: bool | str = "auto"
     seed: int = 0
     eval_every: int = 500  # validation loss every N steps
     eval_batches: int = 8
@@ -303,9 +305,10 @@ class TrainConfig:
                 bad(name, f"a number {'above' if lo_open else 'from'} {lo:g} {'and up ' if lo_open else ''}to {hi:g}")
         if not is_num(self.time_warp) or not 1.0 <= self.time_warp <= 4.0:
             bad("time_warp", "a number from 1 (off) to 4")
-        if not isinstance(self.bf16, bool) or not isinstance(self.random_yaw, bool) or \
-                not isinstance(self.residual_scaling, bool):
-            raise ConfigError("train.bf16, train.random_yaw and train.residual_scaling must be true or false")
+        if not (isinstance(self.bf16, bool) or self.bf16 == "auto"):
+            raise ConfigError(f"train.bf16: expected true, false or auto, got {self.bf16!r}", param="train.bf16")
+        if not isinstance(self.random_yaw, bool) or not isinstance(self.residual_scaling, bool):
+            raise ConfigError("train.random_yaw and train.residual_scaling must be true or false")
         mix = self.keyframe_mixture
         if not isinstance(mix, dict) or not mix or any(k not in KEYFRAME_PATTERNS for k in mix) or \
                 not all(is_num(w) and w >= 0 for w in mix.values()) or not sum(mix.values()) > 0:
@@ -342,7 +345,7 @@ PRESETS: dict[str, Config] = {
                                 **TASK_TRAINING)),
     "tiny": Config(MODEL_PRESETS["tiny"], DiffusionConfig(num_steps=50),
                    TrainConfig(batch_size=16, lr=1e-3, warmup_steps=10, steps=200, eval_every=50, eval_batches=2,
-                               ema_decay=0.9, log_every=5, scale_batches=2,
+                               ema_decay=0.9, log_every=5, scale_batches=2, bf16=False,
                                **dict(TASK_TRAINING, select_on="loss"))),
 }
 
@@ -355,7 +358,9 @@ def get_preset(name: str) -> Config:
 
 def _convert(text: str, current, key: str):
     try:
-        if isinstance(current, bool):
+        if key.split(".")[-1] == "bf16" and text.lower() == "auto":
+            return "auto"
+        if isinstance(current, bool) or key.split(".")[-1] == "bf16":
             if text.lower() in ("1", "true", "yes", "on"):
                 return True
             if text.lower() in ("0", "false", "no", "off"):

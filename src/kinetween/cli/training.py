@@ -35,7 +35,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--batch-size", type=int_in(1, 65536), default=None)
     p.add_argument("--lr", type=float_in(0.0, 10.0, low_open=True), default=None)
     p.add_argument("--seed", type=seed, default=None)
-    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None, help="bfloat16 autocast")
+    p.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=None,
+                   help="bfloat16 autocast on or off (default: the config's train.bf16; 'auto' in the presets but "
+                        "tiny: measured at the start of the run, bf16 only where it trains clearly faster)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--init", metavar="CHECKPOINT", default=None,
                    help="fine-tune: start from this checkpoint's weights (e.g. RUN/best or the shipped model's folder) "

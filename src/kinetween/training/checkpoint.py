@@ -213,7 +213,9 @@ def _check_fields(d, cls, where: str) -> None:
         if key not in defaults:
             raise ValueError(f"{where}.{str(key)[:40]}: unknown key")
         want = defaults[key]
-        if isinstance(want, bool):
+        if key == "bf16":  # true, false or "auto" (train.bf16)
+            ok = isinstance(value, bool) or value == "auto"
+        elif isinstance(want, bool):
             ok = isinstance(value, bool)
         elif isinstance(want, int):
             ok = _is_int(value) and abs(value) <= 10**9

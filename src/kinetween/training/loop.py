@@ -35,6 +35,7 @@ from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_st
                                           save_checkpoint)
 from kinetween.training.guards import check_model_size, resumed_best
 from kinetween.training.losses import LOSS_TERMS, frame_weights, motion_losses, total_loss
+from kinetween.training.precision import choose_bf16
 
 LAFAN_CONTEXT = 10  # past frames of the LaFAN1 set-up
 
@@ -269,6 +270,9 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     torch.manual_seed(tcfg.seed + rank)
     rng = np.random.default_rng([tcfg.seed, rank])
     check_model_size(config.model, device)  # counted on the meta device, before anything is allocated
+    if tcfg.bf16 == "auto":  # resolved before anything is saved, so the run's config (and a resume) says which
+        config = _resolve_bf16(config, dev, rank, world, progress)
+        tcfg = config.train
     model = Denoiser(config.model).to(dev)
     ema = copy.deepcopy(model).eval()
     for p in ema.parameters():
@@ -404,6 +408,21 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
 # Model settings a fine-tuning run may change: they shape no weight (the baseline curve, the key envelope and
 # dropout only change what the same network is asked to do).
 FINE_TUNABLE = ("baseline", "key_envelope", "key_envelope_shape", "dropout")
+
+
+def _resolve_bf16(config: Config, dev, rank: int, world: int, progress: bool) -> Config:
+    """``train.bf16 = "auto"`` -> true or false, measured on this machine by rank 0 (``precision.choose_bf16``) and
+    shared with the other ranks, so that every process trains in the same precision."""
+    flag = torch.zeros(1, dtype=torch.int64, device=dev if dev.type == "cuda" else "cpu")  # (NCCL wants the GPU)
+    if rank == 0:
+        m = config.model
+        choice = choose_bf16(m.d_model, m.ff_dim, m.window, config.train.batch_size, dev)
+        flag[0] = int(choice.bf16)
+        if progress:
+            print(f"precision: {choice}", flush=True)
+    if world > 1:
+        dist.broadcast(flag, 0)
+    return replace(config, train=replace(config.train, bf16=bool(flag.item())))
 
 
 def init_weights(model, ema, checkpoint, config: Config, dataset) -> None:
