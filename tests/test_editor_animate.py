@@ -321,7 +321,8 @@ def test_an_upload_over_the_limit_is_refused_before_sending(page, server_url, tm
 
 
 def test_the_exported_jobs_run_in_the_library(page, tmp_path, monkeypatch):
-    from kinetween.api import load_model, read_jobs, run_inbetween_job
+    from kinetween.api import load_model, read_jobs, run_inbetween
+    from kinetween.jobs import job_request
     from kinetween.data.kinematics import global_positions
 
     open_clip(page, WALK, 40)
@@ -344,7 +345,8 @@ def test_the_exported_jobs_run_in_the_library(page, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     jobs = read_jobs(f"{name}_jobs.json")
     assert jobs == [{"poses": f"{name}_keys.bvh", "at": [0, 39], "out": f"{name}.bvh", "length": 40, "seed": 0}]
-    motions, at = run_inbetween_job(load_model(), jobs[0])
+    [result] = run_inbetween(load_model(), [job_request(jobs[0], number=1)])  # what `--jobs` runs, without writing
+    motions, at = result.motions, result.keyframes
     got = global_positions(motions[0])
     assert motions[0].num_frames == 40 and at == [0, 39]
     assert np.allclose(got[39], positions(page, key_values(page, 39)), atol=0.05)
