@@ -40,6 +40,8 @@ def main():
     ap.add_argument("--eval", help="evaluate --json output of the test split, quoted in the model card")
     ap.add_argument("--out", default=str(SHIPPED_MODEL))
     ap.add_argument("--notes", help="a Markdown file appended to the model card as its Notes section")
+    ap.add_argument("--data-command", default="kinetween prepare ../shared/data/bandai_namco --out datasets/bandai15",
+                    help="the prepare command of the checkpoint's training data, quoted in the card")
     args = ap.parse_args()
     src, out = Path(args.checkpoint), Path(args.out)
     meta = read_config(src)
@@ -53,7 +55,7 @@ def main():
             "## Training", "",
             f"- config: `small` preset, as saved in `config.json` (model {json.dumps(meta['config']['model'])})",
             *_steps_lines(meta["info"], cfg, chosen_on),
-            f"- data: `kinetween prepare ../shared/data/bandai_namco --out datasets/bandai15` (data hash "
+            f"- data: `{args.data_command}` (data hash "
             f"{meta['data'].get('data_hash')})", "- weights: fp16 safetensors of the EMA weights", ""]
     if args.eval:
         res = json.loads(Path(args.eval).read_text())
