@@ -115,6 +115,9 @@ def open_clip(page, clip: str, length: int | None = None) -> None:
         page.dispatch_event("#length", "change")
     page.focus("#play")  # the keyboard shortcuts go to the page, not to an input
     page.evaluate("document.activeElement.blur()")
+    # Two animation frames: the timeline is laid out for the new clip before a test clicks it (on a loaded machine a
+    # click sent sooner could land on the previous layout; seen once in a full run).
+    page.evaluate("new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
 
 
 def keys(page) -> list[int]:

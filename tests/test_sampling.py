@@ -12,7 +12,7 @@ from conftest import REAL
 from kinetween.api import inbetween_clip, inbetween_poses, load_bvh, save_bvh, stitch
 from kinetween.cli import main
 from kinetween.data.kinematics import global_positions
-from kinetween.errors import CheckpointError, ConfigError, KeyframeError
+from kinetween.errors import CheckpointError, ConfigError, KeyframeError, KinetweenError
 from kinetween.sampling.inbetween import SampleConfig
 
 WALK = REAL / "dataset-1_walk_happy_002.bvh"
@@ -176,8 +176,13 @@ def test_checkpoint_and_skeleton_errors(tiny_checkpoint, tiny_model, tmp_path, c
 
     renamed = dataclasses.replace(sk, names=tuple("Pelvis" if n == "Hips" else n for n in sk.names))
     other = dataclasses.replace(clip, skeleton=renamed)
-    with pytest.raises(CheckpointError, match="Pelvis"):
-        inbetween_clip(tiny_model, other, [0, 10], config=FAST)
+    # A renamed rig maps onto the model's body (data/retarget.py) and comes back on its own names, keys exact.
+    [out] = inbetween_clip(tiny_model, other, [0, 10], config=FAST)
+    assert out.skeleton.names == renamed.names
+    assert _key_error_cm(out, other.resample(tiny_model.fps), [0, 10]) < 0.02  # 1e-4 of a 170 cm body
+    nameless = dataclasses.replace(sk, names=tuple(f"j{i}" for i in range(len(sk.names))))
+    with pytest.raises(KinetweenError, match="does not map onto the model's body"):
+        inbetween_clip(tiny_model, dataclasses.replace(clip, skeleton=nameless), [0, 10], config=FAST)
     with pytest.raises(KeyframeError, match="poses"):
         inbetween_poses(tiny_model, clip.slice(0, 2), [0, 10, 20], config=FAST)
 
