@@ -45,19 +45,21 @@ def main():
     stats = position_stats(ds, "train", CONTEXT - 1, 256)
     total = sum(len(v) for v in groups.values())
     print(f"{args.split}: {total} windows\n| content | windows | L2P model / interpolation 5 / 15 / 30 | "
-          "interpolation L2P 5 / 15 / 30 |\n|---|---|---|---|")
+          "interpolation L2P 5 / 15 / 30 | joint error (cm) model vs interpolation 15 / 30 |\n|---|---|---|---|---|")
     summed = {T: [0.0, 0.0] for T in TRANSITIONS}
     for name in sorted(groups, key=lambda k: -len(groups[k])):
         b = inbetweening_benchmark(model, ds, groups[name], stats, config=SampleConfig(noise_scale=args.noise_scale),
                                    generator=torch.Generator().manual_seed(args.seed))["inbetweening"]
         m = [b["model"][str(T)]["l2p"] for T in TRANSITIONS]
         i = [b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS]
+        cm = " / ".join(f"{b['model'][str(T)]['mpe']:.1f} vs {b['interpolation'][str(T)]['mpe']:.1f}"
+                        for T in TRANSITIONS[1:])
         for T, a, c in zip(TRANSITIONS, m, i):
             summed[T][0] += a * len(groups[name])
             summed[T][1] += c * len(groups[name])
         print(f"| {name} | {len(groups[name])} ({100 * len(groups[name]) / total:.0f}%) | "
-              + " / ".join(f"{a / c:.2f}" for a, c in zip(m, i)) + " | " + " / ".join(f"{c:.2f}" for c in i) + " |",
-              flush=True)
+              + " / ".join(f"{a / c:.2f}" for a, c in zip(m, i)) + " | " + " / ".join(f"{c:.2f}" for c in i)
+              + f" | {cm} |", flush=True)
     print("| all (window-weighted) | " + f"{total} | " + " / ".join(f"{summed[T][0] / summed[T][1]:.2f}"
                                                               for T in TRANSITIONS) + " | |")
 
