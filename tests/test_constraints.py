@@ -277,9 +277,10 @@ def test_fix_feet_reduces_skating_on_real_clips_and_keeps_keys(model):
     for clip_path in (WALK, KICK, RUN):
         clip = load_bvh(clip_path).resample(model.fps)
         n = min(clip.num_frames, 41)
-        # sparse poses, so most of the motion is generated: with 10 context frames the shipped model's own output
-        # hardly skates on these clips any more, and a test of --fix-feet needs skating to remove
-        keys = [0, 1, n // 2, n - 2, n - 1]
+        # sparse poses, so most of the motion is generated: with 10 context frames, or with a key in the middle, the
+        # shipped model's own output hardly skates on these clips any more (its foot-contact term), and a test of
+        # --fix-feet needs skating to remove; two poses at each end leave it some on the walk
+        keys = [0, 1, n - 2, n - 1]
         [raw] = inbetween_clip(model, clip, keys, seed=0)
         [fixed] = inbetween_clip(model, clip, keys, seed=0, fix_feet=True)
         g0, g1 = global_positions(raw), global_positions(fixed)
