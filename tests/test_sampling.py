@@ -12,7 +12,7 @@ from conftest import REAL
 from kinetween.api import inbetween_clip, inbetween_poses, load_bvh, save_bvh, stitch
 from kinetween.cli import main
 from kinetween.data.kinematics import global_positions
-from kinetween.errors import CheckpointError, ConfigError, KeyframeError, KinetweenError
+from kinetween.errors import ConfigError, KeyframeError, KinetweenError
 from kinetween.sampling.inbetween import SampleConfig
 
 WALK = REAL / "dataset-1_walk_happy_002.bvh"
