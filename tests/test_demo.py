@@ -6,13 +6,14 @@ from __future__ import annotations
 import math
 
 import imageio.v3 as iio
+import numpy as np
 import pytest
 import torch
 
 from kinetween.api import SHIPPED_MODEL, load_bvh
 from kinetween.cli import main
 from kinetween.data.kinematics import global_positions
-from kinetween.demo import CLIPS, METHODS, gap_error_cm, gap_plan, run_demo
+from kinetween.demo import CLIPS, METHODS, format_summary, gap_error_cm, gap_plan, run_demo
 from kinetween.evaluation.metrics import mean_position_error
 
 SHIPPED_CLIPS = sorted(CLIPS.glob("*.bvh"))
@@ -78,3 +79,21 @@ def test_cli_demo_prints_every_clip_and_the_mean(tmp_path, capsys):
     assert load_bvh(tmp_path / "stitch.bvh").fps == 30
     assert iio.improps(tmp_path / "comparison.gif", index=None).shape[0] == 50
     assert (tmp_path / "inbetween.gif").is_file() and (tmp_path / "stitch.gif").is_file()
+
+
+@needs_model
+def test_demo_variants_share_the_keys_and_differ_between_them(demo_run):
+    out, r = demo_run
+    v = r["variants"]
+    assert v["clip"] == r["preview_clip"] and v["seeds"] == [0, 1, 2] and len(v["errors_cm"]) == 3
+    row = next(row for row in r["clips"] if row["clip"] == v["clip"])
+    assert v["errors_cm"][0] == pytest.approx(row["errors_cm"]["model"])  # the first variant is the scored one
+    plan = gap_plan(row["frames"], r["fps"])
+    first = load_bvh(row["files"]["model"])
+    for s in v["seeds"][1:]:
+        other = load_bvh(r["files"][f"variant_{s}"])
+        keys = plan["keys"]
+        assert mean_position_error(global_positions(other)[keys], global_positions(first)[keys]) < 1e-2
+        assert not np.allclose(other.local_rotations, first.local_rotations)  # another motion through the same keys
+    assert v["spread_cm"] > 0 and "variants.gif" in r["files"]["variants_gif"]
+    assert "Variants of" in format_summary(r)

@@ -7,7 +7,9 @@
    cm); the summary gives each clip and the mean over clips;
 2. stitches a run into a walk with a 1-second transition;
 3. writes the BVH files of every gap (model, interpolation, truth) and the stitch, and GIFs of one example (key
-   poses in red; a side-by-side interpolation | model | truth) and of the stitch.
+   poses in red; a side-by-side interpolation | model | truth) and of the stitch;
+4. samples the example's gap with two more seeds (``variants.gif``, side by side), and says how far apart the
+   variants are and how close each is to the real motion: the same keys leave the model a choice.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ STITCH_CLIPS = (CLIPS / "dataset-2_run_active_001.bvh", CLIPS / "dataset-1_walk_
 CONTEXT = 10  # key frames before the gap and after it, as in the LaFAN1 set-up
 GAP_SECONDS = 2.0
 METHODS = ("model", "interpolation")
+NUM_VARIANTS = 3  # samples of the preview clip's gap, seeds seed .. seed + 2
 
 
 def gap_plan(num_frames: int, fps: float) -> dict | None:
@@ -65,7 +68,7 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
     sampling = {} if config is None else {"config": config}
     fps = model.fps
     bar.update(1)
-    rows, skipped, files, preview = [], [], {}, None
+    rows, skipped, files, preview, variants, variant_info = [], [], {}, None, [], None
     for path in clips:
         bar.set_postfix_str(f"in-between {path.stem}")
         clip = load_bvh(path)
@@ -91,6 +94,18 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
                      "files": {k: str(v) for k, v in clip_files.items()}})
         if path == PREVIEW_CLIP or (preview is None and path == clips[-1]):
             preview = (motions, keys)
+            # Variants: other seeds through the same keys (the first is the one above), to show the choice a user has.
+            seeds = [seed + i for i in range(NUM_VARIANTS)]
+            variants = [generated] + [inbetween_clip(model, clip, keys, length=length, seed=s, **sampling)[0]
+                                      for s in seeds[1:]]
+            g = [global_positions(v)[CONTEXT:CONTEXT + gap] for v in variants]
+            spread = float(np.mean([np.linalg.norm(g[a] - g[b], axis=-1).mean()
+                                    for a in range(len(g)) for b in range(a + 1, len(g))]))
+            variant_info = {"clip": path.stem, "seeds": seeds, "spread_cm": spread,
+                            "errors_cm": [gap_error_cm(v, truth, gap) for v in variants]}
+            for s, v in zip(seeds[1:], variants[1:]):
+                files[f"variant_{s}"] = out_dir / f"{path.stem}_kinetween_seed{s}.bvh"
+                save_bvh(v, files[f"variant_{s}"])
         bar.update(1)
     bar.set_postfix_str("stitch")
     run, walk = (load_bvh(p) for p in STITCH_CLIPS)
@@ -107,6 +122,8 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
         files["comparison_gif"] = out_dir / "comparison.gif"
         render_comparison([motions["interpolation"], motions["model"], motions["truth"]],
                           ["interpolation", "kinetween", "truth"], files["comparison_gif"], highlight=keys)
+        files["variants_gif"] = out_dir / "variants.gif"
+        render_comparison(variants, [f"seed {s}" for s in variant_info["seeds"]], files["variants_gif"], highlight=keys)
     if render:
         files["stitch_gif"] = out_dir / "stitch.gif"
         a = run.num_frames
@@ -117,6 +134,7 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
     bar.close()
     mean = {m: float(np.mean([r["errors_cm"][m] for r in rows])) if rows else float("nan") for m in METHODS}
     return {"clips": rows, "mean_cm": mean, "skipped": skipped, "fps": fps, "context_frames": CONTEXT,
+            "variants": variant_info,
             "preview_clip": PREVIEW_CLIP.stem if preview is not None else None,
             "files": {k: str(v) for k, v in files.items()}, "seconds": time.time() - t0}
 
@@ -138,4 +156,9 @@ def format_summary(result: dict) -> str:
         lines.append("  * clip too short for a 2 s gap: the longest gap that fits")
     for s in result["skipped"]:
         lines.append(f"  skipped {s['clip']}: {s['why']}")
+    v = result.get("variants")
+    if v:
+        lines.append(f"Variants of {v['clip']}'s gap (seeds {', '.join(map(str, v['seeds']))}): "
+                     f"{v['spread_cm']:.2f} cm apart on average, errors "
+                     + " / ".join(f"{e:.2f}" for e in v["errors_cm"]) + " cm (variants.gif)")
     return "\n".join(lines)
