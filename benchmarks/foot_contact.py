@@ -15,14 +15,13 @@ import argparse
 
 import numpy as np
 import torch
+from l2p_by_content import windows_by_content
 
 from kinetween.api import load_model
 from kinetween.data.features import body_subtree, features_to_positions
 from kinetween.evaluation.benchmark import CONTEXT, generate_windows
 from kinetween.sampling.baselines import interpolation
 from kinetween.sampling.inbetween import SampleConfig
-
-from l2p_by_content import windows_by_content
 
 GAPS = (15, 30)
 NEAR_CM = 2.0  # (5 cm takes in the toes rolling off and landing, where real toes move at 0.6 m/s in a walk)

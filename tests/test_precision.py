@@ -34,6 +34,7 @@ def test_config_takes_auto_true_false_and_refuses_the_rest():
 
 def test_a_run_saves_the_precision_it_chose(sample_dataset, tmp_path, capsys):
     from conftest import tiny_config
+
     from kinetween.training.checkpoint import read_config
     from kinetween.training.loop import train
 

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from kinetween.assets import CLIPS, SAMPLE_CLIP
 from kinetween.api import inbetween_clip, load_bvh, load_model, save_bvh, stitch
+from kinetween.assets import CLIPS, SAMPLE_CLIP
 from kinetween.data.kinematics import global_positions
 from kinetween.evaluation.metrics import mean_position_error
 
