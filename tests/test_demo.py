@@ -13,14 +13,7 @@ import torch
 from kinetween.api import SHIPPED_MODEL, load_bvh
 from kinetween.cli import main
 from kinetween.data.kinematics import global_positions
-from kinetween.demo import (
-    CLIPS,
-    METHODS,
-    format_summary,
-    gap_error_cm,
-    gap_plan,
-    run_demo,
-)
+from kinetween.demo import CLIPS, METHODS, format_summary, gap_error_cm, gap_plan, run_demo
 from kinetween.evaluation.metrics import mean_position_error
 
 SHIPPED_CLIPS = sorted(CLIPS.glob("*.bvh"))

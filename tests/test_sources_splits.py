@@ -13,15 +13,7 @@ from kinetween.data.bvh import load_bvh
 from kinetween.data.dataset import load_dataset
 from kinetween.data.prepare import prepare
 from kinetween.data.sources import find_clips, open_clip
-from kinetween.data.splits import (
-    SPLIT_PINS,
-    SPLITS,
-    clip_key,
-    hash_unit,
-    pinned_splits,
-    split_clips,
-    split_of_key,
-)
+from kinetween.data.splits import SPLIT_PINS, SPLITS, clip_key, hash_unit, pinned_splits, split_clips, split_of_key
 from kinetween.errors import BVHError, DatasetError
 
 REAL = Path(__file__).parent / "fixtures" / "real"
