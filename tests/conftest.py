@@ -24,6 +24,43 @@ def real_clips() -> list[Path]:
 
 
 @pytest.fixture(scope="session")
+def model():
+    """The shipped model, loaded once for the whole run (files that need another model define their own)."""
+    from kinetween.api import load_model
+
+    return load_model()
+
+
+@pytest.fixture
+def client(model):
+    """FastAPI's TestClient on a fresh app (fresh clip store) around the shipped model."""
+    from fastapi.testclient import TestClient
+
+    from kinetween.server.app import create_app
+
+    with TestClient(create_app(model)) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def server_url():
+    """The editor's server (tests/editor_page.py) for one browser-test module."""
+    from editor_page import start_server
+
+    url, stop = start_server()
+    yield url
+    stop()
+
+
+@pytest.fixture
+def page(server_url):
+    """A fresh editor page in Chromium (tests/editor_page.py)."""
+    from editor_page import open_page
+
+    yield from open_page(server_url)
+
+
+@pytest.fixture(scope="session")
 def sample_dataset(tmp_path_factory, real_clips) -> Path:
     from kinetween.data.prepare import prepare
 

@@ -16,22 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from editor_page import (E, KICK, WALK, click_timeline, drag, httpx, keys, open_clip, open_page, screenshot_to,
-                         start_server, timeline_point, wait_ready, wait_result)
+from editor_page import (E, KICK, WALK, click_timeline, drag, httpx, keys, open_clip, screenshot_to,
+                         timeline_point, wait_ready, wait_result)
 
 pytestmark = [pytest.mark.browser, pytest.mark.usefixtures("one_thread")]
-
-
-@pytest.fixture(scope="module")
-def server_url():
-    url, stop = start_server()
-    yield url
-    stop()
-
-
-@pytest.fixture
-def page(server_url):
-    yield from open_page(server_url)
 
 
 def joint_index(page, name: str) -> int:

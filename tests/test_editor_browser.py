@@ -15,23 +15,11 @@ import numpy as np
 import pytest
 
 from conftest import FIXTURES
-from editor_page import RUN, WALK, click_timeline, httpx, open_clip, open_page, start_server, timeline_point, wait_result
+from editor_page import RUN, WALK, click_timeline, httpx, open_clip, timeline_point, wait_result
 from editor_page import keys as key_frames
 from kinetween.sampling.inbetween import SampleConfig
 
 pytestmark = [pytest.mark.browser, pytest.mark.usefixtures("one_thread")]
-
-
-@pytest.fixture(scope="module")
-def server_url():
-    url, stop = start_server()
-    yield url
-    stop()
-
-
-@pytest.fixture
-def page(server_url):
-    yield from open_page(server_url)
 
 
 def test_editor_workflow(page, server_url, tmp_path):

@@ -17,11 +17,6 @@ from test_retarget import everything, FIXTURES, SHARED
 
 
 @pytest.fixture(scope="module")
-def model():
-    return api.load_model()
-
-
-@pytest.fixture(scope="module")
 def rig():
     """The walk fixture on a Mixamo-named, Z-up, metre rig with a split spine, a twist bone, fingers, A-pose rest."""
     return everything(load_bvh(FIXTURES / "dataset-1_walk_happy_002.bvh"))

@@ -176,13 +176,6 @@ def test_bvh_pieces_are_the_text():
 
 # --- paths and partial keys ----------------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def model():
-    from kinetween.api import load_model
-
-    return load_model()
-
-
 def test_borrowed_path_is_anchored_at_the_character(model):
     """--path-from of a clip 500 units away: the root follows its shape from where the character is, without the
     issue's 505 cm jump in one frame."""

@@ -25,19 +25,6 @@ WALK, RUN = "dataset-1_walk_happy_002", "dataset-2_run_active_001"
 MALFORMED = FIXTURES / "malformed"
 
 
-@pytest.fixture(scope="module")
-def model():
-    from kinetween.api import load_model
-
-    return load_model()
-
-
-@pytest.fixture
-def client(model):
-    with TestClient(create_app(model)) as c:
-        yield c
-
-
 def state(client) -> list:
     """Everything a request could change: the clips the server holds."""
     return client.get("/api/clips").json()["clips"]

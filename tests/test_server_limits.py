@@ -20,19 +20,6 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 WALK, KICK = "dataset-1_walk_happy_002", "dataset-1_kick_normal_001"
 
 
-@pytest.fixture(scope="module")
-def model():
-    from kinetween.api import load_model
-
-    return load_model()
-
-
-@pytest.fixture
-def client(model):
-    with TestClient(create_app(model)) as c:
-        yield c
-
-
 def refused(client, method, path, status, **kw) -> str:
     r = client.request(method, path, **kw)
     assert r.status_code == status, r.text
