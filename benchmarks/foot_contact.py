@@ -19,7 +19,7 @@ from l2p_by_content import windows_by_content
 
 from kinetween.api import load_model
 from kinetween.data.features import body_subtree, features_to_positions
-from kinetween.evaluation.benchmark import CONTEXT, generate_windows
+from kinetween.evaluation.benchmark import CONTEXT, generate_windows, lafan_inputs
 from kinetween.sampling.baselines import interpolation
 from kinetween.sampling.inbetween import SampleConfig
 
@@ -60,10 +60,8 @@ def main():
         for T in GAPS:
             L = CONTEXT + T + 1
             W = max(L, model.window)
-            known = torch.cat([windows[:, :L], windows[:, L - 1:L].expand(-1, W - L, -1)], dim=1)
-            kmask = torch.zeros(len(windows), W, dtype=torch.bool)
-            kmask[:, :CONTEXT], kmask[:, L - 1] = True, True
-            pad = (torch.arange(W) >= L).expand(len(windows), W)
+            known, kmask, pad = lafan_inputs(windows, T, W)
+            kmask, pad = kmask.expand(len(windows), W), pad.expand(len(windows), W)
             gen = torch.Generator().manual_seed(args.seed)
             outs = {"real": known,
                     "model": generate_windows(model, "model", known, kmask, pad, cfg, gen),

@@ -26,7 +26,7 @@ from kinetween.sampling.baselines import interpolation, zero_velocity
 from kinetween.sampling.inbetween import SampleConfig, inbetween_windows
 
 __all__ = ["CONTEXT", "TRANSITIONS", "BENCH_STRIDE", "UNIT_TO_M", "BASELINES", "split_windows", "benchmark_windows",
-           "random_key_masks", "score_transition", "inbetweening_benchmark", "validation_benchmark",
+           "lafan_inputs", "random_key_masks", "score_transition", "inbetweening_benchmark", "validation_benchmark",
            "scored_position_std", "generate_windows"]
 
 CONTEXT = 10  # past frames given as keys (LaFAN1)
@@ -110,6 +110,17 @@ def score_transition(pred: ScoredMotion, truth: ScoredMotion, frames, mean, std)
             "mpe": M.mean_position_error(p.positions[:, :, j], t.positions[:, :, j])}
 
 
+def lafan_inputs(windows: torch.Tensor, T: int, W: int):
+    """The LaFAN1 set-up of a gap of ``T`` frames on benchmark ``windows`` (N, >= CONTEXT + T + 1, F) in a model
+    window of ``W`` frames: (known (N, W, F), edge-padded past the target; keyframe mask (W,): the CONTEXT past frames
+    and the target; padding mask (W,): the frames after the target)."""
+    L = CONTEXT + T + 1
+    known = torch.cat([windows[:, :L], windows[:, L - 1:L].expand(-1, W - L, -1)], dim=1)
+    kmask = torch.zeros(W, dtype=torch.bool)
+    kmask[:CONTEXT], kmask[L - 1] = True, True
+    return known, kmask, torch.arange(W) >= L
+
+
 def inbetweening_benchmark(model, ds: Dataset, windows: torch.Tensor, stats, *, samples: int = 1,
                            config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
                            baselines: dict | None = None, examples: int = 0, bar=None) -> dict:
@@ -126,10 +137,7 @@ def inbetweening_benchmark(model, ds: Dataset, windows: torch.Tensor, stats, *, 
     for T in TRANSITIONS:
         L = CONTEXT + T + 1
         W = max(L, model.window if model is not None else ds.window)
-        known = torch.cat([windows[:, :L], windows[:, L - 1:L].expand(-1, W - L, -1)], dim=1)  # edge-pad
-        kmask = torch.zeros(W, dtype=torch.bool)
-        kmask[:CONTEXT], kmask[L - 1] = True, True
-        pad = torch.arange(W) >= L
+        known, kmask, pad = lafan_inputs(windows, T, W)
         frame = reference_frame(windows[:, :L], lay, sk.parents, CONTEXT - 1)
         truth = canonicalize(windows[:, :L], lay, sk, frame=frame)
         tr = slice(CONTEXT, CONTEXT + T)
