@@ -463,8 +463,8 @@ def test_another_rig_is_retargeted_onto_the_body_and_an_unmappable_one_refused(t
     assert err.max() < 0.1  # cm, every joint of every frame
 
 
-@pytest.mark.skipif(not (Path(__file__).resolve().parents[3] / "shared" / "data" / "cmu_salsa").is_dir()
-                    and not Path("/work/shared/data/cmu_salsa").is_dir(), reason="../shared/data is not here")
+@pytest.mark.skipif(not (Path(__file__).resolve().parents[2] / "shared" / "data" / "cmu_salsa").is_dir(),
+                    reason="../shared/data is not here")
 def test_real_rigs_are_retargeted_with_their_absent_joints_named(tmp_path):
     from test_retarget import SHARED
 
