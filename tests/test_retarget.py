@@ -417,3 +417,33 @@ def test_rig_without_legs_is_a_one_line_error(walk):
     msg = str(err.value)
     assert "\n" not in msg and "leg" in msg and "candidates" in msg
     assert isinstance(err.value, KinetweenError)
+
+
+def _angle_deg(qa, qb) -> np.ndarray:
+    """Per-frame angle (degrees) between two (T, 4) rotations."""
+    Ra, Rb = quat_to_rotmat(qa), quat_to_rotmat(qb)
+    c = (np.trace(np.swapaxes(Ra, -1, -2) @ Rb, axis1=-2, axis2=-1) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def test_limb_frames_turned_about_the_bone_come_back_to_the_body_s(walk):
+    """A rig whose upper arm and thigh frames are turned about their bones (60 and -45 degrees; the rest pose, every
+    position and every other frame unchanged) hides which way its elbow and knee bend: only the motion shows it.
+    The bends' plane (``_twist_hinges``) brings the body's rotations back to the source's, so the model sees the
+    elbow and knee turn about the axes it was trained on."""
+    sk = walk.skeleton
+    C = np.tile(np.eye(3), (sk.num_joints, 1, 1))
+    C[sk.index("UpperArm_L")] = rot("x", 60)  # the bones of the training skeleton lie along +-X
+    C[sk.index("UpperLeg_R")] = rot("x", -45)
+    rig = change_axes(walk, C)
+    assert np.abs(global_positions(rig) - global_positions(walk)).max() < 1e-6
+    for name, turned in (("UpperArm_L", 60), ("UpperLeg_R", 45)):
+        j = sk.index(name)
+        assert abs(_angle_deg(rig.local_rotations[:, j], walk.local_rotations[:, j]).mean() - turned) < 1
+    body, _ = rig_to_body(rig, detect_mapping(rig.skeleton))
+    for name in ("UpperArm_L", "UpperLeg_R", "LowerLeg_R", "UpperLeg_L"):
+        j = sk.index(name)
+        err = _angle_deg(body.local_rotations[:, j], walk.local_rotations[:, j])
+        assert err.max() < 3, f"{name}: {err.max():.1f} degrees from the source's rotation"
+    back = body_to_rig(body, detect_mapping(rig.skeleton), rig)
+    assert np.linalg.norm(global_positions(back) - global_positions(rig), axis=-1).max() < 0.1

@@ -100,3 +100,36 @@ def rotmat_power(R: np.ndarray, f: float) -> np.ndarray:
     axis = np.where(s > 1e-12, q[..., :3] / np.maximum(s, 1e-12), 0.0)
     half = 0.5 * f * angle
     return quat_to_rotmat(np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1))
+
+
+def about_axis(axis: np.ndarray, angle: float) -> np.ndarray:
+    """(3, 3) the rotation by ``angle`` radians about the unit ``axis``."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def hinge_twist(frames: np.ndarray, p_upper, p_mid, p_end, bone: np.ndarray, normal: np.ndarray,
+                min_bend_deg: float = 20.0, min_frames: int = 5) -> float | None:
+    """The turn (radians) about ``bone`` that gives a limb's bend the body's ``normal``, or None when the motion
+    never bends it enough to tell.
+
+    ``frames`` (T, 3, 3): the upper joint's body-world rotation in each frame (its bone, ``bone``, in its own
+    frame); ``p_upper``, ``p_mid``, ``p_end`` (T, 3): the limb's three joints. A rig's bone axes say nothing about
+    which way its elbows and knees bend, so the reference pose can leave a limb's frame turned about the bone: the
+    positions stay right, but the elbow's rotation is then about an axis the training body never bends about (up to
+    10 std off the training data's rotation features on the CMU and ReActIdle rigs). The bend plane of the real
+    motion fixes it: the mean of (mid - upper) x (end - mid) in the upper joint's frame, over the frames bent by
+    more than ``min_bend_deg``, is turned onto ``normal``. Twisting the limb's frame by the result R (frame @ R)
+    leaves every position unchanged."""
+    a, b = p_mid - p_upper, p_end - p_mid
+    cos = (a * b).sum(-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    bent = cos < np.cos(np.radians(min_bend_deg))
+    if bent.sum() < min_frames:
+        return None
+    n = np.einsum("tji,tj->ti", frames[bent], np.cross(a[bent], b[bent]))
+    n = (n / np.linalg.norm(n, axis=-1, keepdims=True)).mean(axis=0)
+    u = bone / np.linalg.norm(bone)
+    n_p, t_p = n - (n @ u) * u, normal - (normal @ u) * u
+    if np.linalg.norm(n_p) < 0.3 or np.linalg.norm(t_p) < 1e-6:  # bends that disagree, or a normal along the bone
+        return None
+    return float(np.arctan2(u @ np.cross(t_p, n_p), t_p @ n_p))

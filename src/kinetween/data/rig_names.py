@@ -52,6 +52,17 @@ BODY_STANDING_POSE = (
     (0.9893, 0.0293, -0.0787, 0.119), (0.0014, 0.1693, -0.0001, 0.9856), (-0.1478, -0.5195, 0.0995, 0.8357),
     (-0.0004, -0.1476, 0.0005, 0.9891))
 
+# The hinges of the training body: upper joint -> (its child, the child's child, the bend's normal in the upper
+# joint's frame, the same normal in the child's frame). The normal, (child - upper) x (grandchild - child), over
+# the frames where the limb bends by more than 20 degrees (about 3,000 frames per limb of 31 bandai_namco clips,
+# every 25th file): mean cos to the mean 1.000 in the thigh, shin and upper arm frames, 0.955 / 0.968 in the left /
+# right forearm's (the forearm twists). Retargeting turns each rig's limbs about their bones so that their bends
+# have these normals too (``retarget._twist_hinges``).
+BODY_HINGES = {f"Upper{limb}_{s}": (f"Lower{limb}_{s}", f"{end}_{s}", upper, lower)
+               for s, arm_lower in (("L", (0.0, -0.92, 0.393)), ("R", (0.0, -0.996, 0.085)))
+               for limb, end, upper, lower in (("Arm", "Hand", (0.0, -1.0, 0.0), arm_lower),
+                                               ("Leg", "Foot", (0.0, 1.0, 0.0), (0.0, 1.0, 0.0)))}
+
 # The training body's ankles over its floor (cm): the lower of Foot_L / Foot_R on the 5th percentile of the frames
 # of each of the five sample clips (11.736-11.739).
 BODY_ANKLE_HEIGHT = 11.74
