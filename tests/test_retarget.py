@@ -427,21 +427,23 @@ def _angle_deg(qa, qb) -> np.ndarray:
 
 
 def test_limb_frames_turned_about_the_bone_come_back_to_the_body_s(walk):
-    """A rig whose upper arm and thigh frames are turned about their bones (60 and -45 degrees; the rest pose, every
-    position and every other frame unchanged) hides which way its elbow and knee bend: only the motion shows it.
-    The bends' plane (``_twist_hinges``) brings the body's rotations back to the source's, so the model sees the
-    elbow and knee turn about the axes it was trained on."""
+    """A rig whose upper arm, thigh and foot frames are turned about their bones (60, -45 and 40 degrees; the rest
+    pose, every position and every other frame unchanged) hides which way its elbow and knee bend and how its foot
+    stands: only the motion shows it. The bends' plane (``twist_hinges``) and the flat foot (``plant_feet``) bring
+    the body's rotations back to the source's, so the model sees the elbow and knee turn about the axes it was
+    trained on and the feet planted as its feet are."""
     sk = walk.skeleton
     C = np.tile(np.eye(3), (sk.num_joints, 1, 1))
     C[sk.index("UpperArm_L")] = rot("x", 60)  # the bones of the training skeleton lie along +-X
     C[sk.index("UpperLeg_R")] = rot("x", -45)
+    C[sk.index("Foot_L")] = rot("x", 40)
     rig = change_axes(walk, C)
     assert np.abs(global_positions(rig) - global_positions(walk)).max() < 1e-6
-    for name, turned in (("UpperArm_L", 60), ("UpperLeg_R", 45)):
+    for name, turned in (("UpperArm_L", 60), ("UpperLeg_R", 45), ("Foot_L", 40)):
         j = sk.index(name)
         assert abs(_angle_deg(rig.local_rotations[:, j], walk.local_rotations[:, j]).mean() - turned) < 1
     body, _ = rig_to_body(rig, detect_mapping(rig.skeleton))
-    for name in ("UpperArm_L", "UpperLeg_R", "LowerLeg_R", "UpperLeg_L"):
+    for name in ("UpperArm_L", "UpperLeg_R", "LowerLeg_R", "UpperLeg_L", "Foot_L", "Foot_R"):
         j = sk.index(name)
         err = _angle_deg(body.local_rotations[:, j], walk.local_rotations[:, j])
         assert err.max() < 3, f"{name}: {err.max():.1f} degrees from the source's rotation"

@@ -33,12 +33,13 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, interpolate_poses
-from kinetween.data.reference_pose import (about_axis, body_frames, bone_frame, hinge_twist, leg_length, rotmat_power,
-                                           t_pose_direction, turn_onto, world_up)
+from kinetween.data.limb_calibration import plant_feet, twist_hinges
+from kinetween.data.reference_pose import (body_frames, bone_frame, leg_length, rotmat_power, t_pose_direction,
+                                           turn_onto, world_up)
 from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain,  # noqa: F401
                                         check_mapping, detect_mapping, is_body_skeleton, load_mapping,
                                         mapping_from_json, mapping_to_json, save_mapping, standing_height, units_of)
-from kinetween.data.rig_names import BODY_AIMS, BODY_ANKLE_HEIGHT, BODY_HINGES, BODY_JOINTS, BODY_STANDING_POSE
+from kinetween.data.rig_names import BODY_AIMS, BODY_ANKLE_HEIGHT, BODY_JOINTS, BODY_STANDING_POSE
 from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError
@@ -196,38 +197,10 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
         if drivers[b] >= 0:
             M[b] = G[drivers[b]].T @ W.T @ A[b].T @ S[b] @ Gb[b]
     if frames is not None:
-        _twist_hinges(M, skeleton, frames, W, drivers, starts, body, bidx)
+        twist_hinges(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx)
+        plant_feet(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx, rig_leg)
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
     return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread, (bi("Foot_L"), bi("Foot_R")))
-
-
-def _twist_hinges(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body: Body, bidx) -> None:
-    """Turn each mapped upper arm, forearm, thigh and shin about its bone so that the motion's elbow and knee bends
-    have the body's normals in its frame (``reference_pose.hinge_twist``, ``rig_names.BODY_HINGES``); M is changed
-    in place. A hand, aligned with its forearm, turns with it (a foot has its own alignment, from the toes and the
-    hips). Limbs the motion never bends keep the reference pose's twist."""
-    step = max(1, frames.num_frames // 2000)  # the plane of a bend needs no more frames than that
-    G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents)
-    for upper, (mid, end, normal_upper, normal_mid) in BODY_HINGES.items():
-        bu, bm, be = bidx[upper], bidx[mid], bidx[end]
-        if drivers[bu] < 0 or drivers[bm] < 0:
-            continue
-        if starts[be] >= 0:
-            p_end = P[:, starts[be]]
-        elif skeleton.end_sites.get(int(drivers[bm])) is not None:  # a forearm without a hand: its End Site
-            p_end = P[:, drivers[bm]] + G[:, drivers[bm]] @ skeleton.end_sites[int(drivers[bm])]
-        else:
-            continue
-        limb = (P[:, drivers[bu]] @ W.T, P[:, starts[bm]] @ W.T, p_end @ W.T)
-        turns = []
-        for b, bone, normal in ((bu, body.local_positions[bm], normal_upper), (bm, body.local_positions[be], normal_mid)):
-            angle = hinge_twist(W @ G[:, drivers[b]] @ M[b], *limb, bone, np.asarray(normal))
-            turns.append(None if angle is None else about_axis(bone / np.linalg.norm(bone), angle))
-        for b, turn in zip((bu, bm), turns):
-            if turn is not None:
-                M[b] = M[b] @ turn
-        if turns[1] is not None and end not in BODY_AIMS and drivers[be] >= 0:  # a hand turns with its forearm
-            M[be] = M[be] @ turns[1]
 
 
 def _reference_pose(motion_or_pose, frame):

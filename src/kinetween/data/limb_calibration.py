@@ -1,0 +1,98 @@
+"""Limb frames that rest poses cannot fix, calibrated from the motion itself when a rig is retargeted onto the
+body (``data.retarget``): the twist of each upper arm, forearm, thigh and shin about its bone (which way its elbow
+or knee bends) and the roll of each foot about its bone (how it stands on the floor).
+
+Both change only ``M``, the constant per-joint rotation of the retargeting plan (G_body = W @ G_rig @ M): joint
+positions stay as they were, and the motion comes back to the rig exactly. ``body_offsets`` (B, 3): the body's joint
+translations; ``drivers`` / ``starts`` (B,): the rig joint that carries each body joint's rotation / starts its
+chain, -1 where absent; ``bidx``: body joint name -> index; ``W``: rig world -> body world.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinetween.data.kinematics import forward_kinematics
+from kinetween.data.motion import Motion
+from kinetween.data.reference_pose import about_axis, hinge_twist
+from kinetween.data.rig_names import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
+from kinetween.data.skeleton import Skeleton
+
+
+def _frames(skeleton: Skeleton, frames: Motion):
+    """FK of at most about 2,000 evenly spaced frames (the plane of a bend needs no more) and their frame rate."""
+    step = max(1, frames.num_frames // 2000)
+    G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents)
+    return G, P, frames.fps / step
+
+
+def twist_hinges(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx) -> None:
+    """Turn each mapped upper arm, forearm, thigh and shin about its bone so that the motion's elbow and knee bends
+    have the body's normals in its frame (``reference_pose.hinge_twist``, ``rig_names.BODY_HINGES``); M is changed
+    in place. A hand, aligned with its forearm, turns with it (a foot has its own alignment, from the toes and the
+    hips). Limbs the motion never bends keep the reference pose's twist."""
+    G, P, _ = _frames(skeleton, frames)
+    for upper, (mid, end, normal_upper, normal_mid) in BODY_HINGES.items():
+        bu, bm, be = bidx[upper], bidx[mid], bidx[end]
+        if drivers[bu] < 0 or drivers[bm] < 0:
+            continue
+        if starts[be] >= 0:
+            p_end = P[:, starts[be]]
+        elif skeleton.end_sites.get(int(drivers[bm])) is not None:  # a forearm without a hand: its End Site
+            p_end = P[:, drivers[bm]] + G[:, drivers[bm]] @ skeleton.end_sites[int(drivers[bm])]
+        else:
+            continue
+        limb = (P[:, drivers[bu]] @ W.T, P[:, starts[bm]] @ W.T, p_end @ W.T)
+        turns = []
+        for b, bone, normal in ((bu, body_offsets[bm], normal_upper), (bm, body_offsets[be], normal_mid)):
+            angle = hinge_twist(W @ G[:, drivers[b]] @ M[b], *limb, bone, np.asarray(normal))
+            turns.append(None if angle is None else about_axis(bone / np.linalg.norm(bone), angle))
+        for b, turn in zip((bu, bm), turns):
+            if turn is not None:
+                M[b] = M[b] @ turn
+        if turns[1] is not None and end not in BODY_AIMS and drivers[be] >= 0:  # a hand turns with its forearm
+            M[be] = M[be] @ turns[1]
+
+
+def plant_feet(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx,
+               rig_leg: float) -> None:
+    """Roll each mapped foot (and the toes, aligned with it) about its bone so that where the motion has it flat on
+    the floor, it stands as the training body's planted feet do (``rig_names.BODY_PLANTED_UP``); M is changed in
+    place. A foot's bone (ankle to ball, or to its End Site) fixes its alignment only up to a roll about that bone:
+    the training skeleton's own rest pose (every bone along X) left its feet rolled by 180 degrees, CMU's and
+    ReActIdle's by 20-35, their rotation features up to 7 std off the training data's. Only the roll: also tipping
+    the foot so that the whole sole is as flat as the body's (the rigs put the ball at other heights) scored worse on
+    ``benchmarks/other_rigs.py`` (cmu_131 1.26x against 1.17x at 5 frames). Flat: the ankle and the ball (the
+    toes' joint, or the foot's End Site) each within 3% of the leg's length of their 5th-percentile height, the
+    ankle moving under 15% of it per second, in at least 5 frames that agree. Feet never flat in the motion, or
+    already within the training data's own spread (``PLANTED_SPREAD_DEG``), are left as they are."""
+    G, P, fps = _frames(skeleton, frames)
+    up = np.array([0.0, 1.0, 0.0])
+    for foot, planted_up in BODY_PLANTED_UP.items():
+        f, toes = int(drivers[bidx[foot]]), bidx[foot.replace("Foot", "Toes")]
+        if f < 0 or len(P) < 6:
+            continue
+        if starts[toes] >= 0:
+            ball = P[:, starts[toes]]
+        elif skeleton.end_sites.get(f) is not None:
+            ball = P[:, f] + G[:, f] @ skeleton.end_sites[f]
+        else:
+            continue
+        low = [(h < np.percentile(h, 5) + 0.03 * rig_leg)[1:] for h in (P[:, f] @ W.T @ up, ball @ W.T @ up)]
+        still = np.linalg.norm(np.diff(P[:, f], axis=0), axis=-1) * fps < 0.15 * rig_leg
+        flat = low[0] & low[1] & still
+        if flat.sum() < 5:
+            continue
+        local_up = np.einsum("tji,j->ti", (W @ G[1:, f] @ M[bidx[foot]])[flat], up).mean(axis=0)
+        if np.linalg.norm(local_up) < 0.9:  # the frames disagree: no one way the foot stands
+            continue
+        local_up /= np.linalg.norm(local_up)
+        target = np.asarray(planted_up) / np.linalg.norm(planted_up)
+        bone = body_offsets[toes] / np.linalg.norm(body_offsets[toes])
+        n_p, t_p = local_up - (local_up @ bone) * bone, target - (target @ bone) * bone
+        turn = about_axis(bone, float(np.arctan2(bone @ np.cross(t_p, n_p), t_p @ n_p)))
+        if np.degrees(np.arccos(np.clip((np.trace(turn) - 1) / 2, -1.0, 1.0))) <= PLANTED_SPREAD_DEG:
+            continue
+        M[bidx[foot]] = M[bidx[foot]] @ turn
+        if drivers[toes] >= 0 and foot.replace("Foot", "Toes") not in BODY_AIMS:
+            M[toes] = M[toes] @ turn
