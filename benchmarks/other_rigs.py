@@ -1,6 +1,6 @@
 """In-betweening on rigs other than the training skeleton, through the public API the CLI uses (same defaults).
 
-    PYTHONPATH=src python benchmarks/other_rigs.py [--windows 8] [--data ../shared/data]
+    PYTHONPATH=src python benchmarks/other_rigs.py [--windows 8] [--data ../shared/data] [--split held-out]
 
 For each of cmu_salsa/ (43 joints, metres, 120 fps), cmu_131/ (31 CMU joints, CMU units, 120 fps) and reactidle/
 (19 Blender joints, metres, 24 fps): LaFAN1-style windows at the model's 15 fps (10 past key frames, a gap of
@@ -13,6 +13,10 @@ standing height (MPJPE / height, LaFAN1's L2P is in normalised canonical coordin
 the height taken as 1.75 m. Keys: the largest position error of any joint on any key frame, over height (<= 1e-4
 required). Overhead: one 75-frame in-between (keys 0-9 and 74) on a cmu_131 clip against the same call on its
 key poses already on the body (median of 3 after a warm-up).
+
+``--split``: which clips of each rig (``data.splits.split_of_key``, the rule ``kinetween prepare`` splits by, so
+``held-out`` is val + test, the clips no dataset prepared from these folders trains on); ``all`` (the default) for
+a rig the model was never trained on.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import kinetween.api as api
 from kinetween.data.bvh import load_bvh
 from kinetween.data.kinematics import global_positions
 from kinetween.data.retarget import detect_mapping, standing_height
+from kinetween.data.splits import SPLITS, split_of_key
 from kinetween.sampling.on_rig import rig_context
 
 RIGS = ("cmu_salsa", "cmu_131", "reactidle")
@@ -100,14 +105,18 @@ def main():
     ap.add_argument("--windows", type=int, default=8)
     ap.add_argument("--rigs", default=",".join(RIGS), help="folders of the data folder to score, comma-separated "
                     "(samples: the training skeleton itself, for reference)")
+    ap.add_argument("--split", default="all", choices=("all", "held-out", *SPLITS),
+                    help="the clips of each rig to score, by the split rule of `kinetween prepare` (default all)")
+    ap.add_argument("--checkpoint", default=None, help="a checkpoint folder (default: the shipped model)")
     args = ap.parse_args()
-    model = api.load_model()
-    print(f"model fps {model.fps:g}; {args.windows} windows per rig and gap; MPJPE over the gap / standing height "
-          "(cm at 1.75 m); model and interpolation")
+    model = api.load_model(args.checkpoint)
+    print(f"model fps {model.fps:g}; {args.windows} windows per rig and gap; clips: {args.split}; MPJPE over the gap "
+          "/ standing height (cm at 1.75 m); model and interpolation")
+    wanted = {"all": {0, 1, 2}, "held-out": {1, 2}, **{name: {i} for i, name in enumerate(SPLITS)}}[args.split]
     for rig in args.rigs.split(","):
-        files = sorted((Path(args.data) / rig).glob("*.bvh"))
+        files = [f for f in sorted((Path(args.data) / rig).glob("*.bvh")) if split_of_key(f.stem) in wanted]
         if not files:
-            raise SystemExit(f"no BVH files in {Path(args.data) / rig}")
+            raise SystemExit(f"no BVH files of split {args.split} in {Path(args.data) / rig}")
         clips = [load_bvh(f) for f in files]
         cells, worst_key = [], 0.0
         for gap in GAPS:
@@ -119,7 +128,7 @@ def main():
                     worst_key = max(worst_key, k)
             m, b = np.mean(res["model"]), np.mean(res["interpolation"])
             cells.append(f"gap {gap}: {m:.4f} vs {b:.4f} ({m / b:.2f}x; {m * 175:.1f} vs {b * 175:.1f} cm)")
-        print(f"{rig:<10} {len(clips[0].skeleton.names)} joints | " + " | ".join(cells) +
+        print(f"{rig:<10} {len(clips[0].skeleton.names)} joints, {len(clips)} clips | " + " | ".join(cells) +
               f" | keys max {worst_key:.1e} of height {'OK' if worst_key <= 1e-4 else 'FAIL'}")
     clip = load_bvh(sorted((Path(args.data) / "cmu_131").glob("*.bvh"))[0])
     t_rig, t_body = overhead(model, clip)
