@@ -14,6 +14,12 @@ Arrays (``S`` sequences, ``N`` frames in all): ``features`` (N, F) float32, ``ya
 per split (train / val / test) ``windows_<split>`` (W, 3) rows of (sequence, start, length) and
 ``window_yaw_<split>`` (W,) a fixed rotation per window (zero unless ``paper_rotations``). Windows of a clip
 shorter than ``window`` are kept whole, with their length; batches pad them (see ``draw_batch``).
+
+Joints a clip lacks. A clip retargeted from another rig (``data.prepare``) names in its meta.json entry the body
+joints that rig has no joint for (``absent_joints``: toes, hands); they hold the body's reference pose, not motion.
+``load_dataset`` turns that into ``Dataset.sequence_present`` (S, J) bool, and every ``Batch`` carries its windows'
+``joint_present`` (B, J), which the training losses use to leave those joints out. Nothing of it is stored in
+``arrays.npz``: a dataset without the entries (every older one) has every joint present.
 """
 
 from __future__ import annotations
@@ -70,6 +76,7 @@ class Dataset:
     normalizer: Normalizer
     arrays: dict
     path: Path | None = None
+    sequence_present: np.ndarray | None = None  # (S, J) bool, ``clip_joint_present`` per sequence; None: all
 
     @property
     def fps(self) -> float:
@@ -124,7 +131,37 @@ def load_dataset(path, verify: bool = True) -> Dataset:
         raise DatasetError(f"{arrays_path}: contents do not match the data_hash in {meta_path.name}")
     if arrays["features"].shape[1] != layout.feature_dim:
         raise DatasetError(f"{arrays_path}: {arrays['features'].shape[1]} features, layout says {layout.feature_dim}")
-    return Dataset(meta, layout, skeleton, normalizer, arrays, path)
+    present = clip_joint_present(meta, skeleton, meta_path)
+    seq_clip = arrays["sequence_clip"]
+    if len(seq_clip) and (seq_clip.min() < 0 or seq_clip.max() >= len(present)):
+        raise DatasetError(f"{arrays_path}: sequence_clip points past the {len(present)} clips of {meta_path.name}")
+    return Dataset(meta, layout, skeleton, normalizer, arrays, path, present[seq_clip])
+
+
+def clip_joint_present(meta: dict, skeleton: Skeleton, where="meta.json") -> np.ndarray:
+    """(C, J) bool, one row per entry of ``meta["clips"]``: False on the joints its ``absent_joints`` names (body
+    joints the clip's rig lacks, holding the reference pose), True elsewhere and on every joint of a clip without
+    the entry. DatasetError naming ``where`` and the clip when an entry names a joint the skeleton does not have."""
+    index = {n: j for j, n in enumerate(skeleton.names)}
+    clips = meta.get("clips", [])
+    present = np.ones((len(clips), len(index)), dtype=bool)
+    for c, clip in enumerate(clips):
+        absent = clip.get("absent_joints") or [] if isinstance(clip, dict) else []
+        if not isinstance(absent, list):
+            raise DatasetError(f"{where}: clip {c}: absent_joints is not a list of joint names")
+        for name in absent:
+            if name not in index:
+                raise DatasetError(f"{where}: clip {c} ({clip.get('path')!r}): absent joint {str(name)[:60]!r} is "
+                                   f"not a joint of the skeleton")
+            present[c, index[name]] = False
+    return present
+
+
+def _sequence_present(dataset: Dataset) -> np.ndarray:
+    """(S, J) bool joint presence per sequence (every joint for a dataset built without it)."""
+    if dataset.sequence_present is not None:
+        return dataset.sequence_present
+    return np.ones((len(dataset.arrays["sequence_offsets"]) - 1, dataset.skeleton.num_joints), dtype=bool)
 
 
 # --------------------------------------------------------------------------------------- contents
@@ -161,13 +198,16 @@ def content_balanced_weights(dataset: Dataset, split: str, power: float) -> np.n
 class Batch:
     """``features`` (B, T, F) world, un-normalised; ``yaw`` (B, T) facing; ``pad_mask`` (B, T) True on padding
     (padded frames repeat the last real frame, so they stay valid rotations); ``lengths`` (B,); ``index`` (B,)
-    rows of ``dataset.windows(split)``."""
+    rows of ``dataset.windows(split)``; ``joint_present`` (B, J) bool, False on the skeleton joints a window's clip
+    lacks (``Dataset.sequence_present``), swapped left for right with a mirrored window, the arms' taken with
+    another window's arms (``draw_batch``)."""
 
     features: torch.Tensor
     yaw: torch.Tensor
     pad_mask: torch.Tensor
     lengths: torch.Tensor
     index: torch.Tensor
+    joint_present: torch.Tensor | None = None
 
 
 def arm_columns(dataset: Dataset) -> np.ndarray:
@@ -198,11 +238,15 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
         feats, yaw = dataset.arrays["features"][idx], dataset.arrays["yaw"][idx]
     else:
         feats, yaw, length = _warped_frames(dataset.arrays, windows[rows], T, offsets, speed)
+    present = _sequence_present(dataset)[windows[rows, 0]]  # (B, J), a fresh array
     if mirrored is not None and mirrored.any():  # feats and yaw are fresh arrays either way: written in place
         feats[mirrored], yaw[mirrored] = mirror_features(feats[mirrored], yaw[mirrored], mirror)
+        present[mirrored] = present[mirrored][:, mirror_joint_partners(mirror, dataset.layout, present.shape[1])]
     if arm_source is not None:  # local rotations, so neither the facing nor the yaw below changes them
         take = np.flatnonzero((arm_source >= 0) & (length[np.maximum(arm_source, 0)] >= length))
         feats[np.ix_(take, np.arange(T), arm_cols)] = feats[np.ix_(arm_source[take], np.arange(T), arm_cols)]
+        arms = np.unique(np.asarray(dataset.layout.feature_joints)[(np.asarray(arm_cols) - 3) // 6])
+        present[np.ix_(take, arms)] = present[np.ix_(arm_source[take], arms)]
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:
         angle = angle + extra_yaw
@@ -211,7 +255,16 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
     return Batch(torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32)),
                  torch.from_numpy(np.ascontiguousarray(yaw, dtype=np.float32)),
                  torch.from_numpy(np.arange(T)[None, :] >= length[:, None]), torch.from_numpy(length.astype(np.int64)),
-                 torch.from_numpy(np.asarray(rows, dtype=np.int64)))
+                 torch.from_numpy(np.asarray(rows, dtype=np.int64)), torch.from_numpy(present))
+
+
+def mirror_joint_partners(mirror, layout: FeatureLayout, num_joints: int) -> np.ndarray:
+    """(J,) the skeleton joint each joint becomes under ``mirror`` (a ``MirrorMap``: its feature-joint slots' partners),
+    itself for joints outside the features: ``present[:, partners]`` is a mirrored window's joint presence."""
+    partners = np.arange(num_joints)
+    joints = np.asarray(layout.feature_joints)
+    partners[joints] = joints[np.asarray(mirror.slots)]
+    return partners
 
 
 def _warped_frames(arrays, rows, T, offsets, speed):

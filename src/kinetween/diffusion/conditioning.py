@@ -144,9 +144,14 @@ def predict_target(denoiser, cond: Condition, x_t: torch.Tensor, t: torch.Tensor
 
 
 def fit_residual_scale(residuals: torch.Tensor, weights: torch.Tensor, floor: float = 0.05) -> np.ndarray:
-    """(N, T, F) residuals (x0 - b, normalised) and (N, T) frame weights -> (F,) weighted std, floored (a
-    near-constant dimension would otherwise be blown up into noise)."""
-    w = weights.double()[..., None]
+    """(N, T, F) residuals (x0 - b, normalised) and (N, T) frame weights (or (N, T, F), one per number: a joint a
+    window lacks weighs 0 in its columns) -> (F,) weighted std, floored (a near-constant dimension would otherwise be
+    blown up into noise)."""
     r = residuals.double()
+    if weights.dim() == residuals.dim():
+        w = weights.double()
+        var = (w * r * r).sum((0, 1)) / w.sum((0, 1)).clamp(min=1.0)
+        return np.maximum(var.sqrt().numpy(), floor).astype(np.float32)
+    w = weights.double()[..., None]
     var = (w * r * r).sum((0, 1)) / w.sum().clamp(min=1.0)
     return np.maximum(var.sqrt().numpy(), floor).astype(np.float32)

@@ -34,7 +34,7 @@ from kinetween.model.denoiser import Denoiser
 from kinetween.training.checkpoint import (dataset_json, load_ema, load_train_state, np_rng_from_state, read_config,
                                           save_checkpoint)
 from kinetween.training.guards import check_model_size, resumed_best
-from kinetween.training.losses import LOSS_TERMS, frame_weights, motion_losses, total_loss
+from kinetween.training.losses import LOSS_TERMS, column_weights, frame_weights, motion_losses, total_loss
 from kinetween.training.precision import choose_bf16
 
 LAFAN_CONTEXT = 10  # past frames of the LaFAN1 set-up
@@ -107,7 +107,8 @@ def batch_losses(model, batch, config: Config, dataset, schedule, rng: np.random
     pos_true = features_to_positions(canon, dataset.layout, parents) * unit
     weights = frame_weights(keyframe_mask, valid, tcfg.loss_frames, extrapolate)
     terms = motion_losses(x0_pred, x0, pos_pred, pos_true, pred_feats[..., 3:], canon[..., 3:], keyframe_mask, valid,
-                          weights, None if position_scale is None else position_scale.to(device))
+                          weights, None if position_scale is None else position_scale.to(device),
+                          getattr(batch, "joint_present", None), dataset.layout, parents)
     terms["loss"] = total_loss(terms, tcfg.losses)
     return terms
 
@@ -130,12 +131,14 @@ def position_scale(config: Config, dataset, position_std) -> torch.Tensor | None
 def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int | None = None) -> np.ndarray | None:
     """Per-dimension std of the residual x0 - interpolation on the frames the loss scores (residual models with
     ``residual_scaling``), from ``batches`` (default ``train.scale_batches``) batches of 64 windows drawn as training
-    draws them; None otherwise."""
+    draws them, leaving out the columns of joints a window lacks; None otherwise."""
     mcfg, tcfg = config.model, config.train
     batches = tcfg.scale_batches if batches is None else batches
     if mcfg.parameterization != "residual" or not tcfg.residual_scaling:
         return None
     residuals, weights = [], []
+    present = getattr(dataset, "sequence_present", None)
+    partial = present is not None and not present.all()  # some window lacks joints: per-column weights
     for i in range(batches):
         lafan = tcfg.lafan_fraction > 0 and i % 2 == 0
         batch = draw_batch(dataset, "train", 64, rng, window=_window_of(config, lafan), random_yaw=False)
@@ -149,7 +152,8 @@ def fit_scale(config: Config, dataset, rng: np.random.Generator, batches: int | 
         canon = canonicalize_window(batch.features, batch.yaw, mask.float().argmax(dim=1), dataset.layout)
         cond = make_condition(mcfg, dataset.normalizer, canon, mask, pad)
         residuals.append(target_from_x0(cond, dataset.normalizer.normalize(canon)).reshape(-1, 1, canon.shape[-1]))
-        weights.append(frame_weights(mask, ~pad, "task", tcfg.extrapolation_weight).reshape(-1, 1))
+        w = frame_weights(mask, ~pad, "task", tcfg.extrapolation_weight)
+        weights.append(column_weights(w, batch.joint_present, dataset.layout) if partial else w.reshape(-1, 1))
     return fit_residual_scale(torch.cat(residuals), torch.cat(weights))
 
 
@@ -475,8 +479,9 @@ def _start_log(csv_path: Path, fields: list[str]) -> None:
 
 
 def _to(batch, device):
-    for name in ("features", "yaw", "pad_mask", "lengths"):
-        setattr(batch, name, getattr(batch, name).to(device))
+    for name in ("features", "yaw", "pad_mask", "lengths", "joint_present"):
+        if getattr(batch, name) is not None:
+            setattr(batch, name, getattr(batch, name).to(device))
     return batch
 
 
