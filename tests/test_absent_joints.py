@@ -253,9 +253,16 @@ def test_batch_losses_and_the_residual_scale_use_the_mask(ds):
 
     a, b = terms(batch), terms(whole)
     assert a["l_g"] != b["l_g"] and a["l_r"] != b["l_r"]  # the mask reached the losses
-    if cfg.model.parameterization == "residual" and cfg.train.residual_scaling:
-        scale = fit_scale(cfg, ds, np.random.default_rng(0), batches=2)
-        assert scale.shape == (ds.layout.feature_dim,) and np.isfinite(scale).all()
+    # the residual scale leaves the absent joints' columns out: with the mask only their numbers change
+    res = apply_overrides(cfg, ["model.parameterization=residual", "train.residual_scaling=true"])
+    scale = fit_scale(res, ds, np.random.default_rng(0), batches=4)
+    unmasked = fit_scale(res, dataclasses.replace(ds, sequence_present=None), np.random.default_rng(0), batches=4)
+    names = ds.skeleton.names
+    absent = [3 + 6 * ds.layout.feature_joints.index(names.index(n)) + k
+              for n in ("Toes_L", "Hand_L", "Hand_R") for k in range(6)]
+    others = np.setdiff1d(np.arange(ds.layout.feature_dim), absent)
+    np.testing.assert_allclose(scale[others], unmasked[others], rtol=1e-5)
+    assert np.abs(scale[absent] - unmasked[absent]).max() > 1e-3
     # per-number weights: equal to the per-frame ones when every column counts; a column weighing 0 is ignored
     g = torch.Generator().manual_seed(0)
     r, w = torch.randn(5, 1, 4, generator=g), torch.rand(5, 1, generator=g)
