@@ -273,3 +273,72 @@ def test_batch_losses_and_the_residual_scale_use_the_mask(ds):
     r2 = r.clone()
     r2[:2, :, 3] = 100.0
     np.testing.assert_allclose(fit_residual_scale(r2, cw), fit_residual_scale(r, cw), rtol=1e-6)
+
+
+# --------------------------------------------------------------------------------------- evaluation
+
+def _bench(ds, split):
+    from kinetween.evaluation.benchmark import CONTEXT, benchmark_windows, scored_joints
+
+    rows = []
+    w = benchmark_windows(ds, split, sources=rows)
+    return w, rows, scored_joints(ds, split, rows), CONTEXT
+
+
+def test_scoring_leaves_a_windows_absent_joints_out(ds):
+    from kinetween.evaluation import metrics as M
+    from kinetween.evaluation.benchmark import inbetweening_benchmark, score_transition
+    from kinetween.evaluation.canonical import ScoredMotion, canonicalize, position_stats
+
+    split = ds.meta["clips"][_clip(ds, NO_TOE)]["split"]
+    w, rows, present, context = _bench(ds, split)
+    names = list(ds.skeleton.names)
+    lacking = np.isin(rows, _rows_of(ds, split, NO_TOE))
+    assert lacking.any() and (~lacking).any() and present is not None
+    np.testing.assert_array_equal(present, _expected(ds, split, rows))  # a leaf: only itself is left out
+    x = w[:, :context + 31].double()
+    truth = canonicalize(x, ds.layout, ds.skeleton, reference_index=context - 1)
+    g = np.random.default_rng(0)
+    noisy = ScoredMotion(truth.positions + g.normal(0, 2.0, truth.positions.shape),
+                         truth.quats + g.normal(0, 0.05, truth.quats.shape), truth.moving)
+    toe = names.index("Toes_L")
+    wrong = ScoredMotion(noisy.positions.copy(), noisy.quats.copy(), truth.moving)
+    wrong.positions[lacking, :, toe] += 30.0  # the absent toe 30 cm off, its rotation turned
+    wrong.quats[lacking, :, toe] = wrong.quats[lacking, :, toe][..., [3, 2, 1, 0]]
+    frames = slice(context, context + 30)
+    mean, std = position_stats(ds, "train", context - 1, 64)
+    a, b = (score_transition(s, truth, frames, mean, std, present) for s in (noisy, wrong))
+    assert a == b  # every score, to the bit
+    plain_a, plain_b = (score_transition(s, truth, frames, mean, std) for s in (noisy, wrong))
+    assert all(plain_a[k] != plain_b[k] for k in plain_a) and plain_a != a
+    ones = np.ones_like(present)
+    assert score_transition(noisy, truth, frames, mean, std, ones) == pytest.approx(plain_a, rel=1e-12)
+    # (a dataset without absent joints gives present=None below: today's code path, today's numbers)
+    keep = present[:, list(truth.moving)]
+    d = np.linalg.norm(noisy.positions[:, frames] - truth.positions[:, frames], axis=-1)[:, :, list(truth.moving)]
+    assert a["mpe"] == pytest.approx(d[np.broadcast_to(keep[:, None], d.shape)].mean(), rel=1e-12)
+    with pytest.raises(M.MetricError, match="no joint"):
+        M.mean_position_error(noisy.positions[:1], truth.positions[:1], np.zeros((1, len(names)), bool))
+    bench = inbetweening_benchmark(None, ds, w, (mean, std), present=present)["inbetweening"]
+    assert np.isfinite(bench["interpolation"]["30"]["l2p"])
+    whole = dataclasses.replace(ds, sequence_present=np.ones_like(ds.sequence_present))
+    assert _bench(whole, split)[2] is None and _bench(dataclasses.replace(ds, sequence_present=None), split)[2] is None
+
+
+def test_a_bvh_folder_of_another_rig_is_scored_without_its_absent_joints(model, tmp_path):
+    from kinetween.evaluation.benchmark import scored_joints
+    from kinetween.evaluation.evaluate import load_test_data
+
+    src = tmp_path / "clips"
+    src.mkdir()
+    shutil.copy(REAL / "dataset-2_walk-turn-left_elderly_005.bvh", src / "a_body.bvh")
+    save_bvh(rename(drop_leaves(load_bvh(REAL / "dataset-1_walk_happy_002.bvh"), {"Toes_L"}), MIXAMO),
+             src / "b_rig.bvh")
+    ds, source = load_test_data(src, model)
+    assert source == "bvh" and ds.meta["retargeted"] == {str(src / "b_rig.bvh"): ["Toes_L"]}
+    names = list(ds.skeleton.names)
+    assert ds.sequence_present[0].all() and np.flatnonzero(~ds.sequence_present[1]).tolist() == [names.index("Toes_L")]
+    rows = np.arange(len(ds.windows("test")))
+    present = scored_joints(ds, "test", rows)
+    seq = ds.windows("test")[:, 0]
+    assert (~present[seq == 1, names.index("Toes_L")]).all() and present[seq == 0].all()

@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 import torch
 
-from kinetween.data.dataset import Dataset, iterate_windows
+from kinetween.data.dataset import Dataset, iterate_windows, subtree_present
 from kinetween.data.features import canonicalize_window, reference_frame
 from kinetween.errors import DatasetError
 from kinetween.evaluation import metrics as M
@@ -26,7 +26,7 @@ from kinetween.sampling.baselines import interpolation, zero_velocity
 from kinetween.sampling.inbetween import SampleConfig, inbetween_windows
 
 __all__ = ["CONTEXT", "TRANSITIONS", "BENCH_STRIDE", "UNIT_TO_M", "BASELINES", "split_windows", "benchmark_windows",
-           "lafan_inputs", "random_key_masks", "score_transition", "inbetweening_benchmark", "validation_benchmark",
+           "lafan_inputs", "random_key_masks", "score_transition", "scored_joints", "inbetweening_benchmark", "validation_benchmark",
            "scored_position_std", "generate_windows"]
 
 CONTEXT = 10  # past frames given as keys (LaFAN1)
@@ -69,6 +69,18 @@ def benchmark_windows(ds: Dataset, split: str = "test", limit: int | None = None
     return split_windows(ds, split, length=L, stride=BENCH_STRIDE, limit=limit, sources=sources)
 
 
+def scored_joints(ds: Dataset, split: str, rows) -> np.ndarray | None:
+    """(N, J) bool, the joints scored in each window of ``rows`` (of ``ds.windows(split)``, e.g. the ``sources`` of
+    ``benchmark_windows``): a joint the window's clip lacks (``Dataset.sequence_present``: a retargeted clip's
+    absent body joints, holding a neutral pose) is left out, and so are the joints below it. None when every joint
+    of every window counts (every dataset without absent joints): the scores are then computed as before."""
+    if ds.sequence_present is None or not len(rows):
+        return None
+    present = ds.sequence_present[ds.windows(split)[np.asarray(rows, dtype=np.int64), 0]]
+    out = subtree_present(present, ds.skeleton.parents, ds.layout.trajectory_joint)
+    return None if out.all() else out
+
+
 def random_key_masks(n: int, W: int, k: int, rng: np.random.Generator) -> torch.Tensor:
     """(n, W) bool: ``k`` distinct random key frames in each row."""
     mask = np.zeros((n, W), dtype=bool)
@@ -96,18 +108,32 @@ def generate_windows(model, method, known, kmask, pad, cfg: SampleConfig, gen, b
 
 # --------------------------------------------------------------------------------------- scoring
 
-def score_transition(pred: ScoredMotion, truth: ScoredMotion, frames, mean, std) -> dict:
+def score_transition(pred: ScoredMotion, truth: ScoredMotion, frames, mean, std, present=None) -> dict:
     """L2Q, L2P (z-scored with ``mean``/``std`` (J, 3)), NPSS and the mean joint position error (``mpe``, in the
     data's units: cm; every axis alike, as a user measures it) of ``pred`` against ``truth`` on ``frames``.
 
-    Over the moving joints: static ones add zeros to the L2 norms but would dilute NPSS's power weighting."""
+    Over the moving joints: static ones add zeros to the L2 norms but would dilute NPSS's power weighting.
+    ``present`` (B, J) bool (``scored_joints``; None: all): the joints left out of each window's scores (L2P and
+    L2Q per frame norm only the others, NPSS and the mean error average only over the others)."""
     j = list(truth.moving)
     p, t = pred.frames(frames), truth.frames(frames)
-    pq, tq = p.quats[:, :, j], t.quats[:, :, j]
+    pq, tq, pp, tp = p.quats[:, :, j], t.quats[:, :, j], p.positions[:, :, j], t.positions[:, :, j]
+    keep = None if present is None else np.asarray(present, dtype=bool)[:, j]  # (B, Jm)
+    if keep is not None:  # the truth in place of the prediction: an absent joint adds nothing to a norm
+        pq, pp = np.where(keep[:, None, :, None], pq, tq), np.where(keep[:, None, :, None], pp, tp)
     B, T, J, _ = pq.shape
-    return {"l2q": M.l2q(pq, tq), "l2p": M.l2p(p.positions[:, :, j], t.positions[:, :, j], mean[j], std[j]),
-            "npss": M.npss(pq.reshape(B, T, J * 4), tq.reshape(B, T, J * 4)),
-            "mpe": M.mean_position_error(p.positions[:, :, j], t.positions[:, :, j])}
+    return {"l2q": M.l2q(pq, tq), "l2p": M.l2p(pp, tp, mean[j], std[j]),
+            "npss": M.npss(pq.reshape(B, T, J * 4), tq.reshape(B, T, J * 4),
+                           mask=None if keep is None else np.repeat(keep, 4, axis=1)),
+            "mpe": M.mean_position_error(pp, tp, keep)}
+
+
+def _window_l2p(scored: ScoredMotion, truth: ScoredMotion, b: int, frames, stats, present) -> float:
+    """L2P of window ``b`` alone (to pick the best of n samples), its absent joints (``present``) left out."""
+    p, t = scored.positions[b:b + 1, frames], truth.positions[b:b + 1, frames]
+    if present is not None:
+        p = np.where(np.asarray(present[b], dtype=bool)[None, None, :, None], p, t)
+    return M.l2p(p, t, *stats)
 
 
 def lafan_inputs(windows: torch.Tensor, T: int, W: int):
@@ -123,11 +149,12 @@ def lafan_inputs(windows: torch.Tensor, T: int, W: int):
 
 def inbetweening_benchmark(model, ds: Dataset, windows: torch.Tensor, stats, *, samples: int = 1,
                            config: SampleConfig = SampleConfig(), generator: torch.Generator | None = None,
-                           baselines: dict | None = None, examples: int = 0, bar=None) -> dict:
+                           baselines: dict | None = None, examples: int = 0, bar=None, present=None) -> dict:
     """Score ``baselines`` (name -> ``fn(known, keyframe_mask)``; None: ``BASELINES``) and ``model`` (None: the
     baselines only; ``samples`` each) on ``windows`` (``benchmark_windows``), L2P z-scored with ``stats`` (the
     (J, 3) mean and std of ``canonical.position_stats``). Returns {"inbetweening": {method: {T: scores}},
-    "physical": {...}, "examples": [...]} (``examples`` windows of the longest transition, for the report)."""
+    "physical": {...}, "examples": [...]} (``examples`` windows of the longest transition, for the report).
+    ``present`` (N, J) bool (``scored_joints``; None: every joint): joints left out of each window's scores."""
     lay, sk = ds.layout, ds.skeleton
     baselines = BASELINES if baselines is None else baselines
     generator = generator if generator is not None else torch.Generator().manual_seed(0)
@@ -146,21 +173,21 @@ def inbetweening_benchmark(model, ds: Dataset, windows: torch.Tensor, stats, *, 
         for name, fn in baselines.items():
             outs[name] = generate_windows(None, fn, known, kmask.expand(B, W), pad.expand(B, W), config, generator)
             bench[name][str(T)] = score_transition(canonicalize(outs[name][:, :L], lay, sk, frame=frame), truth, tr,
-                                                   *stats)
+                                                   *stats, present)
         if model is not None:
             N = samples
             rep = lambda x: x.repeat(N, *([1] * (x.dim() - 1)))  # noqa: E731  sample-major rows
             post, pre = generate_windows(model, "model", rep(known), kmask.expand(N * B, W), pad.expand(N * B, W),
                                          config, generator, bar, return_raw=True)
             scored = [canonicalize(post[i * B:(i + 1) * B, :L], lay, sk, frame=frame) for i in range(N)]
-            per = [score_transition(sc, truth, tr, *stats) for sc in scored]
+            per = [score_transition(sc, truth, tr, *stats, present) for sc in scored]
             bench["model"][str(T)] = {k: float(np.mean([p[k] for p in per])) for k in per[0]}
-            l2p_each = np.array([[M.l2p(sc.positions[b:b + 1, tr], truth.positions[b:b + 1, tr], *stats)
-                                  for b in range(B)] for sc in scored])  # (N, B)
+            l2p_each = np.array([[_window_l2p(sc, truth, b, tr, stats, present) for b in range(B)]
+                                 for sc in scored])  # (N, B)
             best = l2p_each.argmin(0)
             pick = ScoredMotion(np.stack([scored[n].positions[b] for b, n in enumerate(best)]),
                                 np.stack([scored[n].quats[b] for b, n in enumerate(best)]), truth.moving)
-            bench["model_best_of_n"][str(T)] = score_transition(pick, truth, tr, *stats)
+            bench["model_best_of_n"][str(T)] = score_transition(pick, truth, tr, *stats, present)
             pre_s = canonicalize(pre[:B, :L], lay, sk, frame=frame)
             keys = np.broadcast_to(kmask[:L].numpy(), (B, L))  # the pop at the last context frame
             kf_err[f"lafan_{T}"] = M.keyframe_error(pre_s.body_positions, truth.body_positions, keys, UNIT_TO_M)
@@ -215,12 +242,14 @@ def validation_benchmark(model, dataset: Dataset, split: str = "val", windows: i
     if not len(dataset.windows(split)):
         split = "train"
     limit = windows or model.config.train.val_windows
-    w = benchmark_windows(dataset, split, limit)
+    rows = []
+    w = benchmark_windows(dataset, split, limit, sources=rows)
     if len(w) == 0:
         L = CONTEXT + max(TRANSITIONS) + 1
         raise DatasetError(f"{dataset.path}: no {split} window has the {L} frames the validation benchmark needs")
     result = inbetweening_benchmark(model, dataset, w, _val_stats(dataset), config=config,
-                                    generator=torch.Generator().manual_seed(seed))
+                                    generator=torch.Generator().manual_seed(seed),
+                                    present=scored_joints(dataset, split, rows))
     b, pops = result["inbetweening"], result["physical"]["lafan_velocity_pop_mps"]
     out = {f"ratio_{T}": b["model"][str(T)]["l2p"] / b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS}
     out |= {f"mpe_ratio_{T}": b["model"][str(T)]["mpe"] / b["interpolation"][str(T)]["mpe"] for T in TRANSITIONS}

@@ -32,8 +32,8 @@ from kinetween.errors import ConfigError, DatasetError
 from kinetween.evaluation import metrics as M
 from kinetween.evaluation.benchmark import (BASELINES, BENCH_STRIDE, CONTEXT, TRANSITIONS, UNIT_TO_M,
                                             benchmark_windows, generate_windows, inbetweening_benchmark,
-                                            random_key_masks, score_transition, scored_position_std, split_windows,
-                                            validation_benchmark)
+                                            random_key_masks, score_transition, scored_joints, scored_position_std,
+                                            split_windows, validation_benchmark)
 from kinetween.evaluation.canonical import canonicalize, position_stats
 from kinetween.evaluation.evaluator import load_evaluator
 from kinetween.evaluation.stitching import PAIRS as STITCH_PAIRS, benchmark_or_skip
@@ -57,8 +57,8 @@ STITCH_QUICK_PAIRS = 4  # pairs of the stitching benchmark with --quick (full: S
 def load_test_data(data, conventions) -> tuple[Dataset, str]:
     """A prepared dataset, or a folder (or file) of BVH clips prepared in memory with ``conventions``' (a model or
     an evaluator) layout, fps and window, every clip a test clip; a clip of another rig is retargeted onto the
-    body first (``_onto_body``; meta["retargeted"]: {file: absent body joints}). Returns (dataset, "dataset" |
-    "bvh")."""
+    body first (``_onto_body``; meta["retargeted"]: {file: absent body joints}, also ``Dataset.sequence_present``, so
+    the scores leave those joints out). Returns (dataset, "dataset" | "bvh")."""
     path = Path(data)
     if (path / "meta.json").is_file():
         return load_dataset(path), "dataset"
@@ -67,7 +67,7 @@ def load_test_data(data, conventions) -> tuple[Dataset, str]:
         raise DatasetError(f"{path}: neither a prepared dataset (meta.json) nor a folder of .bvh files")
     c = conventions
     window, min_frames = int(c.window), max(2, int(c.window) // 3)
-    feats, yaws, offsets, rows, retargeted = [], [], [0], [], {}
+    feats, yaws, offsets, rows, retargeted, present = [], [], [0], [], {}, []
     for f in files:
         m = load_bvh(f)
         if m.skeleton.names != c.skeleton.names or m.skeleton.parents != c.skeleton.parents:
@@ -87,6 +87,7 @@ def load_test_data(data, conventions) -> tuple[Dataset, str]:
             cuts.append((n - rest, rest))
         rows += [(len(offsets) - 1, s, w) for s, w in cuts]
         offsets.append(offsets[-1] + n)
+        present.append([name not in retargeted.get(str(f), ()) for name in c.skeleton.names])
     if not rows:
         raise DatasetError(f"{path}: no clip has {min_frames} frames at {c.fps:g} fps")
     w = np.asarray(rows, dtype=np.int64)
@@ -97,7 +98,7 @@ def load_test_data(data, conventions) -> tuple[Dataset, str]:
         arrays[f"window_yaw_{split}"] = np.zeros(len(arrays[f"windows_{split}"]), dtype=np.float32)
     meta = {"fps": float(c.fps), "window": window, "source": str(path), "files": len(files),
             "retargeted": retargeted}
-    return Dataset(meta, c.layout, c.skeleton, c.normalizer, arrays, path), "bvh"
+    return Dataset(meta, c.layout, c.skeleton, c.normalizer, arrays, path, np.asarray(present, dtype=bool)), "bvh"
 
 
 def _onto_body(motion, conventions, path):
@@ -284,7 +285,9 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         model.denoiser.eval()
     rng = np.random.default_rng([seed, 7])
     gen = torch.Generator().manual_seed(seed)
-    bench_windows = benchmark_windows(ds, split, s["bench_windows"])
+    rows = []
+    bench_windows = benchmark_windows(ds, split, s["bench_windows"], sources=rows)
+    present = scored_joints(ds, split, rows)  # retargeted clips' absent joints are left out of the scores
     if len(bench_windows) == 0:
         raise DatasetError(f"{data}: no test window has the {bench_windows.shape[1]} frames the benchmark needs")
     real = split_windows(ds, split, limit=s["dist_windows"])
@@ -303,7 +306,7 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
     with tqdm(total=max(planned, 1), desc="evaluate", unit="sample", disable=not progress) as bar:
         t = time.perf_counter()
         bench = inbetweening_benchmark(model, ds, bench_windows, stats, samples=s["samples"], config=config,
-                                       generator=gen, examples=s["examples"], bar=bar)
+                                       generator=gen, examples=s["examples"], bar=bar, present=present)
         result["inbetweening"], examples = bench["inbetweening"], bench["examples"]
         result["physical"].update(bench["physical"])
         seconds["inbetweening"] = time.perf_counter() - t
@@ -330,6 +333,7 @@ def evaluate(model, data, *, evaluator_path=None, samples: int | None = None, qu
         "kinetween_version": __version__, "data": display_path(data),
         "data_hash": ds.meta.get("data_hash"), "source": source, "split": split,
         "retargeted": ds.meta.get("retargeted") or {},
+        "windows_with_joints_left_out": 0 if present is None else int((~present).any(1).sum()),
         "model": None if model is None else {"window": model.window, "fps": model.fps, "info": model.info},
         "evaluator": None if evaluator is None else {"path": display_path(evaluator_path),
                                                      "validation": evaluator.info.get("validation")},

@@ -84,7 +84,7 @@ def l2p(pred_global_positions, true_global_positions, mean, std) -> float:
     return float(np.mean(np.sqrt(np.sum(d ** 2, axis=(2, 3)))))
 
 
-def npss(pred, true, spectrum: str = "lafan1") -> float:
+def npss(pred, true, spectrum: str = "lafan1", mask=None) -> float:
     """(B,T,C), (B,T,C) -> float. NPSS (Gopalakrishnan et al. 2019) as in LaFAN1's ``benchmarks.fast_npss``.
 
     Per sequence and channel: power spectrum along time, normalised to sum 1, cumulated over frequency; EMD = L1
@@ -93,6 +93,7 @@ def npss(pred, true, spectrum: str = "lafan1") -> float:
     bins. ``spectrum="rfft"`` uses |rfft|^2 (the textbook power spectrum; numbers differ from published ones).
     Channels with zero power get an all-zero normalised spectrum (the benchmark would divide by zero); if the
     truth has zero power everywhere the average is unweighted. For LaFAN1 pass global quats as (B,T,J*4).
+    ``mask`` (B, C) bool: only those (sequence, channel) pairs count (a joint a sequence lacks is left out).
     """
     p = _as_batched(pred, 3, "pred")
     t = _as_batched(true, 3, "true")
@@ -110,20 +111,33 @@ def npss(pred, true, spectrum: str = "lafan1") -> float:
         return np.cumsum(np.where(total[:, None, :] > 0, power / safe, 0.0), axis=1)
 
     emd = np.sum(np.abs(cdf(pp, p_tot) - cdf(tp, t_tot)), axis=1)     # (B,C)
+    if mask is not None:
+        mask = np.broadcast_to(np.asarray(mask, dtype=bool), emd.shape)
+        if not mask.any():
+            raise MetricError("npss: the mask leaves no channel to score")
+        t_tot, emd = t_tot * mask, np.where(mask, emd, 0.0)
+        if not np.any(t_tot > 0):
+            return float(emd.sum() / mask.sum())
     if not np.any(t_tot > 0):
         return float(np.mean(emd))
     return float(np.average(emd, weights=t_tot))
 
 
-def mean_position_error(pred_positions, true_positions) -> float:
+def mean_position_error(pred_positions, true_positions, mask=None) -> float:
     """(B,T,J,3) or (T,J,3), same shape -> float in the positions' units. Mean Euclidean distance between pred
-    and true joint positions over every joint of every frame given (pass only the frames to be scored)."""
+    and true joint positions over every joint of every frame given (pass only the frames to be scored);
+    ``mask`` (B, J) bool: only those joints of each sequence count (a joint a sequence lacks is left out)."""
     p = _as_batched(pred_positions, 4, "pred_positions")
     t = _as_batched(true_positions, 4, "true_positions")
     _same_shape(p, t, "pred_positions", "true_positions")
     if p.size == 0:
         raise MetricError("mean_position_error: no positions")
-    return float(np.mean(np.linalg.norm(p - t, axis=-1)))
+    if mask is None:
+        return float(np.mean(np.linalg.norm(p - t, axis=-1)))
+    m = np.broadcast_to(np.asarray(mask, dtype=bool)[:, None, :], p.shape[:3])
+    if not m.any():
+        raise MetricError("mean_position_error: the mask leaves no joint to score")
+    return float(np.linalg.norm(p - t, axis=-1)[m].mean())
 
 
 def keyframe_error(pred_positions, true_positions, keyframe_mask, unit_to_m: float = 0.01) -> float:
