@@ -256,6 +256,10 @@ class TrainConfig:
     # Draw windows of rare contents more often: each weighs (its content's window count) ** -balance_contents
     # (data/dataset.content_balanced_weights); 0 = uniform over windows (the paper), 1 = every content alike.
     balance_contents: float = 0.0
+    # Draw each training window with weight 1 / (its clip's frame phases): every second of motion counts alike,
+    # whatever the clip's frame rate (a 120 fps clip at 15 fps gives 8 phase sequences, a 30 fps one 2). False:
+    # windows uniformly, as stages 1-6 were trained (all their clips 30 fps).
+    balance_phases: bool = False
     # Share of windows whose arms (both sided chains above the hips, data/dataset.arm_columns) move as another
     # window's of the same batch does, frame for frame: gestures over other legs and root paths; 0 = off (the paper).
     arm_mix_prob: float = 0.0
@@ -270,6 +274,9 @@ class TrainConfig:
     # Residual models: scale the diffused residual to unit std per dimension (statistics saved in the checkpoint).
     residual_scaling: bool = False
     scale_batches: int = 16  # batches of 64 training windows the residual's std is fitted on (training/loop.fit_scale)
+    # Fine-tuning (--init): keep the checkpoint's feature normaliser and residual scale instead of fitting both to
+    # the new dataset, so the network's inputs and outputs keep their meaning (False: refit, as stages 1-6 did).
+    keep_init_scales: bool = False
     # best/ is the checkpoint with the lowest validation "loss" (the mixture's five terms), or the best
     # "benchmark" score: the mean LaFAN1 L2P ratio to interpolation at 5/15/30 frames on validation windows.
     select_on: str = "loss"

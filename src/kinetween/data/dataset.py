@@ -203,6 +203,16 @@ def content_balanced_weights(dataset: Dataset, split: str, power: float) -> np.n
     return w / w.sum()
 
 
+def phase_balanced_weights(dataset: Dataset, split: str) -> np.ndarray:
+    """Draw probabilities of the rows of ``dataset.windows(split)`` that weigh each window 1 / (the number of
+    frame-phase sequences of its clip): a clip resampled from 120 fps to 15 fps is stored as 8 phase sequences, one
+    from 30 fps as 2, so uniform draws would see each second of the first 4 times as often."""
+    seq_clip = dataset.arrays["sequence_clip"]
+    phases = np.bincount(seq_clip, minlength=len(dataset.meta["clips"]))
+    w = 1.0 / phases[seq_clip[dataset.windows(split)[:, 0]]].astype(np.float64)
+    return w / w.sum()
+
+
 # --------------------------------------------------------------------------------------- batches
 
 @dataclass

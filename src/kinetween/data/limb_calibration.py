@@ -16,6 +16,7 @@ from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.reference_pose import about_axis, hinge_twist
 from kinetween.data.rig_names import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
+from kinetween.data.rotations import quat_inverse, quat_multiply
 from kinetween.data.skeleton import Skeleton
 
 
@@ -96,3 +97,26 @@ def plant_feet(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_o
         M[bidx[foot]] = M[bidx[foot]] @ turn
         if drivers[toes] >= 0 and foot.replace("Foot", "Toes") not in BODY_AIMS:
             M[toes] = M[toes] @ turn
+
+
+def forearm_twist(motion: Motion, pairs=(("LowerArm_L", "Hand_L"), ("LowerArm_R", "Hand_R"))) -> Motion:
+    """A motion on the body with each hand's twist about the forearm's bone moved into the forearm, frame by
+    frame: the same joint positions and the same hand orientations, with the forearm turning (pronation and
+    supination) as the training body's forearms do. Rigs differ in which joint carries that twist: on the CMU salsa
+    rig it is the hand (its twist about the bone varies by 25 degrees, std, against the training body's 0-4, so the
+    retargeted clips' hand rotations sat up to 13 std off the training data's and, trained on, would have inflated
+    the residual scale of those columns tenfold). Used on retargeted clips before training (``prepare``); it is
+    not invertible in general, so the in-betweening path (``retarget.rig_to_body`` / ``body_to_rig``) keeps the
+    rig's own split."""
+    names = motion.skeleton.names
+    rot = np.array(motion.local_rotations, dtype=np.float64, copy=True)  # (T, J, 4) XYZW
+    for forearm, hand in pairs:
+        f, h = names.index(forearm), names.index(hand)
+        axis = motion.local_positions[0, h] / np.linalg.norm(motion.local_positions[0, h])
+        q = rot[:, h]
+        twist = np.concatenate([(q[:, :3] @ axis)[:, None] * axis, q[:, 3:]], axis=1)
+        norm = np.linalg.norm(twist, axis=1, keepdims=True)
+        twist = np.where(norm > 1e-9, twist / np.maximum(norm, 1e-12), np.array([0.0, 0.0, 0.0, 1.0]))
+        rot[:, f] = np.asarray(quat_multiply(rot[:, f], twist))
+        rot[:, h] = np.asarray(quat_multiply(quat_inverse(twist), q))
+    return Motion(motion.skeleton, motion.fps, rot, motion.local_positions)

@@ -140,13 +140,16 @@ def _body_of(motion):
 
 def _retarget(motion, body):
     """A clip of another rig -> ((the clip on ``body``, its meta entry), None), or (None, why it does not map).
-    Body joints the rig lacks keep the body's reference (standing) pose relative to their parent."""
+    Body joints the rig lacks keep the body's reference (standing) pose relative to their parent; the hands' twist
+    moves into the forearms (``limb_calibration.forearm_twist``)."""
+    from kinetween.data.limb_calibration import forearm_twist
     from kinetween.data.retarget import detect_mapping, rig_to_body
     from kinetween.errors import RetargetError
 
     try:
         mapping = detect_mapping(motion.skeleton)
         on_body, mask = rig_to_body(motion, mapping, body=body)
+        on_body = forearm_twist(on_body)  # each forearm turning as the training body's do
     except RetargetError as err:
         return None, str(err)
     if not (np.isfinite(on_body.local_rotations).all() and np.isfinite(on_body.local_positions).all()):

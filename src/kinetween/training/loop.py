@@ -22,8 +22,9 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from kinetween.config import Config, apply_overrides, config_from_json, get_preset
-from kinetween.data.dataset import arm_columns, content_balanced_weights, dataset_mirror, draw_batch, load_dataset
-from kinetween.data.features import body_subtree, canonicalize_window, features_to_positions
+from kinetween.data.dataset import (arm_columns, content_balanced_weights, dataset_mirror, draw_batch, load_dataset,
+                                   phase_balanced_weights)
+from kinetween.data.features import Normalizer, body_subtree, canonicalize_window, features_to_positions
 from kinetween.diffusion.conditioning import (KinetweenModel, fit_residual_scale, make_condition, predict_target,
                                              target_from_x0, x0_from_target)
 from kinetween.diffusion.keyframes import EXTRAPOLATING_PATTERNS, draw_keyframe_mask, lafan_masks
@@ -287,11 +288,16 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     residual_scale = None
     if init_from is not None and not resume:
         init_weights(model, ema, init_from, config, dataset)
+        if tcfg.keep_init_scales:
+            dataset, residual_scale = _init_scales(init_from, dataset)
     if resume:
         info, np_state = load_train_state(out_dir / "last", model, optimizer)
         ema.load_state_dict(load_ema(out_dir / "last"))
-        scale = read_config(out_dir / "last")["data"].get("residual_scale")
-        residual_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        if tcfg.keep_init_scales:  # the normaliser the run started with, not the dataset's
+            dataset, residual_scale = _init_scales(out_dir / "last", dataset)
+        else:
+            scale = read_config(out_dir / "last")["data"].get("residual_scale")
+            residual_scale = None if scale is None else np.asarray(scale, dtype=np.float32)
         step, best_val, t_spent = info["step"], info["best_val"], info.get("train_seconds", 0.0)
         best_val = resumed_best(out_dir, best_val)  # best/'s own score (a kill may have come before best/)
         if np_state is not None and world == 1:
@@ -302,12 +308,15 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     shard = np.arange(len(dataset.windows("train")))[rank::world]
     mirror = dataset_mirror(dataset) if tcfg.mirror_prob > 0 else None
     weights = content_balanced_weights(dataset, "train", tcfg.balance_contents)
+    if tcfg.balance_phases:
+        weights = phase_balanced_weights(dataset, "train") * (1.0 if weights is None else weights)
+        weights /= weights.sum()
     arm_cols = arm_columns(dataset) if tcfg.arm_mix_prob > 0 else None
     if tcfg.batch_size % world:
         raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes", param="batch_size")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
-    if not resume:  # the same on every rank: drawn from its own seeded stream (a fine-tuning run's baseline or
-        residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))  # mixture may differ)
+    if not resume and residual_scale is None:  # the same on every rank: its own seeded stream (a fine-tuning
+        residual_scale = fit_scale(config, dataset, np.random.default_rng([tcfg.seed, 99]))  # run's may differ)
     data = dataset_json(dataset, residual_scale)
     scored = position_scale(config, dataset, position_std)
     sampler_model = KinetweenModel(ema, schedule, config, dataset.skeleton, dataset.layout, dataset.normalizer,
@@ -450,6 +459,17 @@ def init_weights(model, ema, checkpoint, config: Config, dataset) -> None:
     state = load_ema(checkpoint, config)
     model.load_state_dict(state)
     ema.load_state_dict(state)
+
+
+def _init_scales(checkpoint, dataset):
+    """``dataset`` with ``checkpoint``'s feature normaliser, and the checkpoint's residual scale (``keep_init_scales``).
+    A dataset with other motion (other rigs' retargeted clips: the CMU salsa rig's hands twist where the training
+    body's forearms do) would otherwise refit both, up to 10x on some columns, and the fine-tuned network would
+    start from inputs and outputs that no longer mean what it learned."""
+    data = read_config(Path(checkpoint))["data"]
+    scale = data.get("residual_scale")
+    return (replace(dataset, normalizer=Normalizer.from_json(data["normalizer"])),
+            None if scale is None else np.asarray(scale, dtype=np.float32))
 
 
 def _start_log(csv_path: Path, fields: list[str]) -> None:
