@@ -7,36 +7,21 @@ One server and one Blender run for the whole file (about 15-20 s on two busy cor
 Blender has no window, which ``ed.undo`` needs; the operators' ``bl_options`` are checked instead.
 """
 
-import json
 import os
-import shutil
-import socket
-import subprocess
-import sys
-import time
-import urllib.request
-from pathlib import Path
 
 import numpy as np
 import pytest
+from blender_helpers import free_port, needs_blender, post, run_blender, server, to_blender  # noqa: F401
 
 from kinetween.assets import CLIPS
-from kinetween.cli import main
 from kinetween.data.bvh import load_bvh, read_bvh_text
 from kinetween.data.kinematics import global_positions
 from kinetween.sampling.inbetween import SampleConfig
 
 CLIP = CLIPS / "dataset-2_run_active_001.bvh"
 KEYS = [1, 21, 41]  # Blender frames (BVH frame k is frame 1 + k) kept as key poses: 30 fps, so model frames 0, 10, 20
-BLENDER = os.environ.get("KINETWEEN_BLENDER") or shutil.which("blender")
-# Or a Python with Blender as a module (pip install bpy==4.5.*, Python 3.11): the 4.4+ action API without a build.
-BPY_PYTHON = os.environ.get("KINETWEEN_BPY_PYTHON")
-KINETWEEN = Path(sys.executable).with_name("kinetween")
 
-pytestmark = [pytest.mark.blender,
-              pytest.mark.skipif(BLENDER is None and BPY_PYTHON is None,
-                                 reason="Blender not found (not on PATH, KINETWEEN_BLENDER and KINETWEEN_BPY_PYTHON "
-                                 "unset); install Debian's blender package to run these")]
+pytestmark = needs_blender
 
 SCRIPT = r'''
 import builtins, json, sys, traceback
@@ -51,7 +36,7 @@ addon_utils.enable("kinetween_addon", default_set=True)
 import kinetween_addon
 out["enabled"] = "kinetween_addon" in bpy.context.preferences.addons
 prefs = bpy.context.preferences.addons["kinetween_addon"].preferences
-prefs.auto_start = False
+prefs.auto_start, prefs.command = False, args["kinetween"]  # the command: Fill bone mapping runs `kinetween map`
 sent = []
 _request = kinetween_addon.client.request
 def recording(address, method, path, body=None, **kw):
@@ -144,7 +129,7 @@ try:
     # operator that changes data is an undo step.
     out["undo"] = {op.bl_idname: sorted(op.bl_options) for op in (kinetween_addon.KINETWEEN_OT_inbetween,
                    kinetween_addon.KINETWEEN_OT_another, kinetween_addon.KINETWEEN_OT_stitch,
-                   kinetween_addon.KINETWEEN_OT_map_bones)}
+                   kinetween_addon.KINETWEEN_OT_map_bones, kinetween_addon.KINETWEEN_OT_clear_bones)}
 
     # Stitch: the full clip with itself, through two selected NLA strips.
     track = arm.animation_data.nla_tracks.new()
@@ -161,7 +146,7 @@ try:
         out["stitch_heads"] = heads(arm, stitched, range(1, int(stitched.frame_range[1]) + 1))
     out["stitch_sent"] = list(sent)
 
-    # A renamed rig: refused with the joints named, then mapped and the same request.
+    # A renamed rig: mapped by the server from its names; then through the Bone mapping, the same answer.
     other = import_clip()
     for b in other.data.bones:
         b.name = "rig:" + b.name
@@ -171,12 +156,18 @@ try:
         for kp in [kp for kp in fc.keyframe_points if int(round(kp.co.x)) not in args["keys"]][::-1]:
             fc.keyframe_points.remove(kp)
     s.samples = 1
-    out["renamed_refused"] = run("inbetween")
-    out["mapped"] = run("map_bones")
     sent.clear()
     out["renamed"] = run("inbetween")
     out["renamed_sent"] = list(sent)
     out["renamed_heads"] = heads(other, other.animation_data.action, range(args["keys"][0], args["keys"][-1] + 1))
+    other.animation_data.action = moved
+    out["mapped"] = run("map_bones")
+    out["mapped_rows"] = {e.joint: e.bone for e in other.data.kinetween_bones}
+    sent.clear()
+    out["remapped"] = run("inbetween")
+    out["remapped_sent"] = list(sent)
+    out["remapped_heads"] = heads(other, other.animation_data.action, range(args["keys"][0], args["keys"][-1] + 1))
+    other.data.kinetween_bones.clear()
 
     # Quaternion bones (as most rigs from elsewhere): the same key poses as quaternion keys.
     quat = import_clip()
@@ -211,7 +202,14 @@ try:
     odd = bpy.context.active_object
     odd.animation_data_create()
     odd.animation_data.action = bpy.data.actions.new("odd")
+    bpy.ops.object.mode_set(mode="POSE")
+    for f in (1, 11):
+        odd.pose.bones["Bone"].keyframe_insert("rotation_quaternion", frame=f)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    before = {a.name for a in bpy.data.actions}
     out["unrelated"] = run("inbetween")
+    out["unrelated_made"] = sorted({a.name for a in bpy.data.actions} - before)
+    out["unrelated_action"] = odd.animation_data.action.name
     bpy.context.view_layer.objects.active = arm
     arm.animation_data.action = bpy.data.actions["keys"]
     s.address = args["dead_address"]
@@ -232,72 +230,17 @@ with open(args["out"], "w") as f:
 '''
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-LOCAL = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # never through an HTTP proxy
-
-
-def _post(address, path, body):
-    req = urllib.request.Request(address + path, data=json.dumps(body).encode(), method="POST",
-                                 headers={"Content-Type": "application/json"})
-    with LOCAL.open(req, timeout=120) as r:
-        return json.loads(r.read())
-
-
-@pytest.fixture(scope="module")
-def server():
-    """``kinetween serve`` on a free port; stopped by its PID."""
-    port = _free_port()
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "no_proxy": "127.0.0.1"}
-    proc = subprocess.Popen([str(KINETWEEN), "serve", "--port", str(port)], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-    address = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(300):
-            try:
-                LOCAL.open(address + "/api/health", timeout=1).read()
-                break
-            except OSError:
-                assert proc.poll() is None, proc.stderr.read()
-                time.sleep(0.1)
-        yield address
-    finally:
-        proc.terminate()
-        proc.wait(10)
-
-
 @pytest.fixture(scope="module")
 def blender(server, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("addon")
-    assert main(["blender-addon", "--out", str(tmp / "kinetween_blender.zip")]) == 0
     (tmp / "script.py").write_text(SCRIPT)
-    args = {"zip": str(tmp / "kinetween_blender.zip"), "clip": str(CLIP), "keys": KEYS, "address": server,
-            "dead_address": f"http://127.0.0.1:{_free_port()}", "out": str(tmp / "out.json"),
-            "kinetween": str(KINETWEEN)}
-    env = {**os.environ, "BLENDER_USER_CONFIG": str(tmp / "config"), "BLENDER_USER_SCRIPTS": str(tmp / "scripts"),
-           "OMP_NUM_THREADS": "1"}
-    command = [BPY_PYTHON, str(tmp / "script.py")] if BPY_PYTHON else \
-        [BLENDER, "-b", "--factory-startup", "--python", str(tmp / "script.py")]
-    proc = subprocess.run(command + ["--", json.dumps(args)], capture_output=True, text=True, timeout=240, env=env)
-    assert proc.returncode == 0 and (tmp / "out.json").exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
-    out = json.loads((tmp / "out.json").read_text())
-    assert "exception" not in out, out["exception"]
-    assert (tmp / "scripts" / "addons" / "kinetween_addon" / "__init__.py").exists()  # installed in the temp profile
-    return out
-
-
-def to_blender(p):
-    """(..., 3) Y-up points -> Blender's Z-up (x, -z, y)."""
-    return np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
+    return run_blender(tmp / "script.py", {"clip": str(CLIP), "keys": KEYS, "address": server,
+                                           "dead_address": f"http://127.0.0.1:{free_port()}"}, tmp)
 
 
 def api_heads(server, body):
     """The API's joint positions for ``body`` (sent again), in Blender's axes, and the joint names."""
-    out = _post(server, "/api/inbetween", body)
+    out = post(server, "/api/inbetween", body)
     motion = read_bvh_text(out["motions"][0]["bvh"])
     return to_blender(global_positions(motion)), list(motion.skeleton.names)
 
@@ -347,7 +290,8 @@ def test_key_between_model_frames_is_a_warning(blender):
 
 def test_operators_are_undo_steps(blender):
     assert blender["undo"] == {op: ["REGISTER", "UNDO"] for op in ("kinetween.inbetween", "kinetween.another_variant",
-                                                                   "kinetween.stitch", "kinetween.map_bones")}
+                                                                   "kinetween.stitch", "kinetween.map_bones",
+                                                                   "kinetween.clear_bones")}
 
 
 def test_stitch_selected_actions(blender, server):
@@ -362,21 +306,32 @@ def test_stitch_selected_actions(blender, server):
     [sent] = [x["body"] for x in blender["stitch_sent"] if x["path"] == "/api/stitch"]
     assert (sent["transition"], len(sent["clips"])) == (20, 2)
     assert abs(sent["noise_scale"] - SampleConfig().noise_scale) < 1e-6
-    motion = read_bvh_text(_post(server, "/api/stitch", sent)["motion"]["bvh"])
+    motion = read_bvh_text(post(server, "/api/stitch", sent)["motion"]["bvh"])
     api = to_blender(global_positions(motion))
     assert worst_difference(heads, api, list(motion.skeleton.names), 1) < 1e-3
 
 
-def test_renamed_rig_through_the_mapping(blender, server):
-    refused = blender["renamed_refused"]["error"]
-    assert "22 of the model's 22 joints have no bone: joint_Root, Hips, Spine" in refused
-    assert "rig:Hips" in refused and "Bone mapping" in refused
-    assert blender["mapped"]["status"] == "mapped 22 of 22 joints"
+def test_renamed_rig_without_and_with_a_mapping(blender, server):
+    """The model's skeleton under other names is another rig now: the server maps it from the names (no Bone
+    mapping), and answers on its own bones; the Bone mapping filled by `kinetween map` gives the same answer."""
     assert blender["renamed"]["result"] == ["FINISHED"], blender["renamed"]
     [body] = [s["body"] for s in blender["renamed_sent"] if s["path"] == "/api/inbetween"]
-    assert body["motion"] == blender["sent"][0]["body"]["motion"]  # the same key poses, on the model's names
+    assert "map" not in body and "ROOT rig:joint_Root" in body["motion"] and "JOINT rig:Hips" in body["motion"]
+    # the same key poses as the plain rig's, under the bones' own names
+    assert body["motion"].replace("rig:", "") == blender["sent"][0]["body"]["motion"]
     api, api_names = api_heads(server, body)
-    assert worst_difference(blender["renamed_heads"], api, api_names, KEYS[0], prefix="rig:") < 1e-3
+    assert all(n.startswith("rig:") for n in api_names)
+    assert worst_difference(blender["renamed_heads"], api, api_names, KEYS[0]) < 1e-3
+    clip_fk, names = to_blender(global_positions(load_bvh(CLIP))), list(load_bvh(CLIP).skeleton.names)
+    for f in KEYS:  # the key poses exact on every bone
+        got = np.array([blender["renamed_heads"][str(f)]["rig:" + n] for n in names])
+        assert np.abs(got - clip_fk[f - 1]).max() < 1e-3
+    assert blender["mapped"]["status"] == "mapped 21 of 21 joints", blender["mapped"]
+    assert blender["mapped_rows"]["Hips"] == "rig:Hips" and "joint_Root" not in blender["mapped_rows"]
+    assert blender["remapped"]["result"] == ["FINISHED"], blender["remapped"]
+    [body] = [s["body"] for s in blender["remapped_sent"] if s["path"] == "/api/inbetween"]
+    assert body["map"]["format"] == "kinetween-rig-mapping" and body["map"]["body"]["Hips"] == ["rig:Hips"]
+    assert worst_difference(blender["remapped_heads"], api, api_names, KEYS[0]) < 1e-3
 
 
 def test_quaternion_rig(blender, server):
@@ -388,9 +343,10 @@ def test_quaternion_rig(blender, server):
 
 
 def test_bad_rig_and_stopped_server_are_reports(blender):
-    message = blender["unrelated"]["error"]
-    assert "Armature: 22 of the model's 22 joints have no bone: joint_Root, Hips" in message
-    assert "its bones not in the model: Bone" in message
+    message = blender["unrelated"]["status"]  # the report's one line
+    assert message == "error: /api/inbetween: motion: not the model's skeleton, and it does not map onto the model's " \
+        "body: left leg: no knee/shin joint found (candidates: Bone)", message
+    assert blender["unrelated_made"] == [] and blender["unrelated_action"] == "odd"  # nothing made or changed
     stopped = blender["stopped"]["error"]
     assert "no kinetween server at http://127.0.0.1:" in stopped and "start one with `kinetween serve`" in stopped
     assert blender["stopped"]["status"].startswith("error: no kinetween server")

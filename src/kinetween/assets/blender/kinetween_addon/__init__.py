@@ -1,8 +1,10 @@
 """kinetween for Blender: in-between the key poses of the active armature's action, and stitch actions, with a
-running ``kinetween serve`` (started when none answers and the ``kinetween`` command is found).
+running ``kinetween serve`` (started when none answers and the ``kinetween`` command is found). Any armature: its
+own bones go to the server (``rig.py``), which maps them onto the model's body (or takes the Bone mapping,
+``mapping.py``) and answers on the same bones.
 
 Blender 3.4 to 5.x (tested: 3.4.1, and 4.5.17 and 5.0.1 as the bpy module). Where the API differs (actions with
-slots and layers from 4.4; ``Action.fcurves`` removed in 5.0) ``rig.py`` picks the calls by ``bpy.app.version``.
+slots and layers from 4.4; ``Action.fcurves`` removed in 5.0) ``actions.py`` picks the calls by ``bpy.app.version``.
 Errors are reports (status bar / Info), never a traceback dialog; every operator that changes data is an undo step.
 """
 
@@ -23,9 +25,11 @@ import traceback
 import bpy
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from . import client
+from . import client, mapping
+from .actions import AddonError, Curves, action_slot
+from .bvh import BVHMotion
 from .panel import panels
-from .rig import AddonError, BVHMotion, Curves, Rig, action_slot
+from .rig import Rig
 
 KEYS_PROP = "kinetween_keys"  # on a generated action: the name of the action its key poses came from
 
@@ -52,8 +56,9 @@ class KinetweenPreferences(bpy.types.AddonPreferences):
 
 
 class KinetweenBone(bpy.types.PropertyGroup):
-    joint: StringProperty(name="Joint", description="a joint of the model's skeleton")
-    bone: StringProperty(name="Bone", description="the armature's bone for this joint (empty: the same name)")
+    joint: StringProperty(name="Joint", description="a joint of the model's body")
+    bone: StringProperty(name="Bone", description="the armature's bone for this joint, or several separated by "
+                         "commas (e.g. three spine bones on Spine); empty: the rig has none")
 
 
 class KinetweenSettings(bpy.types.PropertyGroup):
@@ -76,8 +81,9 @@ class KinetweenSettings(bpy.types.PropertyGroup):
     frame_start: IntProperty(name="Start", default=1, description="first frame of the output")
     frame_end: IntProperty(name="End", default=81, description="last frame of the output")
     scale: FloatProperty(name="cm per unit", default=1.0, min=1e-6,
-                         description="centimetres per Blender unit (1: an armature imported from kinetween's BVH "
-                         "at scale 1; 100: a rig in metres)")
+                         description="centimetres per Blender unit, for an armature on the model's own skeleton "
+                         "(1: imported from kinetween's BVH at scale 1; 100: in metres). Other rigs are "
+                         "retargeted, their units found from their size: 1 suits them")
     transition: IntProperty(name="Transition", default=30, min=1, max=10000,
                             description="new frames between stitched actions (at the scene's frame rate)")
 
@@ -107,9 +113,11 @@ def _server(context):
     return address, info
 
 
-def _rig(obj, info, scale) -> Rig:
-    table = {e.joint: e.bone for e in obj.data.kinetween_bones if e.bone}
-    return Rig(obj, info["model"]["skeleton"], table, scale)
+def _rig(obj, scale) -> tuple:
+    """(the armature as a Rig, the ``map`` to send: the Bone mapping's rows, or None when they are empty)."""
+    rig = Rig(obj, scale)
+    table = mapping.table_of(obj.data)
+    return rig, (rig.mapping(table) if table else None)
 
 
 def _keys_action(obj):
@@ -157,7 +165,7 @@ def inbetween_requests(context, seeds) -> tuple:
     scene, s = context.scene, context.scene.kinetween
     obj = _armature(context)
     address, info = _server(context)
-    rig = _rig(obj, info, s.scale)
+    rig, rig_map = _rig(obj, s.scale)
     action, slot = _keys_action(obj)
     curves = Curves(action, slot)
     if s.key_source == "MARKERS":
@@ -187,6 +195,9 @@ def inbetween_requests(context, seeds) -> tuple:
     bodies = [{"motion": bvh, "at": at, "length": length, "seed": seed, "num_samples": 1,
                "num_inference_steps": s.steps, "noise_scale": s.variety, "fps": fps, "include_positions": False}
               for seed in seeds]
+    if rig_map is not None:
+        for body in bodies:
+            body["map"] = rig_map
     return address, rig, curves, keys, start, end, bodies, [(f, model_fps) for f in warnings]
 
 
@@ -198,10 +209,9 @@ def _action_name(base: str, suffix: str) -> str:
     return base + suffix
 
 
-def _location_joints(rig, curves) -> set:
-    """Joints that get location keys: the trajectory joint and those above it, and bones keyed in location."""
-    out = set(range(rig.trajectory + 1))
-    return out | {j for j, b in enumerate(rig.bones) if curves.has(b, "location")}
+def _location_bones(rig, curves) -> set:
+    """Bones keyed in location (they keep location keys; the answer adds those it moves)."""
+    return {b for b in rig.bones if curves.has(b, "location")}
 
 
 def run_inbetween(op, context, seeds) -> str:
@@ -219,7 +229,7 @@ def run_inbetween(op, context, seeds) -> str:
         motion.rows = motion.rows[:end - start + 1]
         motion.num_frames = len(motion.rows)
         action = rig.write_action(_action_name(curves.action.name, f" kinetween seed {body['seed']}"), motion, start,
-                                  keep=(curves, set(keys)), location_joints=_location_joints(rig, curves))
+                                  keep=(curves, set(keys)), location_bones=_location_bones(rig, curves))
         action[KEYS_PROP] = curves.action.name
         action["kinetween_seed"] = body["seed"]
         names.append(action.name)
@@ -273,8 +283,8 @@ class KINETWEEN_OT_stitch(_Operator, bpy.types.Operator):
                         key=lambda st: st.frame_start)
         if len(strips) < 2:
             raise AddonError(f"select two or more NLA strips of {obj.name} to stitch (selected: {len(strips)})")
-        address, info = _server(context)
-        rig = _rig(obj, info, s.scale)
+        address, _ = _server(context)
+        rig, rig_map = _rig(obj, s.scale)
         fps = _scene_fps(context.scene)
         clips = []
         for st in strips:
@@ -282,14 +292,16 @@ class KINETWEEN_OT_stitch(_Operator, bpy.types.Operator):
             curves = Curves(st.action, slot or action_slot(obj, st.action))
             a, b = (int(round(v)) for v in st.action.frame_range)
             clips.append({"motion": rig.bvh_text([rig.pose_matrices(curves, f) for f in range(a, b + 1)], fps)})
-        out = client.request(address, "POST", "/api/stitch", {
-            "clips": clips, "transition": s.transition, "seed": s.seed, "num_inference_steps": s.steps,
-            "noise_scale": s.variety, "include_positions": False})
+        body = {"clips": clips, "transition": s.transition, "seed": s.seed, "num_inference_steps": s.steps,
+                "noise_scale": s.variety, "include_positions": False}
+        if rig_map is not None:
+            body["map"] = rig_map
+        out = client.request(address, "POST", "/api/stitch", body)
         motion = BVHMotion(out["motion"]["bvh"])
         first = int(round(strips[0].action.frame_range[0]))
         name = _action_name("+".join(st.action.name for st in strips), f" stitch seed {s.seed}")
         curves = Curves(strips[0].action, action_slot(obj, strips[0].action))
-        action = rig.write_action(name, motion, first, location_joints=_location_joints(rig, curves))
+        action = rig.write_action(name, motion, first, location_bones=_location_bones(rig, curves))
         action["kinetween_stitch"] = [st.action.name for st in strips]
         action["kinetween_seed"] = s.seed
         spans = ", ".join(f"{first + a}-{first + b}" for a, b in out["transitions"])
@@ -308,8 +320,8 @@ class KINETWEEN_OT_connect(_Operator, bpy.types.Operator):
 
 
 class KINETWEEN_OT_map_bones(_Operator, bpy.types.Operator):
-    """Fill the bone mapping: each model joint gets the bone of the same name, or the one whose name ends with
-    it (ignoring case, prefixes such as "mixamorig:" and punctuation)"""
+    """Fill the bone mapping with what `kinetween map` detects from the bones' names and hierarchy (one row per
+    joint of the model's body); correct any row by hand. Rows that name bones are sent as the mapping"""
     bl_idname = "kinetween.map_bones"
     bl_label = "Fill bone mapping"
     bl_options = {"REGISTER", "UNDO"}
@@ -317,32 +329,37 @@ class KINETWEEN_OT_map_bones(_Operator, bpy.types.Operator):
     def run(self, context):
         obj = _armature(context)
         _, info = _server(context)
+        rig = Rig(obj, context.scene.kinetween.scale)
+        prefs = _prefs(context)
+        try:
+            detected, failure = mapping.detect(prefs.command if prefs else "kinetween",
+                                               rig.bvh_text([rig.rest], _scene_fps(context.scene))), None
+        except AddonError as e:
+            detected, failure = None, str(e)
+        joints = mapping.body_joints(info)
+        mapped, empty = mapping.fill(obj.data, joints, detected, dict(zip(rig.joints, rig.bones)))
+        message = f"mapped {mapped} of {len(joints)} joints" + \
+            (f"; no bone for: {', '.join(empty)}" if empty else "")
+        if failure:
+            message = f"{failure}; fill the rows by hand ({message})"
+            self.report({"WARNING"}, message)
+        return message
 
-        def norm(n):
-            return "".join(c for c in n.lower() if c.isalnum())
 
-        bones = [b.name for b in obj.data.bones]
-        table = obj.data.kinetween_bones
-        old = {e.joint: e.bone for e in table}
-        table.clear()
-        unmatched = []
-        for joint in info["model"]["skeleton"]["names"]:
-            found = old.get(joint) if old.get(joint) in bones else None
-            if found is None and joint in bones:
-                found = joint
-            if found is None:
-                cands = [b for b in bones if norm(b).endswith(norm(joint))]
-                found = min(cands, key=len) if cands else ""
-            entry = table.add()
-            entry.joint, entry.bone = joint, found
-            if not found:
-                unmatched.append(joint)
-        return (f"mapped {len(table) - len(unmatched)} of {len(table)} joints" +
-                (f"; no bone found for: {', '.join(unmatched)}" if unmatched else ""))
+class KINETWEEN_OT_clear_bones(_Operator, bpy.types.Operator):
+    """Empty the bone mapping: the server detects the mapping from the bones' names and hierarchy"""
+    bl_idname = "kinetween.clear_bones"
+    bl_label = "Clear bone mapping"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        obj = _armature(context)
+        obj.data.kinetween_bones.clear()
+        return f"{obj.name}: bone mapping cleared (detected by the server from the bone names)"
 
 
 CLASSES = [KinetweenPreferences, KinetweenBone, KinetweenSettings, KINETWEEN_OT_inbetween, KINETWEEN_OT_another,
-           KINETWEEN_OT_stitch, KINETWEEN_OT_connect, KINETWEEN_OT_map_bones] + panels()
+           KINETWEEN_OT_stitch, KINETWEEN_OT_connect, KINETWEEN_OT_map_bones, KINETWEEN_OT_clear_bones] + panels()
 
 
 def register():

@@ -1,4 +1,5 @@
-"""The sidebar panel of the 3D View and the Dope Sheet (tab kinetween) and its Bone mapping sub-panel."""
+"""The sidebar panel of the 3D View and the Dope Sheet (tab kinetween) and its Bone mapping sub-panel (an override
+of the mapping the server detects: empty unless filled)."""
 
 import bpy
 
@@ -56,10 +57,18 @@ def _draw_main(layout, context):
 
 def _draw_mapping(layout, context):
     obj = context.active_object
-    layout.operator("kinetween.map_bones", icon="BONE_DATA")
+    row = layout.row(align=True)
+    row.operator("kinetween.map_bones", icon="BONE_DATA")
+    row.operator("kinetween.clear_bones", text="", icon="X")
+    if not len(obj.data.kinetween_bones):
+        layout.label(text="Empty: the server maps the bones")
+        layout.label(text="from their names")
     col = layout.column(align=True)
     for entry in obj.data.kinetween_bones:
-        col.prop_search(entry, "bone", obj.data, "bones", text=entry.joint)
+        if "," in entry.bone:  # several bones on one joint: typed as a list
+            col.prop(entry, "bone", text=entry.joint)
+        else:
+            col.prop_search(entry, "bone", obj.data, "bones", text=entry.joint)
 
 
 def panels():

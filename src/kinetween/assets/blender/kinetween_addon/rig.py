@@ -1,155 +1,76 @@
-"""An armature and its actions <-> BVH text on the model's skeleton, in pure Python (mathutils).
+"""An armature and its actions <-> BVH text on the armature's own bones, in pure Python (mathutils).
+
+Every bone is a BVH joint, under its own name (``bvh.joint_names``: whitespace and braces become "_") and its own
+parent, parents first; an armature with several root bones gets one more joint above them, ``kinetween_root`` at
+the object's origin, which never moves and is never written back. The server finds how the rig maps onto the
+model's body from those names and that hierarchy (as ``kinetween map`` does), or takes the Bone mapping.
 
 Conventions (those of kinetween's files and of ``export_poses.py``): Y up, a Blender world point (x, y, z) is the
-BVH point (x, z, -y); lengths are Blender units times ``scale`` (1 for an armature imported from kinetween's BVH
-at scale 1, where a unit is a centimetre). A BVH joint's rotation is the rotation that takes the rest pose to
-the pose, in world axes relative to its parent's, which is what Blender's BVH importer makes of it: the world
-rotation of bone j is ``G_j = P_j R_j^-1`` (pose matrix times the inverse rest matrix, both in world space).
+BVH point (x, z, -y); lengths are Blender units times ``scale``. A joint's OFFSET is its bone's rest head relative
+to its parent's, in world axes; a leaf's End Site is its tail. A BVH joint's rotation is the rotation that takes the
+rest pose to the pose, in world axes relative to its parent's, which is what Blender's BVH importer makes of it:
+the world rotation of bone j is ``G_j = P_j R_j^-1`` (pose matrix times the inverse rest matrix, both in world
+space). So the rest pose is the BVH's zero pose, whatever the bones' axes and rolls, and the way back,
+``P_j = G_j R_j``, puts each bone's own roll back.
 
 Poses are read from the action's F-curves and forward kinematics done here (``Matrix`` products on the bones'
 rest matrices), not from the evaluated scene, so nothing in the scene changes (no frame changes, no mode
 switches) and an action that is not assigned (an NLA strip's) reads the same. Constraints, drivers and bones that
-do not inherit rotation are not evaluated.
+do not inherit rotation or scale, or whose location is not local, are not evaluated.
 """
 
-import math
-
-import bpy
 from mathutils import Euler, Matrix, Quaternion, Vector
 
-LAYERED = bpy.app.version >= (4, 4, 0)  # actions with slots and layers (4.4); action.fcurves gone in 5.0
+from . import bvh
+from .actions import AddonError, Curves, bone_path, new_action
+
 TO_Y_UP = Matrix(((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0)))  # Blender (x, y, z) -> (x, z, -y)
 FROM_Y_UP = TO_Y_UP.transposed()
-CHANNELS = "Xposition Yposition Zposition Zrotation Xrotation Yrotation"
-_AXES = {"X": Vector((1, 0, 0)), "Y": Vector((0, 1, 0)), "Z": Vector((0, 0, 1))}
+TOP = "kinetween_root"  # the joint above an armature's several root bones
 
-
-class AddonError(Exception):
-    """A one-line message for the operator's report, naming the bone, frame or setting at fault."""
-
-
-# --- actions: F-curves through the legacy list (< 4.4) or the slot's channelbag (4.4+, the only way in 5.0) ----
-
-def action_slot(obj, action):
-    """The slot ``obj`` uses of ``action`` (4.4+), else None."""
-    if not LAYERED:
-        return None
-    ad = obj.animation_data
-    if ad is not None and ad.action == action and ad.action_slot is not None:
-        return ad.action_slot
-    slots = [s for s in action.slots if s.target_id_type in ("OBJECT", "UNSPECIFIED")]
-    return slots[0] if slots else None
-
-
-def fcurves(action, slot=None) -> list:
-    if not LAYERED:
-        return list(action.fcurves)
-    from bpy_extras import anim_utils
-
-    if slot is None:
-        return []
-    bag = anim_utils.action_get_channelbag_for_slot(action, slot)
-    return list(bag.fcurves) if bag is not None else []
-
-
-def new_action(obj, name: str):
-    """A new action (fake user: it stays in the file when another is shown) assigned to ``obj``, and a function
-    ``(data_path, index, group) -> FCurve`` that makes its F-curves."""
-    action = bpy.data.actions.new(name)
-    action.use_fake_user = True
-    if obj.animation_data is None:
-        obj.animation_data_create()
-    obj.animation_data.action = action
-    if not LAYERED:
-        return action, lambda path, i, group: action.fcurves.new(path, index=i, action_group=group)
-    from bpy_extras import anim_utils
-
-    groups = {}
-
-    def new_fcurve(path, i, group):
-        # Makes the layer, strip and slot on first use and assigns the slot (4.4+).
-        fc = action.fcurve_ensure_for_datablock(obj, path, index=i)
-        if group not in groups:
-            bag = anim_utils.action_get_channelbag_for_slot(action, obj.animation_data.action_slot)
-            groups[group] = bag.groups.new(group)
-        fc.group = groups[group]
-        return fc
-
-    return action, new_fcurve
-
-
-def _path(bone: str, prop: str) -> str:
-    return f'pose.bones["{bpy.utils.escape_identifier(bone)}"].{prop}'
-
-
-class Curves:
-    """An action's F-curves by (data path, index)."""
-
-    def __init__(self, action, slot=None):
-        self.action = action
-        self.by_key = {(fc.data_path, fc.array_index): fc for fc in fcurves(action, slot)}
-
-    def value(self, bone, prop, i, frame, default):
-        fc = self.by_key.get((_path(bone, prop), i))
-        return fc.evaluate(frame) if fc is not None else default
-
-    def keyed_frames(self, bones) -> list:
-        prefixes = tuple(_path(b, "") for b in bones)
-        return sorted({int(round(k.co.x)) for (p, _), fc in self.by_key.items() if p.startswith(prefixes)
-                       for k in fc.keyframe_points})
-
-    def has(self, bone, prop) -> bool:
-        return any((_path(bone, prop), i) in self.by_key for i in range(4))
-
-
-# --- the rig on the model's skeleton ------------------------------------------------------------------------
 
 def _unit(m) -> Matrix:
     """The rotation of a 3x3 or 4x4 matrix (columns normalised: an object's uniform scale removed)."""
     return m.to_3x3().normalized()
 
 
-class Rig:
-    """Armature object ``obj`` mapped to the model's ``skeleton`` ({names, parents, trajectory_joint}); ``table``
-    maps model joint names to bone names (missing or empty: the same name). Raises AddonError naming every joint
-    without a bone, a bone mapped twice, or a bone whose parent is not its joint's parent's bone."""
+def _bones_parents_first(armature) -> list:
+    out, stack = [], [b for b in reversed(armature.bones) if b.parent is None]
+    while stack:
+        b = stack.pop()
+        out.append(b)
+        stack.extend(reversed(b.children))
+    return out
 
-    def __init__(self, obj, skeleton: dict, table: dict, scale: float):
+
+class Rig:
+    """Armature object ``obj``, every bone a BVH joint (the module's conventions); ``scale``: file units per
+    Blender unit."""
+
+    def __init__(self, obj, scale: float):
         self.obj, self.scale = obj, float(scale)
-        self.names, self.parents = list(skeleton["names"]), list(skeleton["parents"])
-        self.trajectory = int(skeleton.get("trajectory_joint", 0))
-        bones = obj.data.bones
-        self.bones = [table.get(n) or n for n in self.names]
-        missing = [n if b == n else f"{n} (mapped to {b})" for n, b in zip(self.names, self.bones) if b not in bones]
-        if missing:
-            extra = [b.name for b in bones if b.name not in self.bones]
-            listed = ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
-            hint = f"; its bones not in the model: {', '.join(extra[:6])}{' ...' if len(extra) > 6 else ''}" \
-                if extra else ""
-            raise AddonError(f"{obj.name}: {len(missing)} of the model's {len(self.names)} joints have no bone: "
-                             f"{listed}{hint} (map them under Bone mapping)")
-        seen = {}
-        for n, b in zip(self.names, self.bones):
-            if b in seen:
-                raise AddonError(f"{obj.name}: bone {b} is mapped to two joints, {seen[b]} and {n}")
-            seen[b] = n
-        for j, (n, b) in enumerate(zip(self.names, self.bones)):
-            parent = bones[b].parent
-            want = self.bones[self.parents[j]] if self.parents[j] >= 0 else None
-            if (parent.name if parent else None) != want:
-                raise AddonError(f"{obj.name}: bone {b} (joint {n}) is parented to "
-                                 f"{parent.name if parent else 'nothing'}; the model's skeleton has it under "
-                                 f"{self.names[self.parents[j]] if want else 'nothing'}"
-                                 f"{f' (bone {want})' if want and want != self.names[self.parents[j]] else ''}")
-        self.rest = [bones[b].matrix_local.copy() for b in self.bones]  # armature space, rest pose
+        order = _bones_parents_first(obj.data)
+        if not order:
+            raise AddonError(f"{obj.name} has no bones")
+        self.bones = [b.name for b in order]
+        index = {n: j for j, n in enumerate(self.bones)}
+        self.parents = [index[b.parent.name] if b.parent else -1 for b in order]
+        self.rest = [b.matrix_local.copy() for b in order]  # armature space, rest pose
+        self.tails = [b.tail_local - b.head_local for b in order]
+        self.top = sum(p < 0 for p in self.parents) > 1  # several roots: a joint above them
+        names = ([TOP] if self.top else []) + self.bones
+        self.joints = bvh.joint_names(names)[1 if self.top else 0:]  # each bone's BVH name
+        self.top_name = bvh.joint_names(names)[0] if self.top else None
         self.world = obj.matrix_world.copy()
         self.world_rot = _unit(self.world)
+        heads = [m.translation for m in self.rest] + [m.translation + t for m, t in zip(self.rest, self.tails)]
+        self.size = max(max(abs(h[i]) for h in heads) for i in range(3)) or 1.0  # armature units
 
     # Blender -> kinetween
 
     def pose_matrices(self, curves: Curves, frame: float) -> list:
-        """Armature-space pose matrix of each joint's bone at ``frame``, from ``curves`` (forward kinematics on
-        the rest matrices and the F-curves' local transforms)."""
+        """Armature-space pose matrix of each bone at ``frame``, from ``curves`` (forward kinematics on the rest
+        matrices and the F-curves' local transforms; bones without curves: their current values)."""
         out = []
         for j, b in enumerate(self.bones):
             pb = self.obj.pose.bones[b]
@@ -170,7 +91,7 @@ class Rig:
         return out
 
     def _world(self, pose: list) -> tuple:
-        """(world rotation G_j in Y-up axes, joint position in Y-up world and kinetween units) of each joint."""
+        """(world rotation G_j in Y-up axes, bone head in Y-up world and file units) of each bone."""
         rots, pos = [], []
         for j, m in enumerate(pose):
             g = self.world_rot @ _unit(m) @ (self.world_rot @ _unit(self.rest[j])).inverted()
@@ -178,79 +99,103 @@ class Rig:
             pos.append(TO_Y_UP @ (self.world @ m.translation) * self.scale)
         return rots, pos
 
+    def _origin(self) -> Vector:
+        return TO_Y_UP @ self.world.translation * self.scale
+
     def bvh_text(self, poses: list, fps: float) -> str:
-        """A BVH of the model's joints (6 channels each, Y up) with one frame per armature-space pose list."""
-        rest_rots, rest_pos = self._world(self.rest)
-        children = [[] for _ in self.names]
+        """A BVH of every bone (6 channels each, Y up) with one frame per armature-space pose list."""
+        _, rest_pos = self._world(self.rest)
+        k = 1 if self.top else 0
+        names = ([self.top_name] if self.top else []) + self.joints
+        parents = ([-1] if self.top else []) + [p + k if p >= 0 else (0 if self.top else -1) for p in self.parents]
+        offsets = [self._origin()] if self.top else []
+        ends = [None] if self.top else []
+        leaves = set(range(len(self.bones))) - set(self.parents)
         for j, p in enumerate(self.parents):
-            if p >= 0:
-                children[p].append(j)
-        lines = ["HIERARCHY"]
-
-        def joint(j, depth):
-            pad = "\t" * depth
-            p = self.parents[j]
-            off = rest_pos[j] - rest_pos[p] if p >= 0 else rest_pos[j]
-            lines.append(f"{pad}{'ROOT' if p < 0 else 'JOINT'} {self.names[j]}")
-            lines.append(f"{pad}{{")
-            lines.append(f"{pad}\tOFFSET {off.x:.9f} {off.y:.9f} {off.z:.9f}")
-            lines.append(f"{pad}\tCHANNELS 6 {CHANNELS}")
-            for c in children[j]:
-                joint(c, depth + 1)
-            if not children[j]:
-                bone = self.obj.data.bones[self.bones[j]]
-                tip = TO_Y_UP @ (self.world_rot @ (bone.tail_local - bone.head_local)) * self.scale
-                lines.extend([f"{pad}\tEnd Site", f"{pad}\t{{",
-                              f"{pad}\t\tOFFSET {tip.x:.9f} {tip.y:.9f} {tip.z:.9f}", f"{pad}\t}}"])
-            lines.append(f"{pad}}}")
-
-        for j, p in enumerate(self.parents):
-            if p < 0:
-                joint(j, 0)
-        lines += ["MOTION", f"Frames: {len(poses)}", f"Frame Time: {1.0 / fps:.9f}"]
+            offsets.append(rest_pos[j] - rest_pos[p] if p >= 0 else
+                           rest_pos[j] - self._origin() if self.top else rest_pos[j])
+            ends.append(TO_Y_UP @ (self.world_rot @ self.tails[j]) * self.scale if j in leaves else None)
+        rows = []
         for pose in poses:
             rots, pos = self._world(pose)
-            values = []
+            values = bvh.channel_values(Matrix.Identity(3), self._origin()) if self.top else []
             for j, p in enumerate(self.parents):
-                local = rots[p].transposed() @ rots[j] if p >= 0 else rots[j]
-                t = rots[p].transposed() @ (pos[j] - pos[p]) if p >= 0 else pos[j]
-                e = local.to_euler("YXZ")  # R = Rz Rx Ry: the channels' order Zrotation Xrotation Yrotation
-                values += [t.x, t.y, t.z, math.degrees(e.z), math.degrees(e.x), math.degrees(e.y)]
-            lines.append(" ".join(f"{v:.9f}" for v in values))
-        return "\n".join(lines) + "\n"
+                if p >= 0:
+                    inv = rots[p].transposed()
+                    values += bvh.channel_values(inv @ rots[j], inv @ (pos[j] - pos[p]))
+                else:
+                    values += bvh.channel_values(rots[j], pos[j] - self._origin() if self.top else pos[j])
+            rows.append(values)
+        return bvh.bvh_text(names, parents, offsets, ends, rows, fps)
+
+    def mapping(self, table: dict) -> dict:
+        """The Bone mapping ({body joint: [bone names]}) as the ``map`` the server takes: a mapping file's JSON
+        object (``kinetween map --out``'s) on this rig's BVH joint names, each group in parent order."""
+        index = {n: j for j, n in enumerate(self.bones)}
+        depth = [0] * len(self.bones)
+        for j, p in enumerate(self.parents):
+            depth[j] = depth[p] + 1 if p >= 0 else 0
+        body, used = {}, set()
+        for joint, names in table.items():
+            for n in names:
+                if n not in index:
+                    raise AddonError(f"Bone mapping: {joint}: {self.obj.name} has no bone {n!r}")
+                if n in used:
+                    raise AddonError(f"Bone mapping: bone {n!r} is in two rows (one body joint each)")
+                used.add(n)
+            body[joint] = [self.joints[index[n]] for n in sorted(names, key=lambda n: (depth[index[n]], index[n]))]
+        joints = ([self.top_name] if self.top else []) + self.joints
+        mapped = {n for g in body.values() for n in g}
+        return {"format": "kinetween-rig-mapping", "version": 1, "rig_joints": joints, "body": body,
+                "unmapped": [n for n in joints if n not in mapped], "notes": []}
 
     # kinetween -> Blender
 
-    def write_action(self, name: str, motion: "BVHMotion", first_frame: int, *, keep=None, location_joints=()):
-        """A new action on the armature with ``motion``'s frames from scene frame ``first_frame``: a rotation
-        key on every joint's bone (in its rotation mode) and a location key on ``location_joints``. ``keep``: a
-        (Curves, frames) pair whose values are copied exactly at those frames (the key poses)."""
-        order = [motion.names.index(n) for n in self.names]  # the file's joints in the model's order
+    def _answer_poses(self, motion: "bvh.BVHMotion") -> list:
+        """The answer's frames as armature-space pose matrices of the bones (by their BVH names)."""
+        col = {n: i for i, n in enumerate(motion.names)}
+        missing = [n for n in self.joints if n not in col]
+        if missing:
+            raise AddonError(f"the server's answer has no joint {missing[0]} ({len(missing)} of the armature's "
+                             f"{len(self.joints)} bones missing)")
+        order = [col[n] for n in self.joints]
+        inv_world, inv_rot = self.world.inverted(), self.world_rot.inverted()
         poses = []
         for k in range(motion.num_frames):
             rots, pos = motion.world(k)
             pose = []
-            for j in range(len(self.names)):
-                g = FROM_Y_UP @ rots[order[j]] @ TO_Y_UP
-                rot = self.world_rot.inverted() @ g @ self.world_rot @ _unit(self.rest[j])
-                m = rot.to_4x4()
-                m.translation = self.world.inverted() @ (FROM_Y_UP @ pos[order[j]] / self.scale)
+            for j, c in enumerate(order):
+                g = FROM_Y_UP @ rots[c] @ TO_Y_UP
+                m = (inv_rot @ g @ self.world_rot @ _unit(self.rest[j])).to_4x4()
+                m.translation = inv_world @ (FROM_Y_UP @ pos[c] / self.scale)
                 pose.append(m)
             poses.append(pose)
+        return poses
+
+    def write_action(self, name: str, motion: "bvh.BVHMotion", first_frame: int, *, keep=None, location_bones=()):
+        """A new action on the armature with ``motion``'s frames from scene frame ``first_frame``: a rotation key
+        on every bone (in its rotation mode), and a location key on ``location_bones`` and on every bone that the
+        answer moves from its rest place. ``keep``: a (Curves, frames) pair whose values are copied exactly at
+        those frames (the key poses)."""
+        poses = self._answer_poses(motion)
+        bases = []
+        for j in range(len(self.bones)):
+            p = self.parents[j]
+            rel = self.rest[j].inverted() if p < 0 else (self.rest[p].inverted() @ self.rest[j]).inverted()
+            bases.append([rel @ pose[j] if p < 0 else rel @ pose[p].inverted() @ pose[j] for pose in poses])
+        tol = 1e-5 * self.size
+        moved = {j for j, frames in enumerate(bases) if any(b.translation.length > tol for b in frames)}
         action, new_fcurve = new_action(self.obj, name)
         kept_curves, kept_frames = keep if keep else (None, set())
         for j, b in enumerate(self.bones):
-            pb = self.obj.pose.bones[b]
-            mode = pb.rotation_mode
+            mode = self.obj.pose.bones[b].rotation_mode
             prop, size = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}.get(
                 mode, ("rotation_euler", 3))
-            props = [(prop, size)] + ([("location", 3)] if j in location_joints else [])
+            with_location = j in moved or b in location_bones
+            props = [(prop, size)] + ([("location", 3)] if with_location else [])
             columns = {(p, i): [] for p, n in props for i in range(n)}
             prev_q = prev_e = None
-            for k, pose in enumerate(poses):
-                p = self.parents[j]
-                basis = self.rest[j].inverted() @ pose[j] if p < 0 else \
-                    (self.rest[p].inverted() @ self.rest[j]).inverted() @ pose[p].inverted() @ pose[j]
+            for k, basis in enumerate(bases[j]):
                 loc, q, _ = basis.decompose()
                 frame = first_frame + k
                 if mode == "QUATERNION":
@@ -272,11 +217,11 @@ class Rig:
                     prev_e = Euler(values, mode)
                 for i, v in enumerate(values):
                     columns[(prop, i)].append(v)
-                if j in location_joints:
+                if with_location:
                     for i in range(3):
                         columns[("location", i)].append(loc[i])
             for (p_name, i), column in columns.items():
-                fc = new_fcurve(_path(b, p_name), i, b)
+                fc = new_fcurve(bone_path(b, p_name), i, b)
                 fc.keyframe_points.add(len(column))
                 co = [c for k, v in enumerate(column) for c in (first_frame + k, v)]
                 fc.keyframe_points.foreach_set("co", co)
@@ -284,74 +229,3 @@ class Rig:
                     kp.interpolation = "LINEAR"
                 fc.update()
         return action
-
-
-# --- BVH text -> world rotations and positions --------------------------------------------------------------
-
-class BVHMotion:
-    """A parsed BVH (any channel layout): joint names, parents, offsets, channels and frame values."""
-
-    def __init__(self, text: str):
-        tokens = text.split()
-        self.names, self.parents, self.offsets, self.channels = [], [], [], []
-        stack, i, end_site = [], 0, False
-        try:
-            while tokens[i] != "MOTION":
-                t = tokens[i]
-                if t in ("ROOT", "JOINT"):
-                    self.names.append(tokens[i + 1])
-                    self.parents.append(stack[-1] if stack else -1)
-                    i += 2
-                elif t == "End":
-                    end_site, i = True, i + 2
-                elif t == "{":
-                    if not end_site:
-                        stack.append(len(self.names) - 1)
-                    i += 1
-                elif t == "}":
-                    if end_site:
-                        end_site = False
-                    else:
-                        stack.pop()
-                    i += 1
-                elif t == "OFFSET":
-                    if not end_site:
-                        self.offsets.append(Vector([float(v) for v in tokens[i + 1:i + 4]]))
-                    i += 4
-                elif t == "CHANNELS":
-                    n = int(tokens[i + 1])
-                    self.channels.append(tokens[i + 2:i + 2 + n])
-                    i += 2 + n
-                else:
-                    i += 1
-            self.num_frames = int(tokens[i + 2])
-            self.frame_time = float(tokens[i + 5])
-            values = [float(v) for v in tokens[i + 6:]]
-        except (IndexError, ValueError) as e:
-            raise AddonError(f"the server's BVH could not be read ({e})") from None
-        width = sum(len(c) for c in self.channels)
-        if len(values) != width * self.num_frames:
-            raise AddonError(f"the server's BVH has {len(values)} values for {self.num_frames} frames of {width}")
-        self.rows = [values[k * width:(k + 1) * width] for k in range(self.num_frames)]
-
-    def world(self, k: int) -> tuple:
-        """(world rotation matrix, world position) of each joint at frame ``k``."""
-        row, c = self.rows[k], 0
-        rots, pos = [], []
-        for j, chans in enumerate(self.channels):
-            t, r = self.offsets[j].copy(), Matrix.Identity(3)
-            for name in chans:
-                v = row[c]
-                c += 1
-                if name.endswith("position"):
-                    t["XYZ".index(name[0])] = v
-                else:
-                    r = r @ Matrix.Rotation(math.radians(v), 3, _AXES[name[0]])
-            p = self.parents[j]
-            if p < 0:
-                rots.append(r)
-                pos.append(t)
-            else:
-                rots.append(rots[p] @ r)
-                pos.append(pos[p] + rots[p] @ t)
-        return rots, pos
