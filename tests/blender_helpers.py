@@ -42,8 +42,8 @@ def post(address, path, body):
         return json.loads(r.read())
 
 
-@pytest.fixture(scope="module")
-def server():
+@pytest.fixture(scope="module", name="server")
+def serve_fixture():
     """``kinetween serve`` (the shipped model) on a free port; stopped by its PID."""
     port = free_port()
     env = {**os.environ, "OMP_NUM_THREADS": "1", "no_proxy": "127.0.0.1"}
@@ -74,7 +74,8 @@ def run_blender(script: Path, args: dict, tmp: Path) -> dict:
            "OMP_NUM_THREADS": "1"}
     command = [BPY_PYTHON, str(script)] if BPY_PYTHON else \
         [BLENDER, "-b", "--factory-startup", "--python", str(script)]
-    proc = subprocess.run(command + ["--", json.dumps(args)], capture_output=True, text=True, timeout=300, env=env)
+    proc = subprocess.run(command + ["--", json.dumps(args)], capture_output=True, text=True, timeout=300, env=env,
+                          check=False)
     assert proc.returncode == 0 and (tmp / "out.json").exists(), proc.stdout[-3000:] + proc.stderr[-3000:]
     out = json.loads((tmp / "out.json").read_text())
     assert "exception" not in out, out["exception"]

@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 import pytest
-from blender_helpers import free_port, needs_blender, post, run_blender, server, to_blender  # noqa: F401
+from blender_helpers import free_port, needs_blender, post, run_blender, serve_fixture, to_blender  # noqa: F401
 
 from kinetween.assets import CLIPS
 from kinetween.data.bvh import load_bvh, read_bvh_text

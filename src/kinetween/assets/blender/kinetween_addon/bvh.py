@@ -60,10 +60,53 @@ def bvh_text(names, parents, offsets, ends, rows, fps: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _turn(axis: int, t: float) -> list:
+    """The 3x3 rotation by ``t`` about axis 0, 1 or 2 (right-handed), as lists."""
+    m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    p, q = (axis + 1) % 3, (axis + 2) % 3
+    m[p][p] = m[q][q] = math.cos(t)
+    m[q][p], m[p][q] = math.sin(t), -math.sin(t)
+    return m
+
+
+def _mul(a, b) -> list:
+    return [[sum(a[r][n] * b[n][c] for n in range(3)) for c in range(3)] for r in range(3)]
+
+
+def euler(m, order: str, prev=None) -> list:
+    """Euler angles (radians, one per axis in ``order``'s letters, as Blender's ``rotation_euler`` holds them) of
+    the 3x3 rotation ``m``; Blender's order "XYZ" is R = Rz Ry Rx. The first two angles as usual, the last one
+    from what is left of ``m`` once they are taken out: near gimbal lock the first and last angles are each
+    ill-conditioned but this way their errors cancel (mathutils' ``to_euler`` puts a bone a millimetre off there).
+    ``prev``: the angles of the frame before; of the two solutions, the one nearest to it, each angle within pi
+    of it (continuous curves)."""
+    i, j, k = ("XYZ".index(c) for c in order)
+    sign = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+    r = [[float(m[row][col]) for col in range(3)] for row in range(3)]
+    cb = math.hypot(r[k][j], r[k][k])
+    b = math.atan2(-sign * r[k][i], cb)
+    a = math.atan2(sign * r[k][j], r[k][k]) if cb > 1e-9 else 0.0
+    rest = _mul(r, _mul(_turn(i, -a), _turn(j, -b)))  # = Rk(c)
+    p, q = (k + 1) % 3, (k + 2) % 3
+    c = math.atan2(rest[q][p] - rest[p][q], rest[p][p] + rest[q][q])
+    solutions = [(a, b, c), (a + math.pi, math.pi - b, c + math.pi)]
+    if prev is None:
+        best = solutions[0]
+    else:
+        def near(angles):
+            return [v + 2 * math.pi * round((p - v) / (2 * math.pi)) for v, p in zip(angles, prev_abc)]
+
+        prev_abc = (prev[i], prev[j], prev[k])
+        best = min((near(sol) for sol in solutions), key=lambda s: sum(abs(v - p) for v, p in zip(s, prev_abc)))
+    out = [0.0, 0.0, 0.0]
+    out[i], out[j], out[k] = best
+    return out
+
+
 def channel_values(local: Matrix, t: Vector) -> list:
     """A joint's 6 channel values for local rotation ``local`` (3x3) and translation ``t``."""
-    e = local.to_euler("YXZ")  # R = Rz Rx Ry: the channels' order Zrotation Xrotation Yrotation
-    return [t.x, t.y, t.z, math.degrees(e.z), math.degrees(e.x), math.degrees(e.y)]
+    x, y, z = euler(local, "YXZ")  # R = Rz Rx Ry: the channels' order Zrotation Xrotation Yrotation
+    return [t.x, t.y, t.z, math.degrees(z), math.degrees(x), math.degrees(y)]
 
 
 class BVHMotion:

@@ -206,15 +206,14 @@ class Rig:
                     axis, angle = q.to_axis_angle()
                     values = [angle, *axis]
                 else:
-                    e = q.to_euler(mode, prev_e) if prev_e is not None else q.to_euler(mode)
-                    values = list(e)
+                    values = bvh.euler(q.to_matrix(), mode, prev_e)
                 if frame in kept_frames:  # the key pose itself, not its round trip through the file
                     values = [kept_curves.value(b, prop, i, frame, v) for i, v in enumerate(values)]
                     loc = Vector([kept_curves.value(b, "location", i, frame, v) for i, v in enumerate(loc)])
                 if mode == "QUATERNION":
                     prev_q = Quaternion(values)
                 elif mode != "AXIS_ANGLE":
-                    prev_e = Euler(values, mode)
+                    prev_e = values
                 for i, v in enumerate(values):
                     columns[(prop, i)].append(v)
                 if with_location:
