@@ -271,6 +271,8 @@ try:
     before = {a.name for a in bpy.data.actions}
     out["plain_refused"] = run("inbetween")
     out["plain_refused_made"] = [a.name for a in new_actions(before)]
+    out["plain_fill"] = run("map_bones")  # `kinetween map` finds nothing: empty rows to fill, and why
+    out["plain_rows"] = {e.joint: e.bone for e in plain.data.kinetween_bones}
     groups = {}
     for b, j, _ in unknown:
         if j is not None:

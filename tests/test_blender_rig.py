@@ -148,6 +148,11 @@ def test_names_the_detection_does_not_know_need_the_mapping(blender, model):
     assert refused.startswith("error: /api/inbetween: motion: not the model's skeleton, and it does not map onto "
                               "the model's body: "), refused
     assert blender["plain_refused_made"] == []
+    fill = blender["plain_fill"]  # Fill bone mapping: the reason, and a row per body joint to fill by hand
+    assert fill["result"] == ["FINISHED"] and fill["status"].startswith("kinetween map: left leg: no knee/shin joint "
+                                                                       "found (candidates: kinetween_root, b00, "), fill
+    assert "fill the rows by hand (mapped 0 of 21 joints; no bone for: Hips, Spine," in fill["status"]
+    assert list(blender["plain_rows"]) == list(blender["rows"]) and set(blender["plain_rows"].values()) == {""}
     assert blender["plain"]["result"] == ["FINISHED"], blender["plain"]
     [sent] = [s["body"] for s in blender["plain_sent"] if s["path"] == "/api/inbetween"]
     keys = read_bvh_text(sent["motion"])
