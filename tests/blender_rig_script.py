@@ -11,9 +11,11 @@ import math
 import sys
 import traceback
 
+# isort: off
+import bpy  # first: with Blender as a Python module (the bpy package), addon_utils comes with it
 import addon_utils
-import bpy
 from mathutils import Matrix, Quaternion, Vector
+# isort: on
 
 args = json.loads(sys.argv[sys.argv.index("--") + 1])
 out = {"blender": bpy.app.version_string}
@@ -75,10 +77,11 @@ def import_clip():
     return bpy.context.active_object
 
 
-def build_rig(source, name, bones, extra_heads):
-    """An armature beside ``source`` (the clip's): its heads at the clip's rest heads, tails along each bone to
-    its first child, rolls of its own; the object turned 90 degrees about Z and moved."""
-    rest = {b.name: b.head_local.copy() for b in source.data.bones}
+def build_rig(source, name, bones, extra_heads, standing):
+    """An armature beside ``source`` (the clip's): its rest pose the clip standing at its first frame (``standing``:
+    ``world_deltas`` there; the clip's own rest pose has every bone on one line), tails along each bone to its
+    first child, rolls of its own; the object turned 90 degrees about Z and moved."""
+    rest = {n: head for n, (_, head) in standing.items()}
     data = bpy.data.armatures.new(name)
     obj = bpy.data.objects.new(name, data)
     scene.collection.objects.link(obj)
@@ -135,8 +138,9 @@ def own_rotation(bone, k, frame):
     return Quaternion(axis, angle)
 
 
-def pose_like(obj, bones, deltas, frame):
-    """Pose ``obj`` at ``frame``: each bone with a clip joint turned from its rest as the clip's joint is, the root
+def pose_like(obj, bones, deltas, frame, standing):
+    """Pose ``obj`` at ``frame``: each bone with a clip joint turned from its rest (the clip's ``standing`` pose)
+    as the clip's joint is, the root
     placed at the clip's hips, in the armature's space (which is the clip's world: the rig is the clip's pose,
     turned and moved with its object); the others with their own local rotation. Returns {bone: (local location,
     local rotation quaternion)}."""
@@ -145,7 +149,7 @@ def pose_like(obj, bones, deltas, frame):
         rest = obj.data.bones[b].matrix_local
         q_mat = rest.copy() if parent is None else pose[parent] @ obj.data.bones[parent].matrix_local.inverted() @ rest
         if joint is not None:
-            g = deltas[joint][0]
+            g = deltas[joint][0] @ standing[joint][0].inverted()
             rot = (q_mat.to_3x3().normalized().inverted() @ g @ rest.to_3x3().normalized()).to_quaternion()
         else:
             rot = own_rotation(b, k, frame)
@@ -158,14 +162,14 @@ def pose_like(obj, bones, deltas, frame):
     return out
 
 
-def key_action(obj, name, bones, frames, source, src_frames):
+def key_action(obj, name, bones, frames, source, src_frames, standing):
     """A new action on ``obj`` keyed at ``frames`` with the poses of ``source``'s ``src_frames``."""
     action = bpy.data.actions.new(name)
     if obj.animation_data is None:
         obj.animation_data_create()
     obj.animation_data.action = action
     for f, sf in zip(frames, src_frames):
-        values = pose_like(obj, bones, world_deltas(source, sf), sf)
+        values = pose_like(obj, bones, world_deltas(source, sf), sf, standing)
         for b, (loc, rot) in values.items():
             pb = obj.pose.bones[b]
             if pb.rotation_mode == "QUATERNION":
@@ -213,13 +217,14 @@ def new_actions(before):
 try:
     source = import_clip()
     keys = args["keys"]
-    rig = build_rig(source, "Mixamo", BONES, EXTRA_HEADS)
+    standing = world_deltas(source, 1)
+    rig = build_rig(source, "Mixamo", BONES, EXTRA_HEADS, standing)
     out["rest"] = {b.name: [list(r) for r in rig.matrix_world @ b.matrix_local] for b in rig.data.bones}
     out["rolls"] = {}
     bpy.ops.object.mode_set(mode="EDIT")
     out["rolls"] = {e.name: e.roll for e in rig.data.edit_bones}
     bpy.ops.object.mode_set(mode="OBJECT")
-    key_poses = key_action(rig, "mixamo keys", BONES, keys, source, keys)
+    key_poses = key_action(rig, "mixamo keys", BONES, keys, source, keys, standing)
     out["keyed"] = record(rig, key_poses, keys)
     rig.animation_data.action = key_poses
     s.address, s.samples, s.seed = args["address"], 1, 0
@@ -246,8 +251,8 @@ try:
     rig.data.kinetween_bones.clear()
 
     # Stitch two actions of the rig (NLA strips): frames 1-30 and 31-60 of the clip, every frame keyed.
-    first = key_action(rig, "mixamo first", BONES, list(range(1, 31)), source, list(range(1, 31)))
-    second = key_action(rig, "mixamo second", BONES, list(range(1, 31)), source, list(range(31, 61)))
+    first = key_action(rig, "mixamo first", BONES, list(range(1, 31)), source, list(range(1, 31)), standing)
+    second = key_action(rig, "mixamo second", BONES, list(range(1, 31)), source, list(range(31, 61)), standing)
     out["stitch_inputs"] = {"first": record(rig, first, range(1, 31)), "second": record(rig, second, range(1, 31))}
     rig.animation_data.action = None
     track = rig.animation_data.nla_tracks.new()
@@ -266,8 +271,8 @@ try:
     # Names the detection does not know: refused, then mapped by hand in the Bone mapping.
     rename = {b: f"b{k:02d}" if b != "prop" else b for k, (b, _, _) in enumerate(BONES)}
     unknown = [(rename[b], j, rename[p] if p else None) for b, j, p in BONES]
-    plain = build_rig(source, "Plain", unknown, {rename[b]: v for b, v in EXTRA_HEADS.items()})
-    plain_keys = key_action(plain, "plain keys", unknown, keys, source, keys)
+    plain = build_rig(source, "Plain", unknown, {rename[b]: v for b, v in EXTRA_HEADS.items()}, standing)
+    plain_keys = key_action(plain, "plain keys", unknown, keys, source, keys, standing)
     before = {a.name for a in bpy.data.actions}
     out["plain_refused"] = run("inbetween")
     out["plain_refused_made"] = [a.name for a in new_actions(before)]
@@ -293,12 +298,12 @@ try:
 
     # An armature with no legs: a one-line refusal naming what is missing, nothing made, the action unchanged.
     legless = [b for b in BONES if "Leg" not in b[0] and "Foot" not in b[0] and "Toe" not in b[0]]
-    armless = build_rig(source, "NoLegs", legless, EXTRA_HEADS)
-    legless_keys = key_action(armless, "no legs keys", legless, keys, source, keys)
+    legless_rig = build_rig(source, "NoLegs", legless, EXTRA_HEADS, standing)
+    key_action(legless_rig, "no legs keys", legless, keys, source, keys, standing)
     before = {a.name for a in bpy.data.actions}
     out["nolegs"] = run("inbetween")
     out["nolegs_made"] = [a.name for a in new_actions(before)]
-    out["nolegs_action"] = armless.animation_data.action.name
+    out["nolegs_action"] = legless_rig.animation_data.action.name
 except Exception:
     out["exception"] = traceback.format_exc()
 with _open(args["out"], "w") as f:

@@ -80,6 +80,7 @@ def rest_rotations(blender) -> dict:
 
 
 def test_rig_has_its_own_names_rolls_and_extra_bones(blender):
+    print(f"Blender {blender['blender']}")
     bones = set(blender["rest"])
     assert len(bones) == 29 and {"prop", "mixamorig:Spine1", "mixamorig:LeftForeArmTwist",
                                  "mixamorig:LeftHandIndex2", "mixamorig:RightHandIndex1"} <= bones

@@ -286,12 +286,13 @@ class KINETWEEN_OT_stitch(_Operator, bpy.types.Operator):
         address, _ = _server(context)
         rig, rig_map = _rig(obj, s.scale)
         fps = _scene_fps(context.scene)
-        clips = []
+        clips, location_bones = [], set()
         for st in strips:
             slot = getattr(st, "action_slot", None)  # 4.4+: the strip's slot of its action
             curves = Curves(st.action, slot or action_slot(obj, st.action))
             a, b = (int(round(v)) for v in st.action.frame_range)
             clips.append({"motion": rig.bvh_text([rig.pose_matrices(curves, f) for f in range(a, b + 1)], fps)})
+            location_bones |= _location_bones(rig, curves)
         body = {"clips": clips, "transition": s.transition, "seed": s.seed, "num_inference_steps": s.steps,
                 "noise_scale": s.variety, "include_positions": False}
         if rig_map is not None:
@@ -300,8 +301,7 @@ class KINETWEEN_OT_stitch(_Operator, bpy.types.Operator):
         motion = BVHMotion(out["motion"]["bvh"])
         first = int(round(strips[0].action.frame_range[0]))
         name = _action_name("+".join(st.action.name for st in strips), f" stitch seed {s.seed}")
-        curves = Curves(strips[0].action, action_slot(obj, strips[0].action))
-        action = rig.write_action(name, motion, first, location_bones=_location_bones(rig, curves))
+        action = rig.write_action(name, motion, first, location_bones=location_bones)
         action["kinetween_stitch"] = [st.action.name for st in strips]
         action["kinetween_seed"] = s.seed
         spans = ", ".join(f"{first + a}-{first + b}" for a, b in out["transitions"])
