@@ -63,6 +63,22 @@ for side, s_ in (("Left", "L"), ("Right", "R")):
     EXTRA_HEADS[P + f"{side}ForeArmTwist"] = (f"LowerArm_{s_}", f"Hand_{s_}", 0.5)
     EXTRA_HEADS[P + f"{side}HandIndex1"] = (f"LowerArm_{s_}", f"Hand_{s_}", 1.35)
     EXTRA_HEADS[P + f"{side}HandIndex2"] = (f"LowerArm_{s_}", f"Hand_{s_}", 1.6)
+# Rigify / Blender-style names: "root" on the floor above everything, the hips on "spine", four spine bones
+# (one more than the clip), fingers "f_index.01.L" and ".02.L", no twist bones.
+RIGIFY = [("root", None, None), ("spine", "Hips", "root"), ("spine.001", "Spine", "spine"),
+          ("spine.002", None, "spine.001"), ("spine.003", "Chest", "spine.002"), ("neck", "Neck", "spine.003"),
+          ("head", "Head", "neck")]
+for s_ in "LR":
+    RIGIFY += [(f"shoulder.{s_}", f"Shoulder_{s_}", "spine.003"), (f"upper_arm.{s_}", f"UpperArm_{s_}", f"shoulder.{s_}"),
+               (f"forearm.{s_}", f"LowerArm_{s_}", f"upper_arm.{s_}"), (f"hand.{s_}", f"Hand_{s_}", f"forearm.{s_}"),
+               (f"f_index.01.{s_}", None, f"hand.{s_}"), (f"f_index.02.{s_}", None, f"f_index.01.{s_}"),
+               (f"thigh.{s_}", f"UpperLeg_{s_}", "spine"), (f"shin.{s_}", f"LowerLeg_{s_}", f"thigh.{s_}"),
+               (f"foot.{s_}", f"Foot_{s_}", f"shin.{s_}"), (f"toe.{s_}", f"Toes_{s_}", f"foot.{s_}")]
+RIGIFY_HEADS = {"root": ("Toes_L", "Toes_R", 0.5), "spine.002": ("Spine", "Chest", 0.5)}
+for s_ in "LR":
+    RIGIFY_HEADS[f"f_index.01.{s_}"] = (f"LowerArm_{s_}", f"Hand_{s_}", 1.35)
+    RIGIFY_HEADS[f"f_index.02.{s_}"] = (f"LowerArm_{s_}", f"Hand_{s_}", 1.6)
+HIPS = {b for b, j, _ in BONES + RIGIFY if j == "Hips"}
 MODES = ["QUATERNION", "XYZ", "ZXY", "QUATERNION", "YZX"]  # each bone's rotation mode, in turn
 _open = builtins.open
 
@@ -132,16 +148,19 @@ def world_deltas(source, frame):
 
 
 def own_rotation(bone, k, frame):
-    """Bones the clip has not: a curl of the fingers and a roll of the twist bone that change with the frame."""
+    """Bones the clip has not: a curl of the fingers and a turn of the twist and prop bones that change with the
+    frame; a rig's root bone stays."""
+    if bone == "root":
+        return Quaternion()
     angle = math.radians(10.0 + 25.0 * math.sin(0.15 * frame + k))
-    axis = Vector((1.0, 0.0, 0.0)) if "Index" in bone else Vector((0.0, 1.0, 0.0))
+    axis = Vector((1.0, 0.0, 0.0)) if "index" in bone.lower() else Vector((0.0, 1.0, 0.0))
     return Quaternion(axis, angle)
 
 
 def pose_like(obj, bones, deltas, frame, standing):
     """Pose ``obj`` at ``frame``: each bone with a clip joint turned from its rest (the clip's ``standing`` pose)
-    as the clip's joint is, the root
-    placed at the clip's hips, in the armature's space (which is the clip's world: the rig is the clip's pose,
+    as the clip's joint is, the hips
+    placed at the clip's, in the armature's space (which is the clip's world: the rig is the clip's pose,
     turned and moved with its object); the others with their own local rotation. Returns {bone: (local location,
     local rotation quaternion)}."""
     pose, out = {}, {}
@@ -154,7 +173,7 @@ def pose_like(obj, bones, deltas, frame, standing):
         else:
             rot = own_rotation(b, k, frame)
         loc = Vector((0.0, 0.0, 0.0))
-        if parent is None and joint is not None:
+        if joint == "Hips":
             target = deltas[joint][1]
             loc = q_mat.to_3x3().normalized().inverted() @ (target - q_mat.translation)
         pose[b] = q_mat @ Matrix.LocRotScale(loc, rot, Vector((1.0, 1.0, 1.0)))
@@ -162,8 +181,9 @@ def pose_like(obj, bones, deltas, frame, standing):
     return out
 
 
-def key_action(obj, name, bones, frames, source, src_frames, standing):
-    """A new action on ``obj`` keyed at ``frames`` with the poses of ``source``'s ``src_frames``."""
+def key_action(obj, name, bones, frames, source, src_frames, standing, location=True):
+    """A new action on ``obj`` keyed at ``frames`` with the poses of ``source``'s ``src_frames``; ``location``:
+    key the hips' and root bones' locations too (else only rotations: the hips stay at their rest place)."""
     action = bpy.data.actions.new(name)
     if obj.animation_data is None:
         obj.animation_data_create()
@@ -178,7 +198,7 @@ def key_action(obj, name, bones, frames, source, src_frames, standing):
             else:
                 pb.rotation_euler = rot.to_euler(pb.rotation_mode)
                 pb.keyframe_insert("rotation_euler", frame=f, group=b)
-            if obj.data.bones[b].parent is None:
+            if location and (obj.data.bones[b].parent is None or b in HIPS):
                 pb.location = loc
                 pb.keyframe_insert("location", frame=f, group=b)
     return action
@@ -238,6 +258,22 @@ try:
         out["paths"] = sorted({fc.data_path.rsplit(".", 1)[1] for fc in fcs(made[0])})
         out["location_bones"] = sorted({fc.data_path.split('"')[1] for fc in fcs(made[0])
                                         if fc.data_path.endswith("location")})
+
+    # A Rigify-style rig, keyed in rotation only: found from its names too, every key pose exact, location keys on
+    # the bone the answer moves.
+    rigify = build_rig(source, "Rigify", RIGIFY, RIGIFY_HEADS, standing)
+    rigify_keys = key_action(rigify, "rigify keys", RIGIFY, keys, source, keys, standing, location=False)
+    out["rigify_rest"] = {b.name: [list(r) for r in rigify.matrix_world @ b.matrix_local] for b in rigify.data.bones}
+    out["rigify_keyed"] = record(rigify, rigify_keys, keys)
+    rigify.animation_data.action = rigify_keys
+    sent.clear()
+    out["rigify"] = run("inbetween")
+    out["rigify_sent"] = list(sent)
+    if rigify.animation_data.action is not rigify_keys:
+        out["rigify_heads"] = record(rigify, rigify.animation_data.action, range(keys[0], keys[-1] + 1))
+        out["rigify_location_bones"] = sorted({fc.data_path.split('"')[1] for fc in fcs(rigify.animation_data.action)
+                                               if fc.data_path.endswith("location")})
+    bpy.context.view_layer.objects.active = rig
 
     # The Bone mapping as an override: filled by `kinetween map`, then sent as the map; the same answer.
     rig.animation_data.action = key_poses

@@ -130,6 +130,27 @@ def test_inbetween_frames_are_the_librarys_on_that_rig(blender, model):
     assert np.ptp(np.array(finger), axis=0).max() > 1.0
 
 
+def test_a_rigify_style_rig_too(blender, model):
+    """``spine`` ... ``spine.003``, ``thigh.L``, ``f_index.01.L`` under a static ``root``, keyed in rotation only:
+    mapped by the server, the hips' bone (``spine``) gets the location keys, every key pose exact, the frames the
+    library's."""
+    assert blender["rigify"]["result"] == ["FINISHED"], blender["rigify"]
+    [sent] = [s["body"] for s in blender["rigify_sent"] if s["path"] == "/api/inbetween"]
+    keys = read_bvh_text(sent["motion"])
+    assert "map" not in sent and keys.skeleton.names[:3] == ("root", "spine", "spine.001")
+    assert blender["rigify_location_bones"] == ["spine"]  # keyed in rotation only: the bone the answer moves
+    rest = {n: np.array(m)[:3, :3] for n, m in blender["rigify_rest"].items()}
+    exact = max(np.abs(np.array(blender["rigify_keyed"][str(f)][n][0]) - blender["rigify_heads"][str(f)][n][0]).max()
+                for f in KEYS for n in rest)
+    assert exact == 0.0
+    [motion] = inbetween_poses(model, keys, sent["at"], length=sent["length"], num_samples=1, seed=sent["seed"],
+                               config=config(sent))
+    head, tail, rot = compare(blender["rigify_heads"], library_frames(resample(motion, sent["fps"], "fps"), rest),
+                              KEYS[0])
+    print(f"Rigify-style rig vs api.inbetween_poses: heads {head:.1e}, tails {tail:.1e}, rotations {rot:.1e}")
+    assert head < 1e-3 and tail < 1e-3 and rot < 1e-4
+
+
 def test_bone_mapping_is_the_map_sent(blender):
     rows = blender["rows"]
     assert blender["fill"]["status"].startswith("mapped 21 of 21 joints"), blender["fill"]

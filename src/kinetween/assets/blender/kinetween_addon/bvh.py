@@ -9,7 +9,7 @@ from mathutils import Matrix, Vector
 from .actions import AddonError
 
 CHANNELS = "Xposition Yposition Zposition Zrotation Xrotation Yrotation"
-_WORDS = {"HIERARCHY", "ROOT", "JOINT", "END", "SITE", "OFFSET", "CHANNELS", "MOTION", "FRAMES:"}
+_WORDS = {"HIERARCHY", "ROOT", "JOINT", "End", "Site", "OFFSET", "CHANNELS", "MOTION", "Frames:"}  # ("root" is a name)
 _AXES = {"X": Vector((1, 0, 0)), "Y": Vector((0, 1, 0)), "Z": Vector((0, 0, 1))}
 
 
@@ -19,7 +19,7 @@ def joint_names(names) -> list:
     out, seen = [], set()
     for name in names:
         base = re.sub(r"[\s{}]+", "_", name) or "_"
-        if base.upper() in _WORDS:
+        if base in _WORDS:
             base += "_"
         token, k = base, 1
         while token in seen:

@@ -188,7 +188,8 @@ class Rig:
         action, new_fcurve = new_action(self.obj, name)
         kept_curves, kept_frames = keep if keep else (None, set())
         for j, b in enumerate(self.bones):
-            mode = self.obj.pose.bones[b].rotation_mode
+            pb = self.obj.pose.bones[b]
+            mode = pb.rotation_mode
             prop, size = {"QUATERNION": ("rotation_quaternion", 4), "AXIS_ANGLE": ("rotation_axis_angle", 4)}.get(
                 mode, ("rotation_euler", 3))
             with_location = j in moved or b in location_bones
@@ -207,9 +208,9 @@ class Rig:
                     values = [angle, *axis]
                 else:
                     values = bvh.euler(q.to_matrix(), mode, prev_e)
-                if frame in kept_frames:  # the key pose itself, not its round trip through the file
-                    values = [kept_curves.value(b, prop, i, frame, v) for i, v in enumerate(values)]
-                    loc = Vector([kept_curves.value(b, "location", i, frame, v) for i, v in enumerate(loc)])
+                if frame in kept_frames:  # the key pose itself (as pose_matrices read it), not its round trip
+                    values = [kept_curves.value(b, prop, i, frame, getattr(pb, prop)[i]) for i in range(size)]
+                    loc = Vector([kept_curves.value(b, "location", i, frame, pb.location[i]) for i in range(3)])
                 if mode == "QUATERNION":
                     prev_q = Quaternion(values)
                 elif mode != "AXIS_ANGLE":
