@@ -69,7 +69,8 @@ RIGIFY = [("root", None, None), ("spine", "Hips", "root"), ("spine.001", "Spine"
           ("spine.002", None, "spine.001"), ("spine.003", "Chest", "spine.002"), ("neck", "Neck", "spine.003"),
           ("head", "Head", "neck")]
 for s_ in "LR":
-    RIGIFY += [(f"shoulder.{s_}", f"Shoulder_{s_}", "spine.003"), (f"upper_arm.{s_}", f"UpperArm_{s_}", f"shoulder.{s_}"),
+    RIGIFY += [(f"shoulder.{s_}", f"Shoulder_{s_}", "spine.003"),
+               (f"upper_arm.{s_}", f"UpperArm_{s_}", f"shoulder.{s_}"),
                (f"forearm.{s_}", f"LowerArm_{s_}", f"upper_arm.{s_}"), (f"hand.{s_}", f"Hand_{s_}", f"forearm.{s_}"),
                (f"f_index.01.{s_}", None, f"hand.{s_}"), (f"f_index.02.{s_}", None, f"f_index.01.{s_}"),
                (f"thigh.{s_}", f"UpperLeg_{s_}", "spine"), (f"shin.{s_}", f"LowerLeg_{s_}", f"thigh.{s_}"),

@@ -167,6 +167,11 @@ try:
     out["remapped"] = run("inbetween")
     out["remapped_sent"] = list(sent)
     out["remapped_heads"] = heads(other, other.animation_data.action, range(args["keys"][0], args["keys"][-1] + 1))
+    row = other.data.kinetween_bones.add()  # a row the add-on made before it took any armature
+    row.joint, row.bone = "joint_Root", "rig:joint_Root"
+    before = {a.name for a in bpy.data.actions}
+    out["old_row"] = run("inbetween")
+    out["old_row_made"] = sorted({a.name for a in bpy.data.actions} - before)
     other.data.kinetween_bones.clear()
 
     # Quaternion bones (as most rigs from elsewhere): the same key poses as quaternion keys.
@@ -332,6 +337,9 @@ def test_renamed_rig_without_and_with_a_mapping(blender, server):
     [body] = [s["body"] for s in blender["remapped_sent"] if s["path"] == "/api/inbetween"]
     assert body["map"]["format"] == "kinetween-rig-mapping" and body["map"]["body"]["Hips"] == ["rig:Hips"]
     assert worst_difference(blender["remapped_heads"], api, api_names, KEYS[0]) < 1e-3
+    assert blender["old_row"]["status"] == "error: Bone mapping: row joint_Root is not a joint of the model's body " \
+        "(Hips, Spine, Chest, Neck ...): press Fill bone mapping again, or clear the rows", blender["old_row"]
+    assert blender["old_row_made"] == []
 
 
 def test_quaternion_rig(blender, server):

@@ -113,10 +113,15 @@ def _server(context):
     return address, info
 
 
-def _rig(obj, scale) -> tuple:
+def _rig(obj, scale, info) -> tuple:
     """(the armature as a Rig, the ``map`` to send: the Bone mapping's rows, or None when they are empty)."""
     rig = Rig(obj, scale)
     table = mapping.table_of(obj.data)
+    joints = mapping.body_joints(info)
+    odd = [j for j in table if j not in joints]
+    if odd:  # e.g. joint_Root, in a table the add-on made before it took any armature
+        raise AddonError(f"Bone mapping: row {odd[0]} is not a joint of the model's body ({', '.join(joints[:4])} "
+                         "...): press Fill bone mapping again, or clear the rows")
     return rig, (rig.mapping(table) if table else None)
 
 
@@ -165,7 +170,7 @@ def inbetween_requests(context, seeds) -> tuple:
     scene, s = context.scene, context.scene.kinetween
     obj = _armature(context)
     address, info = _server(context)
-    rig, rig_map = _rig(obj, s.scale)
+    rig, rig_map = _rig(obj, s.scale, info)
     action, slot = _keys_action(obj)
     curves = Curves(action, slot)
     if s.key_source == "MARKERS":
@@ -283,8 +288,8 @@ class KINETWEEN_OT_stitch(_Operator, bpy.types.Operator):
                         key=lambda st: st.frame_start)
         if len(strips) < 2:
             raise AddonError(f"select two or more NLA strips of {obj.name} to stitch (selected: {len(strips)})")
-        address, _ = _server(context)
-        rig, rig_map = _rig(obj, s.scale)
+        address, info = _server(context)
+        rig, rig_map = _rig(obj, s.scale, info)
         fps = _scene_fps(context.scene)
         clips, location_bones = [], set()
         for st in strips:
