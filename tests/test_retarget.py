@@ -449,3 +449,20 @@ def test_limb_frames_turned_about_the_bone_come_back_to_the_body_s(walk):
         assert err.max() < 3, f"{name}: {err.max():.1f} degrees from the source's rotation"
     back = body_to_rig(body, detect_mapping(rig.skeleton), rig)
     assert np.linalg.norm(global_positions(back) - global_positions(rig), axis=-1).max() < 0.1
+
+
+def test_a_twist_bone_beside_the_forearm_does_not_carry_the_forearms_rotation(walk):
+    """Unreal's ``lowerarm_twist_01_l`` hangs off the forearm beside the hand and turns with part of its roll. The
+    forearm, which the hand hangs from, carries the body's elbow; the twist bone follows the key poses."""
+    rig = add_twist(walk, "LowerArm_L", "LowerArm_twist_L")
+    j = rig.skeleton.index("LowerArm_twist_L")
+    angle = np.radians(30.0) * np.sin(np.linspace(0, 4, rig.num_frames))
+    rot = rig.local_rotations.copy()
+    rot[:, j] = np.stack([np.sin(angle / 2), 0 * angle, 0 * angle, np.cos(angle / 2)], 1)  # about the bone (X)
+    rig = Motion(rig.skeleton, rig.fps, rot, rig.local_positions)
+    mapping = detect_mapping(rig.skeleton)
+    assert mapping.groups["LowerArm_L"] == ("LowerArm_L", "LowerArm_twist_L")
+    body, _ = rig_to_body(rig, mapping)
+    f = walk.skeleton.index("LowerArm_L")
+    assert _angle_deg(body.local_rotations[:, f], walk.local_rotations[:, f]).max() < 0.5
+    assert "LowerArm_twist_L (twist, follows the key poses)" in describe_mapping(mapping, rig.skeleton)
