@@ -25,13 +25,15 @@ WALK, KICK = "dataset-1_walk_happy_002", "dataset-1_kick_normal_001"
 SRC = Path(__file__).resolve().parent.parent / "src"
 
 
-@pytest.fixture(scope="module")
-def served():
-    """(url, pid) of ``kinetween serve --port 0 --allow-host my.example`` in a process of its own."""
+CLIENT_TIMEOUT_S = 1.0  # --client-timeout of the server the timeout test talks to (the default is 10 s)
+
+
+def start_serve(*options):
+    """(url, process) of ``kinetween serve --port 0 OPTIONS`` in a process of its own, once it answers."""
     env = {**os.environ, "PYTHONPATH": f"{SRC}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
            "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "kinetween.cli", "serve", "--port", "0", "--allow-host",
-                             "my.example"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    proc = subprocess.Popen([sys.executable, "-m", "kinetween.cli", "serve", "--port", "0", *options],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     url = None
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and url is None:
@@ -40,11 +42,13 @@ def served():
             break
         found = re.search(r"kinetween serve: (http://\S+/) ", line)
         url = found.group(1) if found else None
+    if url is None:
+        proc.kill()
     assert url, "the server did not start"
-    # the first model call of a process takes seconds (torch's first use) and cannot stop in between: made here
-    warm = httpx.post(url + "api/inbetween", json={"clip": WALK, "keyframes": [0, 20]}, timeout=120)
-    assert warm.status_code == 200
-    yield url, proc.pid
+    return url, proc
+
+
+def stop_serve(proc):
     proc.send_signal(signal.SIGINT)
     try:
         proc.wait(20)
@@ -52,29 +56,51 @@ def served():
         proc.kill()
 
 
+@pytest.fixture(scope="module")
+def served():
+    """(url, pid) of ``kinetween serve --port 0 --allow-host my.example`` in a process of its own."""
+    url, proc = start_serve("--allow-host", "my.example")
+    # the first model call of a process takes seconds (torch's first use) and cannot stop in between: made here
+    warm = httpx.post(url + "api/inbetween", json={"clip": WALK, "keyframes": [0, 20]}, timeout=120)
+    assert warm.status_code == 200
+    yield url, proc.pid
+    stop_serve(proc)
+
+
+@pytest.fixture
+def impatient():
+    """The url of ``kinetween serve --client-timeout CLIENT_TIMEOUT_S``: the timeouts of the default's 10 s."""
+    url, proc = start_serve("--client-timeout", str(CLIENT_TIMEOUT_S))
+    yield url
+    stop_serve(proc)
+
+
 def address(url):
     host, port = re.match(r"http://([^/:]+):(\d+)/", url).groups()
     return host, int(port)
 
 
-def closed_by_server(sock: socket.socket, timeout: float) -> bytes | None:
-    """What the server sent before closing ``sock`` within ``timeout`` s; None if it is still open."""
-    sock.settimeout(timeout)
+def drain(sock: socket.socket) -> tuple[bytes, bool]:
+    """(what the server has sent on ``sock`` since the last call, whether it has closed it), without waiting."""
+    sock.setblocking(False)
     got = b""
     try:
         while True:
             data = sock.recv(65536)
             if not data:
-                return got
+                return got, True
             got += data
     except (ConnectionResetError, BrokenPipeError):
-        return got
-    except socket.timeout:
-        return None
+        return got, True
+    except BlockingIOError:
+        return got, False
 
 
-def test_idle_and_slow_connections_are_closed(served):
-    url, _ = served
+def test_idle_and_slow_connections_are_closed(impatient):
+    """Idle connections, a request head that trickles in a byte at a time and a body too slow are all closed
+    after --client-timeout (the slow body answered 408) though they keep sending; the server answers on. They
+    are given ten times the timeout: a connection whose clock each byte reset would stay open."""
+    url = impatient
     addr = address(url)
     idle = [socket.create_connection(addr) for _ in range(30)]
     slow_head = [socket.create_connection(addr) for _ in range(10)]
@@ -87,24 +113,24 @@ def test_idle_and_slow_connections_are_closed(served):
     kept = httpx.Client(base_url=url)
     assert kept.get("/api/health").status_code == 200  # a kept-alive connection, idle after its answer
     t0 = time.monotonic()
-    while time.monotonic() - t0 < limits.HEADER_TIMEOUT_S + 2:  # trickle: a byte a second
-        for s in slow_head:
+    still_open, answers = set(idle + slow_head + slow_body), dict.fromkeys(slow_body, b"")
+    while still_open and time.monotonic() - t0 < 10 * CLIENT_TIMEOUT_S:  # trickle: a byte each 0.1 s
+        for s in still_open & set(slow_head + slow_body):
             try:
-                s.sendall(b"X")
+                s.sendall(b"X" if s in slow_head else b" ")
             except OSError:
                 pass
-        for s in slow_body:
-            try:
-                s.sendall(b" ")
-            except OSError:
-                pass
-        time.sleep(1.0)
-    for s in idle + slow_head:
-        assert closed_by_server(s, 3.0) is not None, "an idle or slow-header connection is still open"
+        time.sleep(0.1)
+        for s in list(still_open):
+            got, closed = drain(s)
+            answers[s] = answers.get(s, b"") + got
+            if closed:
+                still_open.discard(s)
+    left = [len(still_open & set(group)) for group in (idle, slow_head, slow_body)]
+    assert left == [0, 0, 0], f"still open after {10 * CLIENT_TIMEOUT_S:g} s: idle, slow head, slow body {left}"
     for s in slow_body:
-        answer = closed_by_server(s, 3.0)
-        assert answer is not None and answer.startswith(b"HTTP/1.1 408"), answer
-        assert b"too slow" in answer
+        assert answers[s].startswith(b"HTTP/1.1 408"), answers[s]
+        assert b"too slow" in answers[s]
     assert httpx.get(url + "api/health").status_code == 200  # the server itself answers on
     kept.close()
     for s in idle + slow_head + slow_body:

@@ -143,5 +143,8 @@ def test_serve_arguments_are_checked(capsys):
     assert rc == 1 and "--port: must be from 0 to 65535, got 70000" in err
     rc, _, err = run_cli(capsys, "serve", "--max-upload-mb", "0")
     assert rc == 1 and "--max-upload-mb" in err
+    for bad in ("0", "-1", "nan", "4000"):
+        rc, _, err = run_cli(capsys, "serve", "--client-timeout", bad)
+        assert rc == 1 and "--client-timeout" in err and err.count("\n") == 1, err
     rc, _, err = run_cli(capsys, "serve", "--host", "no such host.invalid", "--port", "0")
     assert rc == 1 and err.startswith("kinetween: error: --host: cannot resolve")

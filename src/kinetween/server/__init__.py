@@ -8,6 +8,7 @@ with its licence in ``static/vendor/three/``; no build step).
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import socket
 import sys
@@ -66,10 +67,13 @@ def _few_malloc_arenas() -> None:
 
 
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, checkpoint=None, device: str = "cpu",
-          open_browser: bool = False, upload_bytes: int | None = None, allow_hosts=(), print_fn=print) -> int:
+          open_browser: bool = False, upload_bytes: int | None = None, allow_hosts=(), client_timeout_s=None,
+          print_fn=print) -> int:
     """Load the model, listen on ``host``:``port`` and serve until interrupted (Ctrl-C); returns 0.
     ``print_fn`` gets the address line once the server answers. The server answers the Host names of localhost,
-    ``host`` and ``allow_hosts`` only; bound beyond localhost, it needs a token, printed in its URL."""
+    ``host`` and ``allow_hosts`` only; bound beyond localhost, it needs a token, printed in its URL.
+    ``client_timeout_s``: seconds a client has for a request's head and before its body's minimum rate applies
+    (default: ``limits.TIMEOUTS``')."""
     import uvicorn
 
     from kinetween.api import load_model
@@ -87,10 +91,15 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *, checkpoint=None
         for name in allow_hosts:
             if not name or any(c in name for c in "/ ?#@"):
                 raise KinetweenError(f"--allow-host: {name!r} is not a host name")
+        timeouts = limits.TIMEOUTS
+        if client_timeout_s is not None:
+            if not 0 < client_timeout_s <= 3600:
+                raise KinetweenError(f"--client-timeout: {client_timeout_s:g} is not in (0, 3600] seconds")
+            timeouts = dataclasses.replace(timeouts, header_s=client_timeout_s, body_grace_s=client_timeout_s)
         model = load_model(checkpoint, device=device)
         app = create_app(model, checkpoint=checkpoint, upload_bytes=upload_bytes or MAX_UPLOAD_BYTES,
-                         hosts=limits.allowed_hosts(host, allow_hosts), token=token)
-        server = uvicorn.Server(limits.uvicorn_config(app))
+                         hosts=limits.allowed_hosts(host, allow_hosts), token=token, timeouts=timeouts)
+        server = uvicorn.Server(limits.uvicorn_config(app, timeouts))
         url = url_of(sock)
         page = url + (f"?token={token}" if token else "")
 

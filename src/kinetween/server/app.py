@@ -65,8 +65,8 @@ class BodyLimit:
     by its Content-Length or, for a chunked body, as soon as the bytes received pass the limit (the body is read
     here and handed on whole: the application would read all of it anyway)."""
 
-    def __init__(self, app, limit: int):
-        self.app, self.limit = app, limit
+    def __init__(self, app, limit: int, timeouts: limits.Timeouts = limits.TIMEOUTS):
+        self.app, self.limit, self.timeouts = app, limit, timeouts
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -80,11 +80,12 @@ class BodyLimit:
         started = asyncio.get_running_loop().time()
         while True:
             try:
-                message = await limits.receive_body(receive, started, size)
+                message = await limits.receive_body(receive, started, size, self.timeouts)
             except (asyncio.TimeoutError, TimeoutError):
-                return await error(408, f"request body: {size:,} bytes after {limits.body_deadline(size):.0f} s, too "
-                                   f"slow (at least {limits.MIN_BODY_RATE:,} bytes a second after "
-                                   f"{limits.BODY_GRACE_S:g} s)", close=True)(scope, receive, send)
+                t = self.timeouts
+                return await error(408, f"request body: {size:,} bytes after {t.body_deadline(size):.0f} s, too "
+                                   f"slow (at least {t.min_body_rate:,} bytes a second after "
+                                   f"{t.body_grace_s:g} s)", close=True)(scope, receive, send)
             if message["type"] == "http.disconnect":
                 return
             chunks.append(message.get("body", b""))
@@ -139,10 +140,11 @@ class Server:
 # --- the application ----------------------------------------------------------------------------------------
 
 def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
-               upload_bytes: int = MAX_UPLOAD_BYTES, hosts=None, token: str | None = None) -> FastAPI:
+               upload_bytes: int = MAX_UPLOAD_BYTES, hosts=None, token: str | None = None,
+               timeouts: limits.Timeouts = limits.TIMEOUTS) -> FastAPI:
     """The server for ``model`` (default: ``load_model(checkpoint)``, the shipped model when None). ``hosts``: the
     Host names it answers (default: localhost's and the test client's); ``token``: needed on every request when
-    given (``limits.Guard``)."""
+    given (``limits.Guard``); ``timeouts``: the body's (the head's are the protocol's: ``limits.uvicorn_config``)."""
     if model is None:
         from kinetween.api import load_model
 
@@ -152,7 +154,7 @@ def create_app(model=None, *, checkpoint=None, clips: ClipStore | None = None,
     app = FastAPI(title="kinetween", version=__version__, description="Motion in-betweening and stitching: the "
                   "API of `kinetween serve` and its browser editor. Errors are {\"error\": \"one line\"}.")
     app.state.server = server
-    app.add_middleware(BodyLimit, limit=upload_bytes)
+    app.add_middleware(BodyLimit, limit=upload_bytes, timeouts=timeouts)
     app.add_middleware(limits.Guard, hosts=(*limits.LOCAL_HOSTS, limits.TEST_HOST) if hosts is None else hosts,
                        token=token)
     _add_error_handlers(app)

@@ -11,9 +11,10 @@
   cannot reach the server by rebinding its DNS name to 127.0.0.1); ``--allow-host NAME`` adds names.
 - **A token** when the server is bound beyond localhost: printed in the page's URL at start; the page keeps it in
   a cookie, the Blender add-on sends it as ``X-Kinetween-Token``.
-- **Connection timeouts**: request headers must arrive within ``HEADER_TIMEOUT_S`` of the connection's start (or
-  of the last response), a body at no less than ``MIN_BODY_RATE`` bytes a second after ``BODY_GRACE_S``, and an
-  idle kept-alive connection is closed after ``KEEP_ALIVE_S``.
+- **Connection timeouts** (``Timeouts``; ``kinetween serve --client-timeout`` sets the first two): request
+  headers must arrive within ``header_s`` of the connection's start (or of the last response), a body at no less
+  than ``min_body_rate`` bytes a second after ``body_grace_s``, and an idle kept-alive connection is closed after
+  ``keep_alive_s``.
 - **Memory held**: the uploaded clips together at most ``MAX_HELD_JOINT_FRAMES``; large responses and uploads are
   made one at a time (``HEAVY``).
 """
@@ -27,6 +28,7 @@ import json
 import secrets
 import socket
 import threading
+from dataclasses import dataclass
 
 from kinetween.errors import KinetweenError
 
@@ -34,10 +36,6 @@ MAX_RESPONSE_JOINT_FRAMES = 1_000_000  # frames x joints x motions of one respon
 MAX_HELD_JOINT_FRAMES = 3_000_000  # of the uploaded clips a server holds, together (about 170 MB)
 MAX_WORK = 5_000  # windows x denoising steps x samples of one request
 MAX_STITCH_CLIPS = 100
-HEADER_TIMEOUT_S = 10.0
-BODY_GRACE_S = 10.0
-MIN_BODY_RATE = 64 * 1024  # bytes a second, on average, after the grace
-KEEP_ALIVE_S = 5.0
 MAX_CONNECTIONS = 200  # open connections and tasks; more are answered 503 at once
 HEAVY = threading.Lock()  # one large response or upload made at a time, so that clients at once do not add up
 HEAVY_JOINT_FRAMES = 200_000  # a response over this takes HEAVY
@@ -46,6 +44,25 @@ LOCAL_HOSTS = ("localhost", "127.0.0.1", "::1")
 TEST_HOST = "testserver"  # Starlette's TestClient's Host; no public DNS name can take it
 TOKEN_HEADER = "x-kinetween-token"
 TOKEN_COOKIE = "kinetween_token"
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """How long the server waits for a client, in seconds: a whole request head within ``header_s`` of the
+    connection's start (or of its last response); a body at ``min_body_rate`` bytes a second on average after
+    ``body_grace_s``; an idle kept-alive connection is closed after ``keep_alive_s``."""
+
+    header_s: float = 10.0
+    body_grace_s: float = 10.0
+    min_body_rate: int = 64 * 1024
+    keep_alive_s: float = 5.0
+
+    def body_deadline(self, received: int) -> float:
+        """Seconds a body of ``received`` bytes so far may have taken."""
+        return self.body_grace_s + received / self.min_body_rate
+
+
+TIMEOUTS = Timeouts()
 
 
 class OverBudget(KinetweenError):
@@ -180,21 +197,17 @@ class Guard:
 
 # --- connection timeouts -----------------------------------------------------------------------------------
 
-def body_deadline(received: int) -> float:
-    """Seconds a body of ``received`` bytes so far may have taken."""
-    return BODY_GRACE_S + received / MIN_BODY_RATE
-
-
-async def receive_body(receive, started: float, received: int):
+async def receive_body(receive, started: float, received: int, timeouts: Timeouts = TIMEOUTS):
     """The next body message of ``receive`` for a body started at ``started`` (the loop's clock) of which
-    ``received`` bytes have come; TimeoutError when it comes too slowly (``body_deadline``)."""
+    ``received`` bytes have come; TimeoutError when it comes too slowly (``Timeouts.body_deadline``)."""
     loop = asyncio.get_running_loop()
-    return await asyncio.wait_for(receive(), timeout=max(0.01, started + body_deadline(received) - loop.time()))
+    wait = started + timeouts.body_deadline(received) - loop.time()
+    return await asyncio.wait_for(receive(), timeout=max(0.01, wait))
 
 
-def protocol_class():
+def protocol_class(header_s: float = TIMEOUTS.header_s):
     """uvicorn's h11 protocol with a deadline on request headers: a connection that has not sent a whole request
-    head within ``HEADER_TIMEOUT_S`` of its start (or of its last response) is closed."""
+    head within ``header_s`` of its start (or of its last response) is closed."""
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
     class TimedH11Protocol(H11Protocol):
@@ -202,7 +215,7 @@ def protocol_class():
 
         def _arm(self):
             self._disarm()
-            self._head_timer = self.loop.call_later(HEADER_TIMEOUT_S, self._head_expired)
+            self._head_timer = self.loop.call_later(header_s, self._head_expired)
 
         def _disarm(self):
             if self._head_timer is not None:
@@ -236,11 +249,12 @@ def protocol_class():
     return TimedH11Protocol
 
 
-def uvicorn_config(app, **kwargs):
-    """uvicorn.Config for ``app`` with this module's timeouts and connection limit set explicitly."""
+def uvicorn_config(app, timeouts: Timeouts = TIMEOUTS, **kwargs):
+    """uvicorn.Config for ``app`` with ``timeouts`` (the body's are ``app``'s own: ``create_app``) and this
+    module's connection limit set explicitly."""
     import uvicorn
 
-    options = dict(http=protocol_class(), timeout_keep_alive=KEEP_ALIVE_S, limit_concurrency=MAX_CONNECTIONS,
+    options = dict(http=protocol_class(timeouts.header_s), timeout_keep_alive=timeouts.keep_alive_s, limit_concurrency=MAX_CONNECTIONS,
                    log_level="warning", access_log=False, timeout_graceful_shutdown=2, ws="none")
     options.update(kwargs)
     return uvicorn.Config(app, **options)
