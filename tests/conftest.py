@@ -43,21 +43,29 @@ def client(model):
 
 
 @pytest.fixture(scope="module")
-def server_url():
-    """The editor's server (tests/editor_page.py) for one browser-test module."""
+def server_url(model):
+    """The editor's server (tests/editor_page.py) around the shipped model, for one browser-test module."""
     from editor_page import start_server
 
-    url, stop = start_server()
+    url, stop = start_server(model)
     yield url
     stop()
 
 
+@pytest.fixture(scope="module")
+def browser():
+    """Chromium, launched once for one browser-test module (tests/editor_page.py)."""
+    from editor_page import launch_browser
+
+    yield from launch_browser()
+
+
 @pytest.fixture
-def page(server_url):
-    """A fresh editor page in Chromium (tests/editor_page.py)."""
+def page(browser, server_url):
+    """A fresh editor page in a fresh browser context (tests/editor_page.py)."""
     from editor_page import open_page
 
-    yield from open_page(server_url)
+    yield from open_page(browser, server_url)
 
 
 @pytest.fixture(scope="session")

@@ -29,15 +29,16 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
         "--ignore-gpu-blocklist"]
 
 
-def start_server():
-    """(url, stop): the editor's server with the shipped model on a free port, warmed by one in-between."""
+def start_server(model=None):
+    """(url, stop): the editor's server with ``model`` (default: the shipped one, loaded here) on a free port,
+    warmed by one in-between."""
     import uvicorn
 
     from kinetween.api import load_model
     from kinetween.server.app import create_app
 
     sock = listen("127.0.0.1", 0)
-    server = uvicorn.Server(uvicorn.Config(create_app(load_model()), log_level="warning"))
+    server = uvicorn.Server(uvicorn.Config(create_app(model if model is not None else load_model()), log_level="warning"))
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     deadline = time.monotonic() + 30
@@ -55,21 +56,29 @@ def start_server():
     return url_of(sock), stop
 
 
-def open_page(server_url, browser_context=None):
-    """A generator fixture body: the editor loaded and ready; page.problems lists console errors and page
-    errors, page.dialogs the confirm() messages (each accepted unless page.dismiss is set)."""
+def launch_browser():
+    """A generator fixture body: Debian's Chromium started by Playwright (a test module shares one; each test gets
+    a fresh context, with nothing stored from another)."""
     with sync_api.sync_playwright() as p:
         try:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         except Exception as err:  # a Chromium that does not start here is a missing browser, not a failure
             pytest.skip(f"Chromium at {CHROMIUM} does not start: {str(err).splitlines()[0]}")
-        context = browser.new_context(viewport={"width": 1400, "height": 820}, accept_downloads=True)
-        page = context.new_page()
-        watch(page)
-        page.goto(server_url)
-        wait_ready(page)
-        yield page
+        yield browser
         browser.close()
+
+
+def open_page(browser, server_url):
+    """A generator fixture body: the editor loaded and ready in a new context of ``browser``; page.problems lists
+    console errors and page errors, page.dialogs the confirm() messages (each accepted unless page.dismiss is
+    set)."""
+    context = browser.new_context(viewport={"width": 1400, "height": 820}, accept_downloads=True)
+    page = context.new_page()
+    watch(page)
+    page.goto(server_url)
+    wait_ready(page)
+    yield page
+    context.close()
 
 
 def watch(page):
