@@ -170,8 +170,10 @@ def peak_rss_mb(pid: int) -> float:
 
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads the peak RSS from /proc")
 def test_peak_memory_under_a_gigabyte_after_the_heaviest_accepted_requests(served):
-    """The largest clip an upload may be, read back at the highest fps the response budget accepts, three at
-    once; the largest in-between response; a long model in-between: the process's peak RSS stays under 1 GB."""
+    """The largest clip an upload may be; then at once: that clip read back twice at the highest fps the response
+    budget accepts, the largest in-between response and a long model in-between (three responses over the
+    budget's heavy share at once, so that a server which made them side by side would show it): the process's
+    peak RSS stays under 1 GB."""
     from concurrent.futures import ThreadPoolExecutor
 
     url, pid = served
@@ -184,28 +186,30 @@ def test_peak_memory_under_a_gigabyte_after_the_heaviest_accepted_requests(serve
     rows = (rows * (frames // len(rows) + 1))[:frames]
     text = head + f"MOTION\nFrames: {frames}\nFrame Time: 0.0333333\n" + "\n".join(rows) + "\n"
     assert 14 << 20 < len(text) < 16 << 20 and frames * J < budget
+    print(f"peak RSS of the warmed server: {peak_rss_mb(pid):.0f} MB")
     with httpx.Client(base_url=url, timeout=600) as c:
         up = c.post("/api/clips", json={"name": "long.bvh", "bvh": text})
         assert up.status_code == 201, up.text
         clip = up.json()["id"]
         del text, rows
+        print(f"peak RSS after the upload: {peak_rss_mb(pid):.0f} MB")
         fps = 30.0 * (budget // J) / frames * 0.999
-        with ThreadPoolExecutor(3) as pool:
-            answers = list(pool.map(lambda _: c.get(f"/api/clips/{clip}?fps={fps:.4f}"), range(3)))
-        assert all(a.status_code == 200 for a in answers), answers[0].text[:300]
+        samples = budget // (10000 * J)
+        assert samples * 10000 * J > limits.HEAVY_JOINT_FRAMES and frames * J > limits.HEAVY_JOINT_FRAMES
+        read = ("GET", f"/api/clips/{clip}?fps={fps:.4f}", None)
+        big = ("POST", "/api/inbetween", {"clip": WALK, "keyframes": [0, 40], "length": 10000,
+                                          "num_samples": samples, "method": "interpolation"})
+        model = ("POST", "/api/inbetween", {"clip": WALK, "keyframes": [0, 40], "length": 1500, "num_samples": 5})
+        with ThreadPoolExecutor(4) as pool:
+            answers = list(pool.map(lambda r: c.request(r[0], r[1], json=r[2]), [read, read, big, model]))
+        assert [a.status_code for a in answers] == [200] * 4, [a.text[:300] for a in answers if a.status_code != 200]
         assert answers[0].json()["motion"]["frames"] * J <= budget
+        assert len(answers[2].json()["motions"]) == samples and len(answers[3].json()["motions"]) == 5
         del answers
-        print(f"peak RSS after the upload read back three at once: {peak_rss_mb(pid):.0f} MB")
+        print(f"peak RSS after the two read-backs, the largest in-between response and a model in-between at "
+              f"once: {peak_rss_mb(pid):.0f} MB")
         kick = c.get(f"/api/clips/{KICK}?fps={fps:.4f}")
         assert kick.status_code == 200
-        samples = budget // (10000 * J)
-        big = c.post("/api/inbetween", json={"clip": WALK, "keyframes": [0, 40], "length": 10000,
-                                              "num_samples": samples, "method": "interpolation"})
-        assert big.status_code == 200 and len(big.json()["motions"]) == samples
-        del big
-        print(f"peak RSS after the largest in-between response: {peak_rss_mb(pid):.0f} MB")
-        model = c.post("/api/inbetween", json={"clip": WALK, "keyframes": [0, 40], "length": 1500, "num_samples": 5})
-        assert model.status_code == 200
         refused = c.get(f"/api/clips/{clip}?fps={fps * 1.01:.4f}")
         assert refused.status_code == 413
     peak = peak_rss_mb(pid)
