@@ -24,14 +24,13 @@ WALK = "dataset-1_walk_happy_002"
 
 
 @pytest.fixture(scope="module")
-def live():
-    """A server on a free port, in a thread of this process (the shipped model)."""
+def live(model):
+    """A server on a free port, in a thread of this process (the session's shipped model)."""
     import uvicorn
 
-    from kinetween.api import load_model
     from kinetween.server.app import create_app
 
-    app = create_app(load_model())
+    app = create_app(model)
     sock = listen("127.0.0.1", 0)
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
@@ -47,10 +46,11 @@ def live():
 
 
 def request_for(i: int) -> dict:
-    """Ten different requests (seed, key frames, length), each sent five times."""
+    """Ten different requests (seed, key frames, length), each sent five times; two sampling steps (what is
+    checked is which answer each request gets, not the motion's quality)."""
     k = i % 10
     return {"clip": WALK, "keyframes": [0, 1, 2, 20 + k, 40 + k], "length": 45 + k, "seed": 100 + k,
-            "include_positions": False}
+            "num_inference_steps": 2, "include_positions": False}
 
 
 def test_fifty_parallel_requests_all_answered_none_mixed_up(live):
