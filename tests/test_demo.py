@@ -40,13 +40,28 @@ def test_gap_plan_is_two_seconds_or_the_longest_that_fits():
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    return out, run_demo(out, progress=False)
+    """``kinetween demo --out OUT`` run once: (OUT, the result run_demo gave the command, what it printed)."""
+    import contextlib
+    import io
+
+    import kinetween.demo
+
+    out, results, printed = tmp_path_factory.mktemp("demo"), [], io.StringIO()
+
+    def recorded(*args, **kwargs):
+        results.append(run_demo(*args, **kwargs))
+        return results[-1]
+
+    with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stdout(printed):
+        mp.setattr(kinetween.demo, "run_demo", recorded)
+        assert main(["demo", "--out", str(out)]) == 0
+    assert len(results) == 1
+    return out, results[0], printed.getvalue()
 
 
 @needs_model
 def test_demo_scores_every_shipped_clip_consistently_with_its_files(demo_run):
-    out, r = demo_run
+    out, r, _ = demo_run
     assert [row["clip"] for row in r["clips"]] == [p.stem for p in SHIPPED_CLIPS] and not r["skipped"]
     for row in r["clips"]:
         plan = gap_plan(load_bvh(CLIPS / f"{row['clip']}.bvh").resample(r["fps"]).num_frames, r["fps"])
@@ -67,23 +82,22 @@ def test_demo_scores_every_shipped_clip_consistently_with_its_files(demo_run):
 
 
 @needs_model
-def test_cli_demo_prints_every_clip_and_the_mean(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
+def test_cli_demo_prints_every_clip_and_the_mean(demo_run):
+    folder, _, out = demo_run
     for p in SHIPPED_CLIPS:
         assert p.stem in out
     assert "mean over 3 clips" in out and "kinetween" in out and "interpolation" in out and " cm" in out
     assert "too short for a 2 s gap" in out  # the run clip has 34 frames at 15 fps
-    kick = load_bvh(tmp_path / "dataset-1_kick_normal_001_kinetween.bvh")
+    kick = load_bvh(folder / "dataset-1_kick_normal_001_kinetween.bvh")
     assert kick.num_frames == 50 and kick.fps == 15
-    assert load_bvh(tmp_path / "stitch.bvh").fps == 30
-    assert iio.improps(tmp_path / "comparison.gif", index=None).shape[0] == 50
-    assert (tmp_path / "inbetween.gif").is_file() and (tmp_path / "stitch.gif").is_file()
+    assert load_bvh(folder / "stitch.bvh").fps == 30
+    assert iio.improps(folder / "comparison.gif", index=None).shape[0] == 50
+    assert (folder / "inbetween.gif").is_file() and (folder / "stitch.gif").is_file()
 
 
 @needs_model
 def test_demo_variants_share_the_keys_and_differ_between_them(demo_run):
-    out, r = demo_run
+    out, r, _ = demo_run
     v = r["variants"]
     assert v["clip"] == r["preview_clip"] and v["seeds"] == [0, 1, 2] and len(v["errors_cm"]) == 3
     row = next(row for row in r["clips"] if row["clip"] == v["clip"])
