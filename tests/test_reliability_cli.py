@@ -97,41 +97,61 @@ def test_resume_with_a_binary_log_names_it(sample_dataset, tmp_path, capsys):
     assert {p.name: p.read_bytes() for p in (out / "last").iterdir()} == before
 
 
-KILLED_RUN = """
-import os, sys
+STOPS = [("best", "before"), ("best", "after"), ("last", "after")]
+# One process imports the training once, then forks a child for each stop: the child trains the tiny config and is
+# killed (os._exit: no finally block runs) right before or after it saves that checkpoint folder the first time.
+KILLED_RUNS = """
+import dataclasses, json, os, sys
 from pathlib import Path
 import kinetween.training.loop as loop
 from kinetween.config import get_preset
-import dataclasses
-data, out, stop_name, when = sys.argv[1:5]
-real = loop.save_checkpoint
-
-def save(path, **kw):
-    if Path(path).name == stop_name and when == "before":
-        os._exit(9)  # as a kill: no finally block runs
-    real(path, **kw)
-    if Path(path).name == stop_name and when == "after":
-        os._exit(9)
-
-loop.save_checkpoint = save
+data, runs = sys.argv[1], json.loads(sys.argv[2])
 cfg = get_preset("tiny")
 cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=6, eval_every=2, log_every=1))
-loop.train(cfg, data, out, progress=False)
+real = loop.save_checkpoint
+codes = []
+for out, stop_name, when in runs:
+    pid = os.fork()
+    if pid == 0:
+        def save(path, **kw):
+            if Path(path).name == stop_name and when == "before":
+                os._exit(9)
+            real(path, **kw)
+            if Path(path).name == stop_name and when == "after":
+                os._exit(9)
+
+        loop.save_checkpoint = save
+        try:
+            loop.train(cfg, data, out, progress=False)
+        finally:
+            os._exit(1)  # not killed where it should have been
+    codes.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+print(json.dumps(codes))
 """
 
 
-@pytest.mark.parametrize("stop", [("best", "before"), ("best", "after"), ("last", "after")])
-def test_a_kill_around_the_first_checkpoints_leaves_a_run_that_resumes(sample_dataset, tmp_path, capsys, stop):
-    """Killed right before or after the first best/ (or the first last/): last/ is there and --resume goes on."""
+@pytest.fixture(scope="module")
+def killed_runs(sample_dataset, tmp_path_factory):
+    """{stop: run folder} of the tiny training killed at each of STOPS (the exit status of each checked)."""
+    import json
     import subprocess
     import sys
 
-    out = tmp_path / "run"
+    base = tmp_path_factory.mktemp("killed")
+    runs = [(str(base / f"{name}-{when}"), name, when) for name, when in STOPS]
     src = Path(__file__).resolve().parents[1] / "src"
     env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1"}
-    done = subprocess.run([sys.executable, "-c", KILLED_RUN, str(sample_dataset), str(out), *stop], env=env,
+    done = subprocess.run([sys.executable, "-c", KILLED_RUNS, str(sample_dataset), json.dumps(runs)], env=env,
                           capture_output=True, text=True, timeout=600)
-    assert done.returncode == 9, done.stderr
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.splitlines()[-1]) == [9] * len(STOPS), done.stderr
+    return {stop: Path(run[0]) for stop, run in zip(STOPS, runs)}
+
+
+@pytest.mark.parametrize("stop", STOPS)
+def test_a_kill_around_the_first_checkpoints_leaves_a_run_that_resumes(killed_runs, sample_dataset, capsys, stop):
+    """Killed right before or after the first best/ (or the first last/): last/ is there and --resume goes on."""
+    out = killed_runs[stop]
     assert (out / "last" / "config.json").is_file()  # last/ is saved before the first best/
     rc, printed, err = run_cli(capsys, "train", "--data", sample_dataset, "--out", out, "--config", "tiny",
                                "--resume", "--steps", "6")
