@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -37,9 +38,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--open", action="store_true", help="open the editor in the default browser")
     p.add_argument("--max-upload-mb", type=float_in(0.0, 1024.0, low_open=True), default=16.0,
                    help="largest request body (an uploaded BVH) in MiB")
-    p.add_argument("--client-timeout", type=float_in(0.0, 3600.0, low_open=True), default=None, metavar="SECONDS",
-                   help="seconds a client has to send a request's headers, and before its body must come at 64 KiB "
-                   "a second (default: 10)")
+    p.add_argument("--client-timeout", type=float_in(0.0, 3600.0, low_open=True), default=argparse.SUPPRESS,
+                   metavar="SECONDS", help="seconds a client has to send a request's headers, and before its body "
+                   "must come at 64 KiB a second (default: 10, server/limits.py's Timeouts)")
     add_device(p)
     p.set_defaults(func=cmd_serve)
 
@@ -79,4 +80,4 @@ def cmd_serve(args) -> int:
 
     return serve(args.host, args.port, checkpoint=args.checkpoint, device=args.device, open_browser=args.open,
                  upload_bytes=int(args.max_upload_mb * (1 << 20)), allow_hosts=args.allow_host,
-                 client_timeout_s=args.client_timeout, print_fn=lambda line: print(line, flush=True))
+                 client_timeout_s=getattr(args, "client_timeout", None), print_fn=lambda line: print(line, flush=True))
