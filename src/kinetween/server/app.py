@@ -246,8 +246,12 @@ def _add_clip_routes(app: FastAPI, server: Server) -> None:
 
         def doc():  # made as the response is written (streamed: one large response at a time)
             motion = clip.motion if fps is None else resample(clip.motion, fps, "fps", source=clip.name)
+            rig = None
+            if clip.mapping is not None:
+                rig = {"body": {b: list(g) for b, g in clip.mapping.body}, "unmapped": list(clip.mapping.unmapped),
+                       "notes": list(clip.mapping.notes)}
             return {**clip.info(server.model), "skeleton": skeleton_json(motion.skeleton, motion.trajectory_joint()),
-                    "motion": MotionBody(motion, bvh=include_bvh, positions=include_positions)}
+                    "rig": rig, "motion": MotionBody(motion, bvh=include_bvh, positions=include_positions)}
 
         return streamed(doc, frames * clip.motion.skeleton.num_joints)
 

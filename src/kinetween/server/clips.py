@@ -38,6 +38,7 @@ class Clip:
     source: str  # "shipped" or "upload"
     motion: Motion
     rig_error: str | None = None  # why the rig does not map onto the model's body (None: it does)
+    mapping: object = None  # its RigMapping onto the model's body when it maps (data.rig_mapping), else None
 
     def info(self, model=None) -> dict:
         m = self.motion
@@ -51,21 +52,26 @@ class Clip:
         return out
 
 
-def rig_error(motion: Motion) -> str | None:
-    """None when the clip's rig maps onto the model's body (detected from its names and hierarchy, as
-    ``kinetween map`` does); else the one-line reason."""
+def rig_mapping(motion: Motion):
+    """(the clip's RigMapping onto the model's body, None) when its rig maps (detected from its names and
+    hierarchy, as ``kinetween map`` does); else (None, the one-line reason)."""
     from kinetween.data.rig_mapping import detect_mapping
     from kinetween.errors import RetargetError
 
     try:
-        detect_mapping(motion.skeleton)
+        return detect_mapping(motion.skeleton), None
     except RetargetError as err:
-        return str(err)
-    return None
+        return None, str(err)
+
+
+def rig_error(motion: Motion) -> str | None:
+    """None when the clip's rig maps onto the model's body; else the one-line reason."""
+    return rig_mapping(motion)[1]
 
 
 def make_clip(clip_id: str, name: str, source: str, motion: Motion) -> Clip:
-    return Clip(clip_id, name, source, motion, rig_error(motion))
+    mapping, why = rig_mapping(motion)
+    return Clip(clip_id, name, source, motion, why, mapping)
 
 
 def clean_label(name, default: str = "upload.bvh") -> str:

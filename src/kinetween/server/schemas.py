@@ -63,8 +63,18 @@ class MotionOut(BaseModel):
         None, description="world joint positions (frames, joints, 3) in the file's units, for display")
 
 
+class RigMap(BaseModel):
+    body: dict[str, list[str]] = Field(description="each body joint of the model -> the rig's joints on it, in "
+                                       "parent order (several: a split spine, a twist bone); absent: the rig lacks it")
+    unmapped: list[str] = Field(description="the rig's joints outside the body (fingers, props): interpolated "
+                                "between the key poses")
+    notes: list[str] = Field([], description="what was doubtful when the mapping was detected")
+
+
 class ClipData(ClipInfo):
     skeleton: Skeleton
+    rig: RigMap | None = Field(None, description="the clip's joints mapped onto the model's body (as `kinetween "
+                               "map` prints it), when they map; the editor finds sides and limbs from it")
     motion: MotionOut
 
 

@@ -30,6 +30,7 @@ export const api = {
   clip: (id, fps, bvh = false) => call("GET", `/api/clips/${encodeURIComponent(id)}?include_bvh=${bvh}`
                                             + (fps ? `&fps=${fps}` : "")),
   upload: (body) => call("POST", "/api/clips", body),
+  remove: (id) => call("DELETE", `/api/clips/${encodeURIComponent(id)}`),
   convert: (request) => call("POST", "/api/convert", request),
 
   async probeJobs() {

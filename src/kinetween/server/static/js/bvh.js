@@ -141,7 +141,10 @@ export function withWorldPosition(bvh, values, j, worldP) {
 }
 
 export function limbOf(bvh, j) {
-  // A two-bone chain ending at joint j (a hand or a foot): [top, mid, end], or null.
+  // A two-bone chain ending at joint j (a hand or a foot): [top, mid, end], or null. On a rig with its mapping
+  // (bvh.rig, rig.js) the chain is the mapped upper and lower arm or leg, whatever lies between; without, a
+  // joint named hand / foot and its parent and grandparent.
+  if (bvh.rig) return bvh.rig.limbs[j] || null;
   if (!/hand|foot|wrist|ankle/i.test(bvh.names[j])) return null;
   const mid = bvh.parents[j], top = mid >= 0 ? bvh.parents[mid] : -1;
   return top >= 0 ? [top, mid, j] : null;
@@ -194,6 +197,14 @@ export function mirrorIndex(names) {
   });
 }
 
+function swapOf(bvh) {
+  return bvh.rig ? bvh.rig.swap : mirrorIndex(bvh.names);
+}
+
+function isLeftJoint(bvh, j) {
+  return bvh.rig ? bvh.rig.sides[j] === "left" : /_L$|Left|\.L$/.test(bvh.names[j]);
+}
+
 function reflection(normal) {
   const n = normal.clone().normalize();
   return new THREE.Matrix4().set(
@@ -205,7 +216,7 @@ function reflection(normal) {
 
 function lateral(bvh, positions, swap) {
   // The figure's left-right axis: from the right to the left member of the first pair of mirrored joints.
-  const j = swap.findIndex((k, i) => k !== i && /_L$|Left|\.L$/.test(bvh.names[i]));
+  const j = swap.findIndex((k, i) => k !== i && isLeftJoint(bvh, i));
   if (j < 0) return new THREE.Vector3(1, 0, 0);
   const v = new THREE.Vector3(...positions[j]).sub(new THREE.Vector3(...positions[swap[j]]));
   v.y = 0;
@@ -217,7 +228,7 @@ export function mirrorPose(bvh, values) {
   // reference pose D_j (world) becomes M D_swap(j) M_ref, with M the reflection about the pose's middle plane and
   // M_ref the reference's; the root stays where it is. The reference is the standing pose (standingPose): zero
   // rotations are not symmetric on every skeleton (this dataset's right limbs point the other way).
-  const swap = mirrorIndex(bvh.names);
+  const swap = swapOf(bvh);
   const rest = forward(bvh, standingPose(bvh, values)), pose = forward(bvh, values);
   const M = reflection(lateral(bvh, pose.positions, swap));
   const Mr = reflection(lateral(bvh, rest.positions, swap));
@@ -257,13 +268,18 @@ export function standingPose(bvh, like) {
   // A neutral standing pose (arms down and out, feet forward) on this skeleton, the root where it is in `like`
   // (a frame) and the feet on its ground: what "the rest pose" is for skeletons whose zero rotations lie flat.
   // The root turns the rest pose's up and left onto the world's; every other bone takes the least turn onto its
-  // direction, so twists follow the rest pose.
-  const names = bvh.names, swap = mirrorIndex(names);
+  // direction, so twists follow the rest pose. On a mapped rig (bvh.rig) each joint goes by the body joint it
+  // stands for, and joints outside the body (fingers, props) keep their rest rotations.
+  const names = bvh.names, swap = swapOf(bvh), rig = bvh.rig && bvh.rig.mapped ? bvh.rig : null;
+  const what = (j) => (rig ? rig.body[j] : names[j]);
   const children = names.map((_, j) => names.map((__, c) => c).filter((c) => bvh.parents[c] === j));
-  const primary = (j) => children[j].find((c) => /spine|chest|neck|head/i.test(names[c])) ?? children[j][0];
-  const isLeft = (j) => (swap[j] === j ? null : /(_|\.)L$|Left/.test(names[j]));
+  const primary = (j) => children[j].find((c) => /spine|chest|neck|head/i.test(what(c) || ""))
+    ?? (rig && children[j].find((c) => rig.body[c] && rig.body[c] !== rig.body[j]))
+    ?? (rig && children[j].find((c) => rig.body[c])) ?? children[j][0];
+  const isLeft = (j) => (swap[j] === j ? null : rig ? rig.sides[j] === "left" : /(_|\.)L$|Left/.test(names[j]));
   let values = restValues(bvh, like);
-  const root = names.findIndex((n, j) => children[j].length > 1);
+  const root = rig && rig.body.indexOf("Hips") >= 0 ? rig.body.indexOf("Hips")
+    : names.findIndex((n, j) => children[j].length > 1);
   if (root < 0) return values;
   const rest = forward(bvh, values).positions;
   const v = (p, a, b) => new THREE.Vector3(...p[b]).sub(new THREE.Vector3(...p[a]));
@@ -275,12 +291,12 @@ export function standingPose(bvh, like) {
   const turn = new THREE.Quaternion().setFromRotationMatrix(
     basis(new THREE.Vector3(0, 1, 0), new THREE.Vector3(1, 0, 0)).multiply(basis(up, leftRest).invert()));
   values = withWorldRotation(bvh, values, root, turn.multiply(forward(bvh, values).rotations[root]));
-  names.forEach((name, j) => {
+  names.forEach((_, j) => {
     if (j === root || bvh.parents[j] < 0 || !children[j].length || bvh.order[j].length !== 3) return;
-    if (!isDescendant(bvh, j, root)) return;
+    if (!isDescendant(bvh, j, root) || !what(j)) return;
     const fk = forward(bvh, values), bone = v(fk.positions, j, primary(j));
     if (bone.lengthSq() < 1e-10) return;
-    const target = boneTarget(name, isLeft(j));
+    const target = boneTarget(what(j), isLeft(j));
     const delta = new THREE.Quaternion().setFromUnitVectors(bone.normalize(), target);
     values = withWorldRotation(bvh, values, j, delta.multiply(fk.rotations[j]));
     // a joint with a left and a right child (the chest): turned about its bone until they are level left-right

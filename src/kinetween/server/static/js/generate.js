@@ -5,7 +5,7 @@
 
 import { api, download } from "./api.js";
 import { writeBVH } from "./bvh.js";
-import { persist, rebuildScene, state, status } from "./main.js";
+import { drawnSkeleton, persist, rebuildScene, state, status } from "./main.js";
 import * as R from "./result.js";
 import { jobsExport } from "./work.js";
 
@@ -67,7 +67,7 @@ export async function generate() {
   ]);
   R.show(state, {
     kind: "inbetween", fps: out.fps, frames: out.frames, keyframes: out.keyframes, seed: out.seed,
-    noiseScale: out.noise_scale, skeleton: out.skeleton, motions: out.motions, seconds: out.seconds,
+    noiseScale: out.noise_scale, skeleton: drawnSkeleton(out.skeleton), motions: out.motions, seconds: out.seconds,
     roundTrip: (performance.now() - t0) / 1000, request,
     interpolation: interp ? interp.motions[0].positions : null, warnings: out.warnings || [],
     joints: request.joints || {}, path: state.path, pathFacing: request.path_facing, fixFeet: !!request.fix_feet,
@@ -83,7 +83,7 @@ export async function stitch() {
   const t0 = performance.now();
   const out = await running("stitch", request);
   R.show(state, { kind: "stitch", fps: out.fps, frames: out.frames, keyframes: [], seed: out.seed,
-                  skeleton: out.skeleton, motions: [out.motion], seconds: out.seconds, transitions: out.transitions,
+                  skeleton: drawnSkeleton(out.skeleton), motions: [out.motion], seconds: out.seconds, transitions: out.transitions,
                   roundTrip: (performance.now() - t0) / 1000, interpolation: null, warnings: [], joints: {},
                   path: null, name: `${a.name.replace(/\.bvh$/i, "")}_stitched` });
   afterResult();

@@ -7,6 +7,7 @@
 import { api } from "./api.js";
 import { mirrorPose, parseBVH, positionsOf, standingPose } from "./bvh.js";
 import { Posing } from "./posing.js";
+import { ikJoints, rigOf } from "./rig.js";
 import { Timeline } from "./timeline.js";
 import { Viewer } from "./viewer.js";
 import { History, load, save } from "./work.js";
@@ -19,7 +20,8 @@ const SETTINGS = ["length", "samples", "seed", "sampler", "steps", "noise-scale"
 const state = {
   info: null,      // GET /api/version
   clips: [],
-  clip: null,      // {id, name, fps, frames, positions, skeleton, bvh (parsed, at the model's fps), sourceFps, ...}
+  clip: null,      // {id, name, fps, frames, positions, skeleton (with sides, head), bvh (parsed, at the model's
+                   // fps; bvh.rig: rig.js's view of the clip's rig), rig (the server's mapping), sourceFps, ...}
   useClip: true,   // false: a shot from posed keys only (the clip gives the skeleton; between keys a key is held)
   upload: null,    // {id, name, text}: the BVH text of an uploaded clip (restored to a server that lost it)
   keys: [],        // [{at, src, values, posed, groups}]: the pose `values` (a BVH frame) is a key at output frame
@@ -266,6 +268,7 @@ const posing = new Posing({
   },
   end: () => { keysChanged(); history.commit("pose"); },
   selected: (j, mode) => {
+    $("joint-select").value = String(j);
     $("joint-label").textContent = j < 0 ? "click a joint of the figure"
       : `${state.clip.skeleton.names[j]}: ${mode === "rotate" ? "rotate" : posing.isRoot(state.clip.bvh, j)
         ? "move the root" : "move (IK)"}`;
@@ -273,6 +276,31 @@ const posing = new Posing({
     $("mode-move").classList.toggle("on", mode === "move");
   },
 });
+
+function moveNote() {
+  // Why the selected joint does not move: move is for the root, and by IK for the hands and feet of the rig's
+  // mapping (the limbs rig.js finds: upper and lower arm or leg, hand or foot).
+  const names = state.clip.skeleton.names, j = posing.joint, rig = state.clip.bvh.rig;
+  const ik = rig ? ikJoints(rig).map((k) => names[k]) : [];
+  return `${j >= 0 ? `${names[j]}: ` : ""}move works on the root${ik.length ? ` and, by IK, on ${ik.join(", ")}`
+    : " only (the rig's mapping has no upper and lower arm or leg to bend: IK is off)"}; other joints rotate (R)`;
+}
+
+function drawnSkeleton(skeleton) {
+  // A result's skeleton with the clip's sides and head, when it is the clip's rig.
+  const clip = state.clip && state.clip.skeleton;
+  const same = clip && skeleton.names.length === clip.names.length && skeleton.names.every((n, j) => n === clip.names[j]);
+  return same ? { ...skeleton, sides: clip.sides, head: clip.head } : skeleton;
+}
+
+function jointChoices() {
+  // The joint list beside the figure: every drawn joint by name (a finger is small to click).
+  const sel = $("joint-select"), sk = state.clip.skeleton;
+  sel.innerHTML = "";
+  sel.add(new Option("pick a joint by name…", "-1"));
+  sk.names.forEach((n, j) => { if (j >= (sk.trajectory_joint || 0)) sel.add(new Option(n, String(j))); });
+  sel.value = String(posing.joint);
+}
 
 function poseEdit(label, fn) {
   // An edit of the whole pose at the playhead (mirror, paste, rest pose): one undo step.
@@ -304,8 +332,14 @@ async function loadClip(id, { keep = false } = {}) {
   const modelFps = state.info.model.fps;
   const data = await api.clip(id, modelFps, true);
   const bvh = parseBVH(data.motion.bvh, data.name);
+  const sk = data.skeleton;
+  const rig = rigOf(sk.names, sk.parents, data.rig || null);
+  if (bvh.names.length === sk.names.length && bvh.names.every((n, j) => n === sk.names[j])) bvh.rig = rig;
   state.clip = { id, name: data.name, fps: modelFps, frames: data.motion.frames, positions: data.motion.positions,
-                 skeleton: data.skeleton, bvh, sourceFrames: data.frames, sourceFps: data.fps };
+                 skeleton: { ...sk, sides: rig.sides, head: rig.head }, bvh, rig: data.rig || null,
+                 sourceFrames: data.frames, sourceFps: data.fps, joints: sk.names.length };
+  posing.joint = -1;
+  jointChoices();
   $("clip-select").value = id;
   if (!keep) {
     state.keys = [];
@@ -322,8 +356,14 @@ async function loadClip(id, { keep = false } = {}) {
   if (data.fps !== 15) dl.add(new Option("15 fps", "15"));
   if (data.fps !== modelFps && modelFps !== 15) dl.add(new Option(`the model's ${modelFps} fps`, String(modelFps)));
   viewer.frameScene(state.clip.positions, state.clip.skeleton);
-  const other = state.clips.find((c) => c.maps_onto_model && c.id !== id);
-  if ($("stitch-select").value === id && other) $("stitch-select").value = other.id;
+  // stitching joins clips of one rig: clips with another joint count are not offered
+  for (const o of $("stitch-select").options) {
+    const c = state.clips.find((x) => x.id === o.value);
+    o.disabled = !c || !c.maps_onto_model || c.joints !== state.clip.joints;
+  }
+  const other = state.clips.find((c) => c.maps_onto_model && c.id !== id && c.joints === state.clip.joints);
+  const chosen = $("stitch-select").selectedOptions[0];
+  if (($("stitch-select").value === id || !chosen || chosen.disabled) && other) $("stitch-select").value = other.id;
   keysChanged();
   status(`loaded ${data.name}`);
 }
@@ -348,6 +388,11 @@ async function uploadFile(file) {
   const size = new Blob([body]).size;
   if (size > limit) throw new Error(tooBig(size));
   const clip = await api.upload(body);
+  if (!clip.maps_onto_model) {  // a rig the model cannot take: the server's reason, and nothing kept
+    await api.remove(clip.id);
+    throw new Error(`${file.name}: not the model's skeleton, and it does not map onto the model's body: `
+                    + clip.rig_error);
+  }
   state.upload = { id: clip.id, name: file.name, text: text.length < 2e6 ? text : null };
   await refreshClips(clip.id);
   if (state.keys.length && !window.confirm(`Open ${file.name}? The ${state.keys.length} key poses of this shot `
@@ -435,4 +480,5 @@ async function restoreSaved(saved) {
 
 export { state, setFrame, shownFrames, status, guarded, history, keyOnScreen, deleteKeys, poseEdit, posing,
          restAt, valuesOnScreen, rebuildScene, switchClip, uploadFile, loadClip, loadPath, refreshClips, restoreSaved,
-         buildGroupBoxes, keysChanged, persist, fps, edit, mirrorPose, timeline, viewer, load };
+         buildGroupBoxes, keysChanged, persist, fps, edit, mirrorPose, timeline, viewer, load, moveNote,
+         drawnSkeleton };

@@ -116,7 +116,7 @@ const HANDLERS = {
   ArrowRight: () => step(1), ArrowLeft: () => step(-1), ".": () => jumpKey(1), ",": () => jumpKey(-1),
   Home: () => M.setFrame(0), End: () => M.setFrame(M.shownFrames() - 1),
   l: toggleLoop, L: toggleLoop, r: () => posing.setMode("rotate"), g: () => posing.setMode("move") ||
-    M.status("move works on the root, a hand or a foot; other joints rotate", true),
+    M.status(M.moveNote(), true),
   m: mirror, o: () => { $("onion").checked = !$("onion").checked; onionChanged(); },
   v: () => selectVariant(state, state.selected + 1, M.rebuildScene),
   Escape: () => { posing.select(-1); closeHelp(); timeline.set({ range: null, selected: new Set() }); },
@@ -167,7 +167,11 @@ function wire() {
   });
   click("new-shot", newShot);
   click("mode-rotate", () => posing.setMode("rotate"));
-  click("mode-move", () => posing.setMode("move") || M.status("move works on the root, a hand or a foot", true));
+  click("mode-move", () => posing.setMode("move") || M.status(M.moveNote(), true));
+  $("joint-select").addEventListener("change", (e) => {
+    posing.select(Number(e.target.value));
+    e.target.blur();  // the keyboard shortcuts (R, G) go to the page again
+  });
   click("mirror", mirror);
   click("copy-pose", copyPose);
   click("paste-pose", pastePose);
