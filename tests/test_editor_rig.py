@@ -110,6 +110,10 @@ def test_the_editor_on_a_mixamo_rig_with_fingers(page, server_url, tmp_path, mod
     radii = dict(zip(names, page.evaluate(f"{figure}.radii")))
     assert radii[FINGER] < 0.5 * radii["mixamorig:LeftForeArm"]  # small joints drawn small
     assert page.locator("#joint-select option").count() == 1 + 31
+    assert page.inner_text("#clip-info").endswith(
+        "its own rig of 32 joints, mapped onto the model's body; 8 outside it (mixamorig:LeftHandIndex1, "
+        "mixamorig:LeftHandIndex2, mixamorig:LeftHandThumb1, mixamorig:LeftHandThumb2, …) are interpolated between "
+        "the key poses")
 
     # Key frames on the timeline (40 frames at 30 fps = 20 at the model's 15).
     page.fill("#length", "20")
@@ -150,6 +154,34 @@ def test_the_editor_on_a_mixamo_rig_with_fingers(page, server_url, tmp_path, mod
     assert np.allclose(p1[arm], p0[arm], atol=1e-6)
     assert abs(np.linalg.norm(p1[hand] - p1[elbow]) - np.linalg.norm(p0[hand] - p0[elbow])) < 1e-3
     assert page.inner_text("#key-list") == "keys at 0, 10✎, 19✎"
+
+    # Mirror swaps left and right by the mapping (fingers by their names): twice is the pose again.
+    page.keyboard.press("Escape")
+    page.keyboard.press("m")
+    mirrored = fk(page, key_values(page, 19))
+    twist = names.index(NAMES["UpperArm_twist_L"])  # the left arm's only: it follows the arm, has no mirror image
+    swap = [names.index(n.replace("Left", "#").replace("Right", "Left").replace("#", "Right")) if i != twist
+            else i for i, n in enumerate(names)]
+    hips = names.index("mixamorig:Hips")
+    across = p1[names.index("mixamorig:LeftShoulder")] - p1[names.index("mixamorig:RightShoulder")]
+    across[1] = 0
+    across /= np.linalg.norm(across)
+    rel = p1[swap] - p1[hips]
+    reflected = rel - 2 * (rel @ across)[:, None] * across
+    err = np.linalg.norm((mirrored - p1[hips]) - reflected, axis=-1)
+    assert err[[k for k in range(1, len(names)) if k != twist]].max() < 0.05, dict(zip(names, err.round(3)))
+    page.keyboard.press("m")
+    assert np.allclose(fk(page, key_values(page, 19)), p1, atol=1e-3)
+
+    # The standing pose on this rig (a new shot starts from it): up, arms down, fingers on down, left toward +X.
+    rest = np.array(page.evaluate("import('/static/js/bvh.js').then((m) => { const b = "
+                                  f"{E}.state.clip.bvh; return m.positionsOf(b, m.standingPose(b, b.frames[0])); }})"))
+    at = {n: rest[names.index(f"mixamorig:{n}")] for n in ("Head", "Hips", "LeftArm", "LeftHand", "LeftHandIndex2",
+                                                           "RightHand", "LeftToeBase")}
+    assert at["Head"][1] > at["Hips"][1] > at["LeftHand"][1] > at["LeftHandIndex2"][1]
+    assert at["LeftArm"][1] - at["LeftHand"][1] > 30 and at["LeftHand"][0] - at["RightHand"][0] > 20
+    # on the clip's ground (the static mixamorig:Reference there counts among the lowest joints, as joint_Root does)
+    assert abs(rest[1:, 1].min() - fk(page, page.evaluate(f"{E}.state.clip.bvh.frames[0]"))[1:, 1].min()) < 2
 
     # Generate and play; the download is on the rig at its own 30 fps, every key pose exact on every joint, and
     # its frames the library's answer to the same request.

@@ -539,6 +539,10 @@ def test_a_clip_of_another_rig_in_betweens_and_stitches_on_its_own_skeleton(clie
     assert data["skeleton"]["names"] == list(rig.skeleton.names)
     assert data["skeleton"]["names"][data["skeleton"]["trajectory_joint"]] == "mixamorig:Hips"
     assert np.asarray(data["motion"]["positions"]).shape[1] == rig.skeleton.num_joints
+    # its mapping, as `kinetween map` finds it (the editor draws sides and finds limbs from it)
+    assert data["rig"] == {k: v for k, v in mapping_to_json(detect_mapping(rig.skeleton)).items()
+                           if k in ("body", "unmapped", "notes")}
+    assert data["rig"]["body"]["Hand_L"] == ["mixamorig:LeftHand"] and "L_Index1" in data["rig"]["unmapped"]
     keys = list(range(10)) + [30]
     height = standing_height(rig.skeleton)
     for extra in ({}, {"map": mapping_to_json(detect_mapping(rig.skeleton)), "reference_frame": 0}):

@@ -349,7 +349,7 @@ async function loadClip(id, { keep = false } = {}) {
     $("length").value = Math.min(state.clip.frames, state.info.model.window);
   }
   $("clip-info").textContent = `${data.frames} frames at ${data.fps} fps (${data.duration_s.toFixed(2)} s) = `
-    + `${state.clip.frames} frames at the model's ${modelFps} fps`;
+    + `${state.clip.frames} frames at the model's ${modelFps} fps` + rigNote(data);
   const dl = $("download-fps");
   dl.innerHTML = "";
   dl.add(new Option(`the clip's ${data.fps} fps`, String(data.fps)));
@@ -366,6 +366,16 @@ async function loadClip(id, { keep = false } = {}) {
   if (($("stitch-select").value === id || !chosen || chosen.disabled) && other) $("stitch-select").value = other.id;
   keysChanged();
   status(`loaded ${data.name}`);
+}
+
+function rigNote(data) {
+  // What the editor does with another rig: which of its joints carry the model's motion and which follow the keys.
+  if (!data.rig || data.matches_model) return "";
+  const sk = data.skeleton, outside = data.rig.unmapped.filter((n) => sk.names.indexOf(n) >= sk.trajectory_joint);
+  const list = outside.length > 4 ? `${outside.slice(0, 4).join(", ")}, …` : outside.join(", ");
+  return `; its own rig of ${sk.names.length} joints, mapped onto the model's body`
+    + (outside.length ? `; ${outside.length} outside it (${list}) are interpolated between the key poses` : "")
+    + (data.rig.notes.length ? `; doubtful: ${data.rig.notes.join("; ")}` : "");
 }
 
 async function switchClip(id) {
