@@ -228,3 +228,63 @@ def test_the_editor_on_a_mixamo_rig_with_fingers(page, server_url, tmp_path, mod
     err = np.abs(global_positions(stitched)[:40] - global_positions(run_rig)).max()
     assert err / height <= 1e-4, err
     assert page.problems == []
+
+
+def test_a_z_up_rig_in_metres_stands_up_and_poses(page, server_url, tmp_path, model):
+    """The same rig Z-up and in metres: drawn standing (the view turns the file's up onto the screen's), a foot
+    dragged up by IK rises along the file's Z, the standing pose stands along Z, and the in-between of clip keys
+    downloads on the rig as the library makes it."""
+    from kinetween.api import inbetween_poses, resample
+    from kinetween.config import SampleConfig
+    from test_retarget import metres, z_up
+
+    rig = z_up(metres(mixamo("dataset-1_walk_happy_002")))
+    path = tmp_path / "zup_walk.bvh"
+    path.write_text(bvh_text(rig))
+    rig = read_bvh_text(path.read_text(), "rig")
+    upload(page, path)
+    names = page.evaluate(f"{E}.state.clip.skeleton.names")
+    assert page.evaluate(f"{E}.state.clip.bvh.up") == [0, 0, 1]
+    screen = {n: page.evaluate(f"{E}.viewer.screenOf({names.index('mixamorig:' + n)})")
+              for n in ("Head", "Hips", "LeftToeBase")}
+    assert screen["Head"][1] < screen["Hips"][1] - 60 and screen["Hips"][1] < screen["LeftToeBase"][1] - 60  # px
+
+    page.fill("#length", "20")
+    page.dispatch_event("#length", "change")
+    for f in (0, 19):
+        click_timeline(page, f, "keys")
+    page.evaluate(f"{E}.setFrame(0)")
+    foot, knee, hips = (names.index(f"mixamorig:{n}") for n in ("LeftFoot", "LeftLeg", "Hips"))
+    before = key_values(page, 0)
+    at = pick(page, "mixamorig:LeftFoot")
+    page.keyboard.press("g")
+    drag(page, at, (at[0], at[1] - 40), steps=8)
+    p0, p1 = fk(page, before), fk(page, key_values(page, 0))
+    assert p1[foot][2] - p0[foot][2] > 0.03 and np.linalg.norm(p1[knee] - p0[knee]) > 0.01  # metres, along Z
+    assert np.allclose(p1[hips], p0[hips], atol=1e-8)
+    page.keyboard.press("Control+z")  # back to the clip's pose: the keys go to the server by clip frame
+    assert np.allclose(key_values(page, 0), before, atol=1e-9)
+    rest = np.array(page.evaluate("import('/static/js/bvh.js').then((m) => { const b = "
+                                  f"{E}.state.clip.bvh; return m.positionsOf(b, m.standingPose(b, b.frames[0])); }})"))
+    z = {n: rest[names.index(f"mixamorig:{n}")][2] for n in ("Head", "Hips", "LeftHand", "LeftToeBase")}
+    assert z["Head"] > z["Hips"] > z["LeftHand"] > z["LeftToeBase"] and z["Head"] - z["LeftToeBase"] > 1.2
+
+    page.click("#generate")
+    wait_result(page, "inbetween")
+    request = page.evaluate(f"{E}.state.result.request")
+    assert request["pose_frames"] == [0, 19] and request["at"] == [0, 19]
+    with page.expect_download() as dl:
+        page.click("#download-bvh")
+    got = read_bvh_text(Path(dl.value.path()).read_text(), "download")
+    assert got.skeleton.names == rig.skeleton.names and (got.fps, got.num_frames) == (30.0, 39)
+    config = SampleConfig.from_options(sampler=request["sampler"], num_inference_steps=request["num_inference_steps"],
+                                       noise_scale=request["noise_scale"])
+    # the server takes pose_frames + at as the poses of the clip at 15 fps at those frames, placed at `at`
+    at15 = resample(rig, 15.0, "fps")
+    poses = Motion(rig.skeleton, 15.0, at15.local_rotations[[0, 19]], at15.local_positions[[0, 19]])
+    library = resample(inbetween_poses(model, poses, [0, 19], length=20, seed=request["seed"], config=config)[0],
+                       30, "fps")
+    assert np.abs(global_positions(got) - global_positions(library)).max() < 0.0005  # metres: 0.05 cm
+    source = global_positions(rig)  # 30 fps: the keys at 0 and 19 (15 fps) are its frames 0 and 38
+    assert np.abs(global_positions(got)[[0, 38]] - source[[0, 38]]).max() / standing_height(rig.skeleton) <= 1e-4
+    assert page.problems == []

@@ -197,6 +197,11 @@ export function mirrorIndex(names) {
   });
 }
 
+function upOf(bvh) {
+  // The file's up axis (bvh.up, found by rig.js from the clip), Y unless told.
+  return new THREE.Vector3(...(bvh.up || [0, 1, 0])).normalize();
+}
+
 function swapOf(bvh) {
   return bvh.rig ? bvh.rig.swap : mirrorIndex(bvh.names);
 }
@@ -218,8 +223,8 @@ function lateral(bvh, positions, swap) {
   // The figure's left-right axis: from the right to the left member of the first pair of mirrored joints.
   const j = swap.findIndex((k, i) => k !== i && isLeftJoint(bvh, i));
   if (j < 0) return new THREE.Vector3(1, 0, 0);
-  const v = new THREE.Vector3(...positions[j]).sub(new THREE.Vector3(...positions[swap[j]]));
-  v.y = 0;
+  const v = new THREE.Vector3(...positions[j]).sub(new THREE.Vector3(...positions[swap[j]])), up = upOf(bvh);
+  v.sub(up.multiplyScalar(v.dot(up)));
   return v.lengthSq() > 1e-12 ? v.normalize() : new THREE.Vector3(1, 0, 0);
 }
 
@@ -277,6 +282,8 @@ export function standingPose(bvh, like) {
     ?? (rig && children[j].find((c) => rig.body[c] && rig.body[c] !== rig.body[j]))
     ?? (rig && children[j].find((c) => rig.body[c])) ?? children[j][0];
   const isLeft = (j) => (swap[j] === j ? null : rig ? rig.sides[j] === "left" : /(_|\.)L$|Left/.test(names[j]));
+  const Y = upOf(bvh), toFile = new THREE.Quaternion().setFromUnitVectors(new THREE.Vector3(0, 1, 0), Y);
+  const X = new THREE.Vector3(1, 0, 0).applyQuaternion(toFile);  // the left side as shown, in the file's axes
   let values = restValues(bvh, like);
   const root = rig && rig.body.indexOf("Hips") >= 0 ? rig.body.indexOf("Hips")
     : names.findIndex((n, j) => children[j].length > 1);
@@ -289,21 +296,21 @@ export function standingPose(bvh, like) {
   leftRest.sub(up.clone().multiplyScalar(leftRest.dot(up))).normalize();
   const basis = (u, l) => new THREE.Matrix4().makeBasis(l, u, new THREE.Vector3().crossVectors(l, u));
   const turn = new THREE.Quaternion().setFromRotationMatrix(
-    basis(new THREE.Vector3(0, 1, 0), new THREE.Vector3(1, 0, 0)).multiply(basis(up, leftRest).invert()));
+    basis(Y.clone(), X.clone()).multiply(basis(up, leftRest).invert()));
   values = withWorldRotation(bvh, values, root, turn.multiply(forward(bvh, values).rotations[root]));
   names.forEach((_, j) => {
     if (j === root || bvh.parents[j] < 0 || !children[j].length || bvh.order[j].length !== 3) return;
     if (!isDescendant(bvh, j, root) || !what(j)) return;
     const fk = forward(bvh, values), bone = v(fk.positions, j, primary(j));
     if (bone.lengthSq() < 1e-10) return;
-    const target = boneTarget(what(j), isLeft(j));
+    const target = boneTarget(what(j), isLeft(j)).applyQuaternion(toFile);
     const delta = new THREE.Quaternion().setFromUnitVectors(bone.normalize(), target);
     values = withWorldRotation(bvh, values, j, delta.multiply(fk.rotations[j]));
     // a joint with a left and a right child (the chest): turned about its bone until they are level left-right
     const pair = children[j].find((c) => swap[c] !== c && isLeft(c));
     if (pair === undefined) return;
     const f2 = forward(bvh, values), across = (x) => x.sub(target.clone().multiplyScalar(x.dot(target)));
-    const lat = across(v(f2.positions, swap[pair], pair)), want = across(new THREE.Vector3(1, 0, 0));
+    const lat = across(v(f2.positions, swap[pair], pair)), want = across(X.clone());
     if (lat.lengthSq() < 1e-10 || want.lengthSq() < 1e-10) return;
     lat.normalize();
     want.normalize();
@@ -312,10 +319,11 @@ export function standingPose(bvh, like) {
     values = withWorldRotation(bvh, values, j, twist.multiply(f2.rotations[j]));
   });
   // the lowest joint on the ground of `like`
-  const ground = Math.min(...forward(bvh, like).positions.map((p) => p[1]));
-  const low = Math.min(...forward(bvh, values).positions.map((p) => p[1]));
-  const at = forward(bvh, values).positions[root];
-  return withWorldPosition(bvh, values, root, [at[0], at[1] + ground - low, at[2]]);
+  const height = (p) => new THREE.Vector3(...p).dot(Y);
+  const ground = Math.min(...forward(bvh, like).positions.map(height));
+  const low = Math.min(...forward(bvh, values).positions.map(height));
+  const at = new THREE.Vector3(...forward(bvh, values).positions[root]).add(Y.clone().multiplyScalar(ground - low));
+  return withWorldPosition(bvh, values, root, [at.x, at.y, at.z]);
 }
 
 function isDescendant(bvh, j, of) {

@@ -7,7 +7,7 @@
 import { api } from "./api.js";
 import { mirrorPose, parseBVH, positionsOf, standingPose } from "./bvh.js";
 import { Posing } from "./posing.js";
-import { ikJoints, rigOf } from "./rig.js";
+import { ikJoints, rigOf, upOf } from "./rig.js";
 import { Timeline } from "./timeline.js";
 import { Viewer } from "./viewer.js";
 import { History, load, save } from "./work.js";
@@ -335,6 +335,7 @@ async function loadClip(id, { keep = false } = {}) {
   const sk = data.skeleton;
   const rig = rigOf(sk.names, sk.parents, data.rig || null);
   if (bvh.names.length === sk.names.length && bvh.names.every((n, j) => n === sk.names[j])) bvh.rig = rig;
+  bvh.up = upOf(data.motion.positions, rig, sk.trajectory_joint || 0);
   state.clip = { id, name: data.name, fps: modelFps, frames: data.motion.frames, positions: data.motion.positions,
                  skeleton: { ...sk, sides: rig.sides, head: rig.head }, bvh, rig: data.rig || null,
                  sourceFrames: data.frames, sourceFps: data.fps, joints: sk.names.length };
@@ -355,6 +356,7 @@ async function loadClip(id, { keep = false } = {}) {
   dl.add(new Option(`the clip's ${data.fps} fps`, String(data.fps)));
   if (data.fps !== 15) dl.add(new Option("15 fps", "15"));
   if (data.fps !== modelFps && modelFps !== 15) dl.add(new Option(`the model's ${modelFps} fps`, String(modelFps)));
+  viewer.setUp(bvh.up);
   viewer.frameScene(state.clip.positions, state.clip.skeleton);
   // stitching joins clips of one rig: clips with another joint count are not offered
   for (const o of $("stitch-select").options) {
@@ -416,7 +418,10 @@ async function loadPath(id) {
   if (id) {
     const data = await api.clip(id, state.info.model.fps);
     const j = data.skeleton.trajectory_joint;
-    state.path = { id, name: data.name, xz: data.motion.positions.map((pose) => [pose[j][0], pose[j][2]]) };
+    state.path = { id, name: data.name, xz: data.motion.positions.map((pose) => {
+      const p = viewer.upright(pose[j]);  // on the ground as shown (a Z-up file's x, y)
+      return [p.x, p.z];
+    }) };
   }
   rebuildScene();
   status(state.path ? `the root will follow the path of ${state.path.name} (${state.path.xz.length} frames)`

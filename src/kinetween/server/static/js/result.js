@@ -82,7 +82,7 @@ export function addFigures(viewer, state, layout, showSource) {
     // side by side: the selected one in the middle, the others to its right and left in turn
     const positions = r.motions[i].positions, lead = i === state.selected;
     const place = k === 0 ? 0 : (k % 2 ? 1 : -1) * Math.ceil(k / 2);
-    const offset = layout === "side" ? new THREE.Vector3(place * viewer.height * 0.75, 0, 0) : null;
+    const offset = layout === "side" ? viewer.fromUpright([place * viewer.height * 0.75, 0, 0]) : null;
     viewer.addFigure(skeleton, (f) => positions[f], { color: COLORS[i % COLORS.length], frames, offset,
                                                      opacity: lead || layout === "side" ? 1 : 0.35,
                                                      sided: lead || layout === "side" });

@@ -112,6 +112,19 @@ export function label(rig, names, j) {
   return rig.body[j];
 }
 
+export function upOf(positions, rig, trajectory = 0) {
+  // The file's up axis ([x, y, z], a world axis): hips to head over the frames (the median), snapped to the
+  // nearest axis, as the server finds it (data.reference_pose.world_up); Y where there is no head.
+  const hips = rig.body.indexOf("Hips") >= 0 ? rig.body.indexOf("Hips") : trajectory;
+  if (rig.head < 0 || !positions.length) return [0, 1, 0];
+  const median = (xs) => xs.slice().sort((a, b) => a - b)[Math.floor(xs.length / 2)];
+  const d = [0, 1, 2].map((k) => median(positions.map((p) => p[rig.head][k] - p[hips][k])));
+  const k = [0, 1, 2].reduce((a, b) => (Math.abs(d[b]) > Math.abs(d[a]) ? b : a), 0);
+  const up = [0, 0, 0];
+  up[k] = d[k] < 0 ? -1 : 1;
+  return up;
+}
+
 export function ikJoints(rig) {
   return Object.keys(rig.limbs).map(Number);
 }

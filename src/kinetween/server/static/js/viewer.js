@@ -1,6 +1,8 @@
 // The 3D view: figures (figure.js) over a ground grid, an orbit camera that can follow the figure, onion-skin
 // ghosts of the neighbouring frames, the key pose's ghost at a key, and a posing gizmo (three.js
-// TransformControls) on a picked joint. Positions are (joints, 3) arrays in the file's units, Y up.
+// TransformControls) on a picked joint. Positions are (joints, 3) arrays in the file's units and axes: figures, ghosts
+// and the gizmo's handle live in a group turned so that the rig's up axis (Y, or Z for a Z-up file: setUp) is up on
+// screen, and the ground grid, the camera and a root path are in that upright view.
 
 import * as THREE from "three";
 import { OrbitControls } from "/static/vendor/three/OrbitControls.js";
@@ -56,8 +58,10 @@ export class Viewer {
     this.gizmo = new TransformControls(this.camera, this.renderer.domElement);
     this.gizmo.addEventListener("dragging-changed", (e) => { this.controls.enabled = !e.value; });
     this.gizmo.addEventListener("change", () => this.render());
-    this.handle = new THREE.Object3D();  // what the gizmo moves: placed on the picked joint
-    this.scene.add(this.handle, this.gizmo.getHelper());
+    this.world = new THREE.Group();  // the file's axes: turned so that the rig's up is up on screen (setUp)
+    this.handle = new THREE.Object3D();  // what the gizmo moves: placed on the picked joint (in the file's axes)
+    this.world.add(this.handle);
+    this.scene.add(this.world, this.gizmo.getHelper());
     this.grid = null;
     this.entries = [];  // [{figure, pose: (frame) => positions}] drawn at the current frame; the first leads
     this.onion = [];    // ghosts of the lead at ONION frames around the current one
@@ -81,14 +85,31 @@ export class Viewer {
     this.render();
   }
 
+  setUp(up) {
+    // The file's up axis ([x, y, z], a unit vector) shown up on screen.
+    this.world.quaternion.setFromUnitVectors(new THREE.Vector3(...up).normalize(), new THREE.Vector3(0, 1, 0));
+    this.world.updateMatrixWorld(true);
+  }
+
+  fromUpright(v) {
+    // A direction as shown -> in the file's axes.
+    return new THREE.Vector3(...v).applyQuaternion(this.world.quaternion.clone().invert());
+  }
+
+  upright(p) {
+    // A point in the file's axes as shown (the world group's turn; figure offsets are in the file's axes too).
+    return new THREE.Vector3(...p).applyQuaternion(this.world.quaternion);
+  }
+
   frameScene(positions, skeleton) {
-    // Grid and camera sized to the figure: its height at the first frame, whatever the file's units.
+    // Grid and camera sized to the figure: its height at the first frame, whatever the file's units and up axis.
     this.lead = skeleton.trajectory_joint || 0;
-    const pose = positions[0].slice(this.lead);
+    const shown = positions.map((f) => f.slice(this.lead).map((p) => this.upright(p).toArray()));
+    const pose = shown[0];
     const ys = pose.map((p) => p[1]);
     const height = Math.max(Math.max(...ys) - Math.min(...ys), 1e-3);
     this.height = height;
-    const ground = Math.min(...positions.flatMap((f) => f.slice(this.lead).map((p) => p[1])));
+    const ground = Math.min(...shown.flatMap((f) => f.map((p) => p[1])));
     this.ground = ground + height / 500;  // a root path is drawn just above the grid
     if (this.grid) { this.scene.remove(this.grid); this.grid.geometry.dispose(); }
     this.grid = groundGrid(height / 2, 40, ground);
@@ -125,7 +146,7 @@ export class Viewer {
     const all = [...this.entries.map((x) => x.figure), ...this.onion.map((x) => x.figure)];
     if (this.keyGhost) all.push(this.keyGhost);
     for (const f of all) {
-      this.scene.remove(f.group);
+      this.world.remove(f.group);
       f.dispose();
     }
     this.entries = [];
@@ -138,7 +159,7 @@ export class Viewer {
     // pose: (frame) => positions; frames: how many it has (held at its last frame past the end).
     const figure = new Figure(skeleton, { size: this.height, color, opacity, sided });
     if (offset) figure.offset.copy(offset);
-    this.scene.add(figure.group);
+    this.world.add(figure.group);
     this.entries.push({ figure, pose, frames, skeleton });
     if (this.entries.length === 1) this.setOnion(this.onionOn);
     return figure;
@@ -148,13 +169,13 @@ export class Viewer {
     // keyPose: (frame) => the key's positions at a key frame, else null: its ghost is drawn at the key only.
     this.keyGhost = new Figure(skeleton, { size: this.height, color, opacity: 0.3, sided: false });
     this.keyGhost.group.visible = false;
-    this.scene.add(this.keyGhost.group);
+    this.world.add(this.keyGhost.group);
     this.keyPose = keyPose;
   }
 
   setOnion(on) {
     this.onionOn = on;
-    for (const o of this.onion) { this.scene.remove(o.figure.group); o.figure.dispose(); }
+    for (const o of this.onion) { this.world.remove(o.figure.group); o.figure.dispose(); }
     this.onion = [];
     const lead = this.entries[0];
     if (on && lead) {
@@ -162,7 +183,7 @@ export class Viewer {
         const figure = new Figure(lead.skeleton, { size: this.height, color: d < 0 ? 0x7c3aed : 0x059669,
                                                    opacity: 0.16 + 0.1 * (6 - Math.abs(d)) / 3, sided: false });
         figure.offset.copy(lead.figure.offset);
-        this.scene.add(figure.group);
+        this.world.add(figure.group);
         this.onion.push({ figure, d });
       }
     }
@@ -189,7 +210,7 @@ export class Viewer {
     }
     if (this.follow && lead && !this.gizmo.dragging) {
       const p = lead.pose(Math.min(frame, lead.frames - 1))[this.lead || 0];
-      const root = new THREE.Vector3(...p).add(lead.figure.offset);
+      const root = this.upright(new THREE.Vector3(...p).add(lead.figure.offset).toArray());
       if (this.lastRoot) {
         const delta = root.clone().sub(this.lastRoot);
         this.camera.position.add(delta);
@@ -221,7 +242,7 @@ export class Viewer {
   screenOf(joint) {
     // Page coordinates of a joint of the lead figure (for tests and the selection label).
     const lead = this.entries[0];
-    const p = lead.figure.positions[joint].clone().project(this.camera);
+    const p = lead.figure.positions[joint].clone().applyMatrix4(this.world.matrixWorld).project(this.camera);
     const rect = this.renderer.domElement.getBoundingClientRect();
     return [rect.left + (p.x + 1) / 2 * rect.width, rect.top + (1 - p.y) / 2 * rect.height];
   }
