@@ -301,6 +301,10 @@ export function standingPose(bvh, like) {
   names.forEach((_, j) => {
     if (j === root || bvh.parents[j] < 0 || !children[j].length || bvh.order[j].length !== 3) return;
     if (!isDescendant(bvh, j, root) || !what(j)) return;
+    // of several joints of a limb on one body joint (a hip offset before the thigh) the last one along the chain
+    // takes the body bone's direction, the ones before it keep their rest turn (the hips stay apart); every joint of
+    // a split spine or neck points up
+    if (rig && rig.body[primary(j)] === rig.body[j] && rig.sides[j] !== "centre") return;
     const fk = forward(bvh, values), bone = v(fk.positions, j, primary(j));
     if (bone.lengthSq() < 1e-10) return;
     const target = boneTarget(what(j), isLeft(j)).applyQuaternion(toFile);

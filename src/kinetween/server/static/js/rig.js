@@ -88,8 +88,11 @@ export function rigOf(names, parents, mapping = null) {
       for (const [top, mid, end] of LIMBS) {
         const [a, b, c] = [groups[`${top}_${s}`], groups[`${mid}_${s}`], groups[`${end}_${s}`]];
         if (!a || !b || !c) continue;
-        const chain = [a[0], b[0], c[0]];
-        if (isBelow(parents, chain[1], chain[0]) && isBelow(parents, chain[2], chain[1])) limbs[chain[2]] = chain;
+        // each bone bends at the last joint of its group above the next (a hip offset or a collar before the
+        // thigh, a twist bone beside the arm are not the joint that bends)
+        const last = (g, next) => g.filter((j) => isBelow(parents, next, j)).pop();
+        const e = c[0], m = last(b, e), t = m === undefined ? undefined : last(a, m);
+        if (t !== undefined) limbs[e] = [t, m, e];
       }
     }
   } else {
