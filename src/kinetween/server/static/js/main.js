@@ -7,7 +7,7 @@
 import { api } from "./api.js";
 import { mirrorPose, parseBVH, positionsOf, standingPose } from "./bvh.js";
 import { Posing } from "./posing.js";
-import { ikJoints, rigOf, upOf } from "./rig.js";
+import { moveNote as rigMoveNote, rigNote, rigOf, upOf } from "./rig.js";
 import { Timeline } from "./timeline.js";
 import { Viewer } from "./viewer.js";
 import { History, load, save } from "./work.js";
@@ -278,12 +278,7 @@ const posing = new Posing({
 });
 
 function moveNote() {
-  // Why the selected joint does not move: move is for the root, and by IK for the hands and feet of the rig's
-  // mapping (the limbs rig.js finds: upper and lower arm or leg, hand or foot).
-  const names = state.clip.skeleton.names, j = posing.joint, rig = state.clip.bvh.rig;
-  const ik = rig ? ikJoints(rig).map((k) => names[k]) : [];
-  return `${j >= 0 ? `${names[j]}: ` : ""}move works on the root${ik.length ? ` and, by IK, on ${ik.join(", ")}`
-    : " only (the rig's mapping has no upper and lower arm or leg to bend: IK is off)"}; other joints rotate (R)`;
+  return rigMoveNote(state.clip.skeleton.names, posing.joint, state.clip.bvh.rig);
 }
 
 function drawnSkeleton(skeleton) {
@@ -368,16 +363,6 @@ async function loadClip(id, { keep = false } = {}) {
   if (($("stitch-select").value === id || !chosen || chosen.disabled) && other) $("stitch-select").value = other.id;
   keysChanged();
   status(`loaded ${data.name}`);
-}
-
-function rigNote(data) {
-  // What the editor does with another rig: which of its joints carry the model's motion and which follow the keys.
-  if (!data.rig || data.matches_model) return "";
-  const sk = data.skeleton, outside = data.rig.unmapped.filter((n) => sk.names.indexOf(n) >= sk.trajectory_joint);
-  const list = outside.length > 4 ? `${outside.slice(0, 4).join(", ")}, …` : outside.join(", ");
-  return `; its own rig of ${sk.names.length} joints, mapped onto the model's body`
-    + (outside.length ? `; ${outside.length} outside it (${list}) are interpolated between the key poses` : "")
-    + (data.rig.notes.length ? `; doubtful: ${data.rig.notes.join("; ")}` : "");
 }
 
 async function switchClip(id) {

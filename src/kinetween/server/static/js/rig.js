@@ -131,3 +131,22 @@ export function upOf(positions, rig, trajectory = 0) {
 export function ikJoints(rig) {
   return Object.keys(rig.limbs).map(Number);
 }
+
+export function moveNote(names, j, rig) {
+  // Why joint j does not move: move is for the root, and by IK for the hands and feet of the rig's mapping (the
+  // limbs rigOf finds: upper and lower arm or leg, hand or foot).
+  const ik = rig ? ikJoints(rig).map((k) => names[k]) : [];
+  return `${j >= 0 ? `${names[j]}: ` : ""}move works on the root${ik.length ? ` and, by IK, on ${ik.join(", ")}`
+    : " only (the rig's mapping has no upper and lower arm or leg to bend: IK is off)"}; other joints rotate (R)`;
+}
+
+export function rigNote(data) {
+  // What the editor does with another rig (GET /api/clips/ID's answer): which of its joints carry the model's motion
+  // and which follow the keys, and what was doubtful in its mapping.
+  if (!data.rig || data.matches_model) return "";
+  const sk = data.skeleton, outside = data.rig.unmapped.filter((n) => sk.names.indexOf(n) >= sk.trajectory_joint);
+  const list = outside.length > 4 ? `${outside.slice(0, 4).join(", ")}, …` : outside.join(", ");
+  return `; its own rig of ${sk.names.length} joints, mapped onto the model's body`
+    + (outside.length ? `; ${outside.length} outside it (${list}) are interpolated between the key poses` : "")
+    + (data.rig.notes.length ? `; doubtful: ${data.rig.notes.join("; ")}` : "");
+}
