@@ -66,7 +66,7 @@ def test_editor_and_vendored_three_are_served(client):
     page = client.get("/")
     assert page.status_code == 200 and "importmap" in page.text and "/static/js/ui.js" in page.text
     for path in ("js/ui.js", "js/main.js", "js/generate.js", "js/viewer.js", "js/figure.js", "js/posing.js",
-                 "js/bvh.js", "js/timeline.js", "js/result.js", "js/work.js", "js/api.js",
+                 "js/bvh.js", "js/rig.js", "js/timeline.js", "js/result.js", "js/work.js", "js/api.js",
                  "vendor/three/three.module.js", "vendor/three/three.core.js", "vendor/three/OrbitControls.js",
                  "vendor/three/TransformControls.js"):
         r = client.get(f"/static/{path}")
@@ -539,6 +539,10 @@ def test_a_clip_of_another_rig_in_betweens_and_stitches_on_its_own_skeleton(clie
     assert data["skeleton"]["names"] == list(rig.skeleton.names)
     assert data["skeleton"]["names"][data["skeleton"]["trajectory_joint"]] == "mixamorig:Hips"
     assert np.asarray(data["motion"]["positions"]).shape[1] == rig.skeleton.num_joints
+    # its mapping, as `kinetween map` finds it (the editor draws sides and finds limbs from it)
+    assert data["rig"] == {k: v for k, v in mapping_to_json(detect_mapping(rig.skeleton)).items()
+                           if k in ("body", "unmapped", "notes")}
+    assert data["rig"]["body"]["Hand_L"] == ["mixamorig:LeftHand"] and "L_Index1" in data["rig"]["unmapped"]
     keys = list(range(10)) + [30]
     height = standing_height(rig.skeleton)
     for extra in ({}, {"map": mapping_to_json(detect_mapping(rig.skeleton)), "reference_frame": 0}):

@@ -7,6 +7,7 @@
 import { api } from "./api.js";
 import { mirrorPose, parseBVH, positionsOf, standingPose } from "./bvh.js";
 import { Posing } from "./posing.js";
+import { moveNote as rigMoveNote, rigNote, rigOf, upOf } from "./rig.js";
 import { Timeline } from "./timeline.js";
 import { Viewer } from "./viewer.js";
 import { History, load, save } from "./work.js";
@@ -19,7 +20,8 @@ const SETTINGS = ["length", "samples", "seed", "sampler", "steps", "noise-scale"
 const state = {
   info: null,      // GET /api/version
   clips: [],
-  clip: null,      // {id, name, fps, frames, positions, skeleton, bvh (parsed, at the model's fps), sourceFps, ...}
+  clip: null,      // {id, name, fps, frames, positions, skeleton (with sides, head), bvh (parsed, at the model's
+                   // fps; bvh.rig: rig.js's view of the clip's rig), rig (the server's mapping), sourceFps, ...}
   useClip: true,   // false: a shot from posed keys only (the clip gives the skeleton; between keys a key is held)
   upload: null,    // {id, name, text}: the BVH text of an uploaded clip (restored to a server that lost it)
   keys: [],        // [{at, src, values, posed, groups}]: the pose `values` (a BVH frame) is a key at output frame
@@ -266,6 +268,7 @@ const posing = new Posing({
   },
   end: () => { keysChanged(); history.commit("pose"); },
   selected: (j, mode) => {
+    $("joint-select").value = String(j);
     $("joint-label").textContent = j < 0 ? "click a joint of the figure"
       : `${state.clip.skeleton.names[j]}: ${mode === "rotate" ? "rotate" : posing.isRoot(state.clip.bvh, j)
         ? "move the root" : "move (IK)"}`;
@@ -273,6 +276,26 @@ const posing = new Posing({
     $("mode-move").classList.toggle("on", mode === "move");
   },
 });
+
+function moveNote() {
+  return rigMoveNote(state.clip.skeleton.names, posing.joint, state.clip.bvh.rig);
+}
+
+function drawnSkeleton(skeleton) {
+  // A result's skeleton with the clip's sides and head, when it is the clip's rig.
+  const clip = state.clip && state.clip.skeleton;
+  const same = clip && skeleton.names.length === clip.names.length && skeleton.names.every((n, j) => n === clip.names[j]);
+  return same ? { ...skeleton, sides: clip.sides, head: clip.head } : skeleton;
+}
+
+function jointChoices() {
+  // The joint list beside the figure: every drawn joint by name (a finger is small to click).
+  const sel = $("joint-select"), sk = state.clip.skeleton;
+  sel.innerHTML = "";
+  sel.add(new Option("pick a joint by name…", "-1"));
+  sk.names.forEach((n, j) => { if (j >= (sk.trajectory_joint || 0)) sel.add(new Option(n, String(j))); });
+  sel.value = String(posing.joint);
+}
 
 function poseEdit(label, fn) {
   // An edit of the whole pose at the playhead (mirror, paste, rest pose): one undo step.
@@ -304,8 +327,15 @@ async function loadClip(id, { keep = false } = {}) {
   const modelFps = state.info.model.fps;
   const data = await api.clip(id, modelFps, true);
   const bvh = parseBVH(data.motion.bvh, data.name);
+  const sk = data.skeleton;
+  const rig = rigOf(sk.names, sk.parents, data.rig || null);
+  if (bvh.names.length === sk.names.length && bvh.names.every((n, j) => n === sk.names[j])) bvh.rig = rig;
+  bvh.up = upOf(data.motion.positions, rig, sk.trajectory_joint || 0);
   state.clip = { id, name: data.name, fps: modelFps, frames: data.motion.frames, positions: data.motion.positions,
-                 skeleton: data.skeleton, bvh, sourceFrames: data.frames, sourceFps: data.fps };
+                 skeleton: { ...sk, sides: rig.sides, head: rig.head }, bvh, rig: data.rig || null,
+                 sourceFrames: data.frames, sourceFps: data.fps, joints: sk.names.length };
+  posing.joint = -1;
+  jointChoices();
   $("clip-select").value = id;
   if (!keep) {
     state.keys = [];
@@ -315,15 +345,22 @@ async function loadClip(id, { keep = false } = {}) {
     $("length").value = Math.min(state.clip.frames, state.info.model.window);
   }
   $("clip-info").textContent = `${data.frames} frames at ${data.fps} fps (${data.duration_s.toFixed(2)} s) = `
-    + `${state.clip.frames} frames at the model's ${modelFps} fps`;
+    + `${state.clip.frames} frames at the model's ${modelFps} fps` + rigNote(data);
   const dl = $("download-fps");
   dl.innerHTML = "";
   dl.add(new Option(`the clip's ${data.fps} fps`, String(data.fps)));
   if (data.fps !== 15) dl.add(new Option("15 fps", "15"));
   if (data.fps !== modelFps && modelFps !== 15) dl.add(new Option(`the model's ${modelFps} fps`, String(modelFps)));
+  viewer.setUp(bvh.up);
   viewer.frameScene(state.clip.positions, state.clip.skeleton);
-  const other = state.clips.find((c) => c.maps_onto_model && c.id !== id);
-  if ($("stitch-select").value === id && other) $("stitch-select").value = other.id;
+  // stitching joins clips of one rig: clips with another joint count are not offered
+  for (const o of $("stitch-select").options) {
+    const c = state.clips.find((x) => x.id === o.value);
+    o.disabled = !c || !c.maps_onto_model || c.joints !== state.clip.joints;
+  }
+  const other = state.clips.find((c) => c.maps_onto_model && c.id !== id && c.joints === state.clip.joints);
+  const chosen = $("stitch-select").selectedOptions[0];
+  if (($("stitch-select").value === id || !chosen || chosen.disabled) && other) $("stitch-select").value = other.id;
   keysChanged();
   status(`loaded ${data.name}`);
 }
@@ -348,6 +385,11 @@ async function uploadFile(file) {
   const size = new Blob([body]).size;
   if (size > limit) throw new Error(tooBig(size));
   const clip = await api.upload(body);
+  if (!clip.maps_onto_model) {  // a rig the model cannot take: the server's reason, and nothing kept
+    await api.remove(clip.id);
+    throw new Error(`${file.name}: not the model's skeleton, and it does not map onto the model's body: `
+                    + clip.rig_error);
+  }
   state.upload = { id: clip.id, name: file.name, text: text.length < 2e6 ? text : null };
   await refreshClips(clip.id);
   if (state.keys.length && !window.confirm(`Open ${file.name}? The ${state.keys.length} key poses of this shot `
@@ -361,7 +403,10 @@ async function loadPath(id) {
   if (id) {
     const data = await api.clip(id, state.info.model.fps);
     const j = data.skeleton.trajectory_joint;
-    state.path = { id, name: data.name, xz: data.motion.positions.map((pose) => [pose[j][0], pose[j][2]]) };
+    state.path = { id, name: data.name, xz: data.motion.positions.map((pose) => {
+      const p = viewer.upright(pose[j]);  // on the ground as shown (a Z-up file's x, y)
+      return [p.x, p.z];
+    }) };
   }
   rebuildScene();
   status(state.path ? `the root will follow the path of ${state.path.name} (${state.path.xz.length} frames)`
@@ -435,4 +480,5 @@ async function restoreSaved(saved) {
 
 export { state, setFrame, shownFrames, status, guarded, history, keyOnScreen, deleteKeys, poseEdit, posing,
          restAt, valuesOnScreen, rebuildScene, switchClip, uploadFile, loadClip, loadPath, refreshClips, restoreSaved,
-         buildGroupBoxes, keysChanged, persist, fps, edit, mirrorPose, timeline, viewer, load };
+         buildGroupBoxes, keysChanged, persist, fps, edit, mirrorPose, timeline, viewer, load, moveNote,
+         drawnSkeleton };
