@@ -105,9 +105,9 @@ def test_editor_workflow(page, server_url, tmp_path):
 
     # Less variety (the sampling temperature) reaches the request: the same seed, another motion, keys kept.
     assert page.input_value("#noise-scale") == str(SampleConfig().noise_scale).rstrip("0").rstrip(".")
-    page.fill("#noise-scale", "0.5")
+    page.fill("#noise-scale", "0.2")
     page.click("#generate")
-    page.wait_for_function("window.kinetweenEditor.state.result.noiseScale === 0.5", timeout=30_000)
+    page.wait_for_function("window.kinetweenEditor.state.result.noiseScale === 0.2", timeout=30_000)
     assert page.get_attribute("#status", "class") != "error", page.inner_text("#status")
     cooler = np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions"))
     assert not np.allclose(cooler, other) and np.allclose(cooler[[0, 30, 50]], other[[0, 30, 50]], atol=2e-3)

@@ -190,14 +190,14 @@ def test_inbetween_is_the_cli_output(client, capsys, tmp_path):
     """The same request as `kinetween inbetween` gives the same BVH text, to the byte."""
     clip = SHIPPED_CLIPS / f"{WALK}.bvh"
     rc, _, err = run_cli(capsys, "inbetween", "--clip", clip, "--keyframes", "0-9,40", "--seed", 7, "--samples", 2,
-                         "--sampler", "ddpm", "--num-inference-steps", 4, "--noise-scale", 0.5, "--out", tmp_path / "o.bvh")
+                         "--sampler", "ddpm", "--num-inference-steps", 4, "--noise-scale", 0.3, "--out", tmp_path / "o.bvh")
     assert rc == 0, err
     r = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
-                                            "sampler": "ddpm", "num_inference_steps": 4, "noise_scale": 0.5}).json()
+                                            "sampler": "ddpm", "num_inference_steps": 4, "noise_scale": 0.3}).json()
     assert [m["bvh"] for m in r["motions"]] == [(tmp_path / f"o_{i}.bvh").read_text() for i in range(2)]
     same = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
-                                               "sampler": "ddpm", "num_inference_steps": 4, "noise_scale": 0.5}).json()
-    assert same["motions"] == r["motions"] and r["noise_scale"] == 0.5
+                                               "sampler": "ddpm", "num_inference_steps": 4, "noise_scale": 0.3}).json()
+    assert same["motions"] == r["motions"] and r["noise_scale"] == 0.3
     hotter = client.post("/api/inbetween", json={"clip": WALK, "keyframes": "0-9,40", "seed": 7, "num_samples": 2,
                                                  "sampler": "ddpm", "num_inference_steps": 4}).json()
     assert hotter["motions"][0]["bvh"] != r["motions"][0]["bvh"]  # the scale reached the sampler
