@@ -192,7 +192,7 @@ def test_info_on_a_huge_file_of_zeros_reads_only_its_start(tmp_path, capsys):
     with bounded(10, 120):
         rc, _, err = run_cli(capsys, "info", sparse)
     assert_clean(rc, err, "missing HIERARCHY")
-    assert len(err) < 300
+    assert len(err.replace(str(sparse), "FILE")) < 240  # a short excerpt of the zeros, whatever the path's length
 
 
 def _chain(depth: int, nested: bool = True) -> str:
