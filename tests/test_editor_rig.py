@@ -234,7 +234,7 @@ def test_a_z_up_rig_in_metres_stands_up_and_poses(page, server_url, tmp_path, mo
     """The same rig Z-up and in metres: drawn standing (the view turns the file's up onto the screen's), a foot
     dragged up by IK rises along the file's Z, the standing pose stands along Z, and the in-between of clip keys
     downloads on the rig as the library makes it."""
-    from kinetween.api import inbetween_poses, resample
+    from kinetween.api import inbetween_clip, inbetween_poses, resample
     from kinetween.config import SampleConfig
     from test_retarget import metres, z_up
 
@@ -279,11 +279,14 @@ def test_a_z_up_rig_in_metres_stands_up_and_poses(page, server_url, tmp_path, mo
     assert got.skeleton.names == rig.skeleton.names and (got.fps, got.num_frames) == (30.0, 39)
     config = SampleConfig.from_options(sampler=request["sampler"], num_inference_steps=request["num_inference_steps"],
                                        noise_scale=request["noise_scale"])
-    # the server takes pose_frames + at as the poses of the clip at 15 fps at those frames, placed at `at`
+    # the server takes pose_frames + at as the poses of the clip at 15 fps at those frames, placed at `at`, with the
+    # rig calibrated from the whole clip: what inbetween_clip gives for those key frames
     at15 = resample(rig, 15.0, "fps")
     poses = Motion(rig.skeleton, 15.0, at15.local_rotations[[0, 19]], at15.local_positions[[0, 19]])
-    library = resample(inbetween_poses(model, poses, [0, 19], length=20, seed=request["seed"], config=config)[0],
-                       30, "fps")
+    library = resample(inbetween_poses(model, poses, [0, 19], length=20, seed=request["seed"], config=config,
+                                       rig_from=rig, floor_from=at15)[0], 30, "fps")
+    [clip_way] = inbetween_clip(model, rig, [0, 19], length=20, seed=request["seed"], config=config)
+    assert np.abs(global_positions(resample(clip_way, 30, "fps")) - global_positions(library)).max() < 1e-9
     assert np.abs(global_positions(got) - global_positions(library)).max() < 0.0005  # metres: 0.05 cm
     source = global_positions(rig)  # 30 fps: the keys at 0 and 19 (15 fps) are its frames 0 and 38
     assert np.abs(global_positions(got)[[0, 38]] - source[[0, 38]]).max() / standing_height(rig.skeleton) <= 1e-4

@@ -131,3 +131,17 @@ def test_jobs_and_requests_carry_the_map_and_reference_frame(model, rig, tmp_pat
     [res] = api.run_inbetween(model, [api.InbetweenRequest(clip=rig, keyframes="0-9,30", method="interpolation",
                                                            map=json.loads(mp.read_text()), reference_frame=0)])
     assert res.motions[0].skeleton is rig.skeleton
+
+
+def test_the_same_keys_give_the_same_motion_from_a_clip_or_its_pose_frames(model, rig):
+    """The editor sends a clip's key frames as ``pose_frames`` + ``at``; retargeting then calibrates the rig from the
+    whole clip (floor, up axis, elbows and knees, feet), as ``inbetween_clip`` does, so the answer is the same. From
+    the key poses alone (``inbetween_poses`` without ``rig_from``) the calibration sees only those frames."""
+    keys = [0, 19]
+    [from_clip] = api.inbetween_clip(model, rig, keys, seed=3)
+    [res] = api.run_inbetween(model, [api.InbetweenRequest(poses=rig, pose_frames=keys, at=keys, seed=3)])
+    assert np.abs(global_positions(res.motions[0]) - global_positions(from_clip)).max() < 1e-9
+    poses = rig.resample(model.fps)
+    poses = poses.with_frames(poses.local_rotations[keys], poses.local_positions[keys], model.fps)
+    [alone] = api.inbetween_poses(model, poses, keys, seed=3)
+    assert _key_error(alone, rig, keys, model.fps) <= 1e-4  # keys exact either way

@@ -276,10 +276,16 @@ def _inbetween_on(model, rig, poses: Motion, keys, floor_clip: Motion, kwargs) -
     return [rig.to_rig(o, poses, keys) for o in outs]
 
 
-def inbetween_poses(model, poses, at, *, map=None, reference_frame: int | None = None, **kwargs) -> list[Motion]:
+def inbetween_poses(model, poses, at, *, map=None, reference_frame: int | None = None, rig_from: Motion | None = None,
+                    floor_from: Motion | None = None, **kwargs) -> list[Motion]:
     """Every frame of ``poses`` is a key pose, placed at the output frame given in ``at``; the constraints of
     ``inbetween_clip`` (``joints``, ``path``, ``path_from``, ``fix_feet``) apply, and so does another rig
-    (``map``, ``reference_frame``: a frame of ``poses``)."""
+    (``map``, ``reference_frame``: a frame of ``poses``, or of ``rig_from`` when given).
+
+    ``rig_from``: the clip the poses were taken from (another rig's). Retargeting calibrates the rig from the
+    motion it is given (the floor, the up axis, which way the elbows and knees bend, how the feet stand), so with
+    the whole clip the same key poses give what ``inbetween_clip`` gives; ``floor_from``: the part of it whose
+    lowest ankle is the floor (default ``rig_from``)."""
     where = str(poses) if not isinstance(poses, Motion) else "key poses"
     poses = _as_motion(poses)
     at = [int(a) for a in at]
@@ -290,9 +296,12 @@ def inbetween_poses(model, poses, at, *, map=None, reference_frame: int | None =
     check_values(poses, where)
     from kinetween.sampling.on_rig import rig_context
 
-    rig = rig_context(model, poses, map, reference_frame, where=where)
+    if rig_from is None:
+        rig = rig_context(model, poses, map, reference_frame, where=where)
+    else:
+        rig = rig_context(model, rig_from, map, reference_frame, floor_from=floor_from, where=where)
     return _inbetween_on(model, rig, poses.with_frames(poses.local_rotations, poses.local_positions, model.fps), at,
-                         poses, kwargs)
+                         poses if floor_from is None else floor_from, kwargs)
 
 
 def stitch(model, clips, *, map=None, reference_frame: int | None = None, **kwargs) -> Motion:
@@ -413,12 +422,15 @@ def _generate(model, r: InbetweenRequest, device: str, progress=None) -> list[Mo
         if len(frames) != len(keys):
             raise KeyframeError(f"pose_frames: {len(frames)} frames given for the {len(keys)} in at",
                                 param="pose_frames")
-        poses = _retimed_poses(model, _as_motion(poses), frames, r.start_frame, r.name or "poses")
+        clip = _as_motion(poses)
+        poses, source = _retimed_poses(model, clip, frames, r.start_frame, r.name or "poses")
+        kw.update(rig_from=clip, floor_from=source)  # calibrated from the clip, as inbetween_clip is
     return inbetween_poses(model, poses, keys, **kw)
 
 
-def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: str) -> Motion:
-    """The poses of ``motion`` (resampled to the model's fps from ``start_frame``) at ``pose_frames``."""
+def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: str) -> tuple[Motion, Motion]:
+    """The poses of ``motion`` (resampled to the model's fps from ``start_frame``) at ``pose_frames``, and that
+    resampled motion."""
     if not 0 <= start_frame < motion.num_frames:
         raise KeyframeError(f"start_frame: {start_frame!r} is outside the clip's 0..{motion.num_frames - 1}",
                             param="start_frame")
@@ -428,7 +440,8 @@ def _retimed_poses(model, motion: Motion, pose_frames, start_frame: int, label: 
     if late:
         raise KeyframeError(f"pose_frames: frame {late[0]} is past the end of the clip ({source.num_frames} frames "
                             f"at {model.fps:g} fps from source frame {start_frame})", param="pose_frames")
-    return Motion(source.skeleton, model.fps, source.local_rotations[pose_frames], source.local_positions[pose_frames])
+    return (Motion(source.skeleton, model.fps, source.local_rotations[pose_frames],
+                   source.local_positions[pose_frames]), source)
 
 
 def _check_written(motion: Motion, path, fps, previews) -> None:
