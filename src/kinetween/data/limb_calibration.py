@@ -14,25 +14,28 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
-from kinetween.data.reference_pose import about_axis, hinge_twist
+from kinetween.data.reference_pose import about_axis, hinge_twist, signed_angle
 from kinetween.data.rig_names import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
 from kinetween.data.rotations import quat_inverse, quat_multiply
 from kinetween.data.skeleton import Skeleton
 
 
-def _frames(skeleton: Skeleton, frames: Motion):
-    """FK of at most about 2,000 evenly spaced frames (the plane of a bend needs no more) and their frame rate."""
+def calibrate_limbs(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx,
+                    rig_leg: float) -> None:
+    """``twist_hinges`` then ``plant_feet`` on one forward kinematics of at most about 2,000 evenly spaced frames of
+    ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place."""
     step = max(1, frames.num_frames // 2000)
     G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents)
-    return G, P, frames.fps / step
+    twist_hinges(M, skeleton, G, P, W, drivers, starts, body_offsets, bidx)
+    plant_feet(M, skeleton, G, P, frames.fps / step, W, drivers, starts, body_offsets, bidx, rig_leg)
 
 
-def twist_hinges(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx) -> None:
+def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, bidx) -> None:
     """Turn each mapped upper arm, forearm, thigh and shin about its bone so that the motion's elbow and knee bends
     have the body's normals in its frame (``reference_pose.hinge_twist``, ``rig_names.BODY_HINGES``); M is changed
     in place. A hand, aligned with its forearm, turns with it (a foot has its own alignment, from the toes and the
-    hips). Limbs the motion never bends keep the reference pose's twist."""
-    G, P, _ = _frames(skeleton, frames)
+    hips). Limbs the motion never bends keep the reference pose's twist.
+    ``G``, ``P``: the rig's global rotations and positions in the motion's frames."""
     for upper, (mid, end, normal_upper, normal_mid) in BODY_HINGES.items():
         bu, bm, be = bidx[upper], bidx[mid], bidx[end]
         if drivers[bu] < 0 or drivers[bm] < 0:
@@ -55,7 +58,7 @@ def twist_hinges(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body
             M[be] = M[be] @ turns[1]
 
 
-def plant_feet(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx,
+def plant_feet(M, skeleton: Skeleton, G, P, fps: float, W, drivers, starts, body_offsets, bidx,
                rig_leg: float) -> None:
     """Roll each mapped foot (and the toes, aligned with it) about its bone so that where the motion has it flat on
     the floor, it stands as the training body's planted feet do (``rig_names.BODY_PLANTED_UP``); M is changed in
@@ -67,7 +70,6 @@ def plant_feet(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_o
     toes' joint, or the foot's End Site) each within 3% of the leg's length of their 5th-percentile height, the
     ankle moving under 15% of it per second, in at least 5 frames that agree. Feet never flat in the motion, or
     already within the training data's own spread (``PLANTED_SPREAD_DEG``), are left as they are."""
-    G, P, fps = _frames(skeleton, frames)
     up = np.array([0.0, 1.0, 0.0])
     for foot, planted_up in BODY_PLANTED_UP.items():
         f, toes = int(drivers[bidx[foot]]), bidx[foot.replace("Foot", "Toes")]
@@ -90,8 +92,7 @@ def plant_feet(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_o
         local_up /= np.linalg.norm(local_up)
         target = np.asarray(planted_up) / np.linalg.norm(planted_up)
         bone = body_offsets[toes] / np.linalg.norm(body_offsets[toes])
-        n_p, t_p = local_up - (local_up @ bone) * bone, target - (target @ bone) * bone
-        turn = about_axis(bone, float(np.arctan2(bone @ np.cross(t_p, n_p), t_p @ n_p)))
+        turn = about_axis(bone, signed_angle(bone, target, local_up))
         if np.degrees(np.arccos(np.clip((np.trace(turn) - 1) / 2, -1.0, 1.0))) <= PLANTED_SPREAD_DEG:
             continue
         M[bidx[foot]] = M[bidx[foot]] @ turn

@@ -129,7 +129,13 @@ def hinge_twist(frames: np.ndarray, p_upper, p_mid, p_end, bone: np.ndarray, nor
     n = np.einsum("tji,tj->ti", frames[bent], np.cross(a[bent], b[bent]))
     n = (n / np.linalg.norm(n, axis=-1, keepdims=True)).mean(axis=0)
     u = bone / np.linalg.norm(bone)
-    n_p, t_p = n - (n @ u) * u, normal - (normal @ u) * u
-    if np.linalg.norm(n_p) < 0.3 or np.linalg.norm(t_p) < 1e-6:  # bends that disagree, or a normal along the bone
-        return None
-    return float(np.arctan2(u @ np.cross(t_p, n_p), t_p @ n_p))
+    if np.linalg.norm(n - (n @ u) * u) < 0.3 or np.linalg.norm(normal - (normal @ u) * u) < 1e-6:
+        return None  # bends that disagree, or a normal along the bone
+    return signed_angle(u, normal, n)
+
+
+def signed_angle(axis: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The angle (radians) of the turn about the unit ``axis`` that takes ``a`` to ``b``, both seen across the axis
+    (their parts along it left out)."""
+    a_p, b_p = a - (a @ axis) * axis, b - (b @ axis) * axis
+    return float(np.arctan2(axis @ np.cross(a_p, b_p), a_p @ b_p))

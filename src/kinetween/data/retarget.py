@@ -33,7 +33,7 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, interpolate_poses
-from kinetween.data.limb_calibration import plant_feet, twist_hinges
+from kinetween.data.limb_calibration import calibrate_limbs
 from kinetween.data.reference_pose import (body_frames, bone_frame, leg_length, rotmat_power, t_pose_direction,
                                            turn_onto, world_up)
 from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain,  # noqa: F401
@@ -197,8 +197,7 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
         if drivers[b] >= 0:
             M[b] = G[drivers[b]].T @ W.T @ A[b].T @ S[b] @ Gb[b]
     if frames is not None:
-        twist_hinges(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx)
-        plant_feet(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx, rig_leg)
+        calibrate_limbs(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx, rig_leg)
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
     return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread, (bi("Foot_L"), bi("Foot_R")))
 

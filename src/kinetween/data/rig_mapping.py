@@ -147,8 +147,7 @@ def _side_leaf(skeleton: Skeleton, j: int) -> bool:
     """A leaf beside the limb (a twist bone off the upper arm or forearm, as Unreal's ``lowerarm_twist_01_l``): no
     children, and its parent has another child the limb goes on through. Such a bone never carries the body
     joint's rotation: the limb's own joint, which the rest hangs from, does."""
-    children = lambda k: [c for c, p in enumerate(skeleton.parents) if p == k]  # noqa: E731
-    return not children(j) and len(children(skeleton.parents[j])) > 1
+    return not skeleton.children(j) and len(skeleton.children(skeleton.parents[j])) > 1
 
 
 def _below(skeleton: Skeleton, j: int, top: int) -> bool:

@@ -57,7 +57,7 @@ BODY_STANDING_POSE = (
 # the frames where the limb bends by more than 20 degrees (about 3,000 frames per limb of 31 bandai_namco clips,
 # every 25th file): mean cos to the mean 1.000 in the thigh, shin and upper arm frames, 0.955 / 0.968 in the left /
 # right forearm's (the forearm twists). Retargeting turns each rig's limbs about their bones so that their bends
-# have these normals too (``limb_calibration.twist_hinges``).
+# have these normals too (``limb_calibration.calibrate_limbs``).
 BODY_HINGES = {f"Upper{limb}_{s}": (f"Lower{limb}_{s}", f"{end}_{s}", upper, lower)
                for s, arm_lower in (("L", (0.0, -0.92, 0.393)), ("R", (0.0, -0.996, 0.085)))
                for limb, end, upper, lower in (("Arm", "Hand", (0.0, -1.0, 0.0), arm_lower),
@@ -66,7 +66,7 @@ BODY_HINGES = {f"Upper{limb}_{s}": (f"Lower{limb}_{s}", f"{end}_{s}", upper, low
 # The training body's planted feet: world up in each Foot joint's frame while the ankle is on the floor and still
 # (within 2 cm of its 10th-percentile height, under 10 cm/s), the mean over 13 bandai_namco clips (every 60th file):
 # each clip's own mean within 3.9 (left) / 5.8 (right) degrees of this. Retargeting rolls a rig's feet about their
-# bones so that they are planted as these are (``limb_calibration.plant_feet``) when they differ by more than that.
+# bones so that they are planted as these are (``limb_calibration.calibrate_limbs``) when they differ by more than that.
 BODY_PLANTED_UP = {"Foot_L": (-0.619, 0.013, 0.786), "Foot_R": (0.619, -0.006, -0.785)}
 PLANTED_SPREAD_DEG = 6.0
 
