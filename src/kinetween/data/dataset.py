@@ -157,17 +157,6 @@ def clip_joint_present(meta: dict, skeleton: Skeleton, where="meta.json") -> np.
     return present
 
 
-def subtree_present(present: np.ndarray, parents, root: int) -> np.ndarray:
-    """(B, J) joint presence -> (B, J) the joints whose positions are real: below ``root`` (the trajectory joint)
-    a joint counts only where every ancestor up to ``root`` is present too (a neutral inner joint moves its
-    subtree); joints outside that subtree keep their own presence."""
-    out = np.array(present, dtype=bool, copy=True)
-    for j in body_subtree(parents, root):
-        if j != root:
-            out[:, j] &= out[:, parents[j]]
-    return out
-
-
 def _sequence_present(dataset: Dataset) -> np.ndarray:
     """(S, J) bool joint presence per sequence (every joint for a dataset built without it)."""
     if dataset.sequence_present is not None:

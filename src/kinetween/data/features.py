@@ -326,6 +326,18 @@ def body_subtree(parents, root: int) -> list[int]:
     return [j for j in range(len(parents)) if inside[j]]
 
 
+def subtree_present(present, parents, root: int):
+    """(B, J) joint presence (numpy bool, or a torch tensor of weights) -> the same for the joints whose positions
+    are real: below ``root`` (the trajectory joint) a joint counts only as much as its least present ancestor up to
+    ``root`` (a neutral inner joint moves its subtree); ``root`` and the joints outside its subtree keep their own."""
+    out = present.clone() if isinstance(present, torch.Tensor) else np.array(present, copy=True)
+    minimum = torch.minimum if isinstance(out, torch.Tensor) else np.minimum
+    for j in body_subtree(parents, root):  # parents precede children
+        if j != root:
+            out[:, j] = minimum(out[:, j], out[:, parents[j]])
+    return out
+
+
 def features_to_globals(features: torch.Tensor, layout: FeatureLayout, parents) -> tuple[torch.Tensor, torch.Tensor]:
     """(..., T, F) un-normalised features -> global rotmats (..., T, Jb, 3, 3) and positions (..., T, Jb, 3) of
     the trajectory joint's subtree (``body_subtree`` order), in the features' frame, by ``forward_kinematics``.

@@ -17,8 +17,8 @@ import dataclasses
 import numpy as np
 import torch
 
-from kinetween.data.dataset import Dataset, iterate_windows, subtree_present
-from kinetween.data.features import canonicalize_window, reference_frame
+from kinetween.data.dataset import Dataset, iterate_windows
+from kinetween.data.features import canonicalize_window, reference_frame, subtree_present
 from kinetween.errors import DatasetError
 from kinetween.evaluation import metrics as M
 from kinetween.evaluation.canonical import ScoredMotion, canonicalize, position_stats

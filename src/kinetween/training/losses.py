@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import torch
 
-from kinetween.data.features import body_subtree
+from kinetween.data.features import body_subtree, subtree_present
 from kinetween.data.interpolation import surrounding_keys
 
 LOSS_TERMS = ("l_g", "l_r", "l_c", "l_r_vel", "l_p_vel", "l_p_acc", "l_p_scored", "l_foot")
@@ -95,11 +95,7 @@ def joint_loss_weights(joint_weight: torch.Tensor, layout, parents):
     w = joint_weight.float()
     features = feature_weights(w, layout)
     sub = body_subtree(parents, layout.trajectory_joint)
-    chain = {}
-    for j in sub:  # parents precede children
-        up = chain.get(parents[j])
-        chain[j] = w[:, j] if up is None or j == layout.trajectory_joint else torch.minimum(up, w[:, j])
-    return features, features[:, 3:], torch.stack([chain[j] for j in sub], dim=1)
+    return features, features[:, 3:], subtree_present(w, parents, layout.trajectory_joint)[:, sub]
 
 
 def feature_weights(joint_weight: torch.Tensor, layout) -> torch.Tensor:
