@@ -66,10 +66,11 @@ def serve_fixture():
 
 def run_blender(script: Path, args: dict, tmp: Path) -> dict:
     """``script`` in a fresh Blender (its own user folders under ``tmp``) with ``args`` (plus "zip": the add-on
-    built by the CLI, "kinetween": the command, "out": where the script writes its JSON); what it wrote."""
+    built by the CLI, "kinetween": the command, "out": where the script writes its JSON, "tests": this folder, for
+    ``blender_addon_setup``); what it wrote."""
     assert main(["blender-addon", "--out", str(tmp / "kinetween_blender.zip")]) == 0
     args = {**args, "zip": str(tmp / "kinetween_blender.zip"), "out": str(tmp / "out.json"),
-            "kinetween": str(KINETWEEN)}
+            "kinetween": str(KINETWEEN), "tests": str(Path(__file__).resolve().parent)}
     env = {**os.environ, "BLENDER_USER_CONFIG": str(tmp / "config"), "BLENDER_USER_SCRIPTS": str(tmp / "scripts"),
            "OMP_NUM_THREADS": "1"}
     command = [BPY_PYTHON, str(script)] if BPY_PYTHON else \

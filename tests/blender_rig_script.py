@@ -12,32 +12,17 @@ import sys
 import traceback
 
 # isort: off
-import bpy  # first: with Blender as a Python module (the bpy package), addon_utils comes with it
-import addon_utils
+import bpy  # first: with Blender as a Python module (the bpy package), mathutils comes with it
 from mathutils import Matrix, Quaternion, Vector
 # isort: on
 
 args = json.loads(sys.argv[sys.argv.index("--") + 1])
 out = {"blender": bpy.app.version_string}
-bpy.ops.preferences.addon_install(filepath=args["zip"])
-addon_utils.enable("kinetween_addon", default_set=True)
-import kinetween_addon
+sys.path.insert(0, args["tests"])
+from blender_addon_setup import install_addon  # noqa: E402
 
-prefs = bpy.context.preferences.addons["kinetween_addon"].preferences
-prefs.auto_start, prefs.command = False, args["kinetween"]
-sent = []
-_request = kinetween_addon.client.request
-
-
-def recording(address, method, path, body=None, **kw):
-    if method == "POST":
-        sent.append({"path": path, "body": body})
-    return _request(address, method, path, body, **kw)
-
-
-kinetween_addon.client.request = recording
+kinetween_addon, prefs, sent = install_addon(args)
 scene = bpy.context.scene
-scene.render.fps, scene.render.fps_base = 30, 1.0
 s = scene.kinetween
 
 # The Mixamo-style rig: (bone, its joint in the clip or None for an extra bone, parent bone). Extra bones:

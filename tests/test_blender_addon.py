@@ -25,28 +25,17 @@ pytestmark = needs_blender
 
 SCRIPT = r'''
 import builtins, json, sys, traceback
-import bpy  # first: with Blender as a Python module (the bpy package), addon_utils comes with it
-import addon_utils
+import bpy  # first: with Blender as a Python module (the bpy package), mathutils comes with it
 from mathutils import Euler
 
 args = json.loads(sys.argv[sys.argv.index("--") + 1])
 out = {"blender": bpy.app.version_string}
-bpy.ops.preferences.addon_install(filepath=args["zip"])
-addon_utils.enable("kinetween_addon", default_set=True)
-import kinetween_addon
+sys.path.insert(0, args["tests"])
+from blender_addon_setup import install_addon
+kinetween_addon, prefs, sent = install_addon(args)
 out["enabled"] = "kinetween_addon" in bpy.context.preferences.addons
-prefs = bpy.context.preferences.addons["kinetween_addon"].preferences
-prefs.auto_start, prefs.command = False, args["kinetween"]  # the command: Fill bone mapping runs `kinetween map`
-sent = []
-_request = kinetween_addon.client.request
-def recording(address, method, path, body=None, **kw):
-    if method == "POST":
-        sent.append({"path": path, "body": body})
-    return _request(address, method, path, body, **kw)
-kinetween_addon.client.request = recording
 
 scene = bpy.context.scene
-scene.render.fps, scene.render.fps_base = 30, 1.0
 _open = builtins.open
 def import_clip():
     # Blender 3.4's BVH importer opens with mode 'rU', which Python 3.11 rejects.
