@@ -237,7 +237,8 @@ def test_all_present_is_todays_numbers_and_weighted_means_divide_by_what_they_co
 def test_batch_losses_and_the_residual_scale_use_the_mask(ds):
     from kinetween.diffusion.schedule import make_schedule
     from kinetween.model.denoiser import Denoiser
-    from kinetween.training.loop import batch_losses, fit_scale
+    from kinetween.training.objective import batch_losses
+    from kinetween.training.setup import fit_scale
 
     cfg = apply_overrides(tiny_config(), ["model.d_model=32", "model.ff_dim=64"])
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, feature_dim=ds.layout.feature_dim))

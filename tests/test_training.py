@@ -111,7 +111,7 @@ def test_tiny_model_learns(sample_dataset):
     from kinetween.data.dataset import draw_batch, load_dataset
     from kinetween.diffusion.schedule import make_schedule
     from kinetween.model.denoiser import Denoiser
-    from kinetween.training.loop import batch_losses
+    from kinetween.training.objective import batch_losses
 
     torch.manual_seed(0)
     ds = load_dataset(sample_dataset)
@@ -257,7 +257,7 @@ def test_paper_and_old_checkpoints_have_no_acceleration_term(tiny_checkpoint):
 def test_fine_tuning_starts_from_the_checkpoints_weights(tiny_checkpoint, tiny_model, sample_dataset, tmp_path):
     from kinetween.data.dataset import load_dataset
     from kinetween.model.denoiser import Denoiser
-    from kinetween.training.loop import init_weights
+    from kinetween.training.setup import init_weights
 
     ds = load_dataset(sample_dataset)
     cfg = tiny_model.config
@@ -282,7 +282,7 @@ def test_fine_tuning_starts_from_the_checkpoints_weights(tiny_checkpoint, tiny_m
 def test_an_older_runs_log_gets_the_new_columns(tmp_path):
     import csv
 
-    from kinetween.training.loop import _start_log
+    from kinetween.training.runlog import _start_log
 
     log = tmp_path / "log.csv"
     log.write_text("step,loss,val_pop\n10,0.5,\n20,0.4,1.3\n")
@@ -334,7 +334,7 @@ def test_position_scale_is_the_benchmarks_z_scoring(sample_dataset, tmp_path):
     from kinetween.data.dataset import load_dataset
     from kinetween.data.features import body_subtree
     from kinetween.evaluation.evaluate import scored_position_std
-    from kinetween.training.loop import position_scale
+    from kinetween.training.setup import position_scale
 
     ds = load_dataset(sample_dataset)
     on = apply_overrides(tiny_config(steps=3), ["train.losses.l_p_scored=1"])
@@ -355,18 +355,18 @@ def test_position_scale_is_the_benchmarks_z_scoring(sample_dataset, tmp_path):
 
 def test_residual_scale_is_fitted_on_scale_batches_batches(sample_dataset, monkeypatch):
     from kinetween.data.dataset import load_dataset
-    from kinetween.training import loop
+    from kinetween.training import setup
 
     drawn = []
-    draw = loop.draw_batch
-    monkeypatch.setattr(loop, "draw_batch", lambda *a, **k: drawn.append(a[2]) or draw(*a, **k))
+    draw = setup.draw_batch
+    monkeypatch.setattr(setup, "draw_batch", lambda *a, **k: drawn.append(a[2]) or draw(*a, **k))
     ds = load_dataset(sample_dataset)
     cfg = dataclasses.replace(tiny_config(), model=dataclasses.replace(tiny_config().model,
                                                                        feature_dim=ds.layout.feature_dim))
     assert get_preset("tiny").train.scale_batches == 2 and get_preset("small").train.scale_batches == 16
-    scale = loop.fit_scale(cfg, ds, np.random.default_rng(0))
+    scale = setup.fit_scale(cfg, ds, np.random.default_rng(0))
     assert drawn == [64, 64] and scale.shape == (ds.layout.feature_dim,) and np.all(scale > 0)
-    more = loop.fit_scale(apply_overrides(cfg, ["train.scale_batches=3"]), ds, np.random.default_rng(0))
+    more = setup.fit_scale(apply_overrides(cfg, ["train.scale_batches=3"]), ds, np.random.default_rng(0))
     assert len(drawn) == 5 and not np.allclose(more, scale)  # a third batch changes the fitted std
     with pytest.raises(ConfigError, match=r"train\.scale_batches: must be an integer >= 1"):
         apply_overrides(cfg, ["train.scale_batches=0"])

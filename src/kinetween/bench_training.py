@@ -36,7 +36,7 @@ def train_cell(dataset, name: str, dtype: str, batch: int, steps: int, budget_s:
     from kinetween.data.dataset import draw_batch
     from kinetween.diffusion.schedule import make_schedule
     from kinetween.model.denoiser import Denoiser
-    from kinetween.training.loop import batch_losses
+    from kinetween.training.objective import batch_losses
 
     cfg = get_preset(name)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, feature_dim=dataset.layout.feature_dim,

@@ -94,7 +94,8 @@ def cmd_prepare(args) -> int:
 def cmd_train(args) -> int:
     from kinetween.evaluation.evaluate import scored_position_std, validation_benchmark
     from kinetween.training.checkpoint import recover_run
-    from kinetween.training.loop import resolve_config, train
+    from kinetween.training.loop import train
+    from kinetween.training.setup import resolve_config
 
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun rank 0 holds the run's lock; the others would fail on it
         recover_run(args.out)  # a save cut short by a kill is completed before the run folder is read

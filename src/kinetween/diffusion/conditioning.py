@@ -1,6 +1,6 @@
 """One conditioning path: what the denoiser is given, what it diffuses and what its output means.
 
-Training (``training/loop.py``) and sampling (``sampling/inbetween.py``) both go through these functions, so the
+Training (``training/objective.py``) and sampling (``sampling/inbetween.py``) both go through these functions, so the
 two cannot disagree about x̂0. All features here are canonical; ``known`` is un-normalised, everything else
 is in normalised feature units.
 
