@@ -199,7 +199,7 @@ def make_npz(rnd: random.Random) -> bytes:
 
 def mutate_checkpoint(base: Path, d: Path, rnd: random.Random) -> bool:
     """A mutated copy of ``base`` in ``d``; returns whether SHA256SUMS was kept."""
-    from kinetween.training.checkpoint import write_sums
+    from kinetween.training.checksums import write_sums
 
     shutil.copytree(base, d)
     name = rnd.choice(["config.json", "config.json", "model.safetensors", "train_state.safetensors", "state.json",

@@ -13,7 +13,8 @@ from pathlib import Path
 
 from kinetween.api import SHIPPED_MODEL
 from kinetween.config import config_from_json
-from kinetween.training.checkpoint import load_ema, load_model, read_config, save_checkpoint, write_sums
+from kinetween.training.checkpoint import load_ema, load_model, read_config, save_checkpoint
+from kinetween.training.checksums import write_sums
 
 ATTRIBUTION = ("Bandai Namco Research Motion Dataset, (c) 2022 Bandai Namco Research Inc., licensed under CC BY-NC 4.0, "
                "https://github.com/BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset")
