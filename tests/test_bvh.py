@@ -10,7 +10,8 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from kinetween.data.bvh import euler_to_quat_per_joint, load_bvh, read_bvh_text, save_bvh
+from kinetween.data.bvh import load_bvh, read_bvh_text, save_bvh
+from kinetween.data.bvh_channels import euler_to_quat_per_joint
 from kinetween.data.kinematics import global_positions
 from kinetween.data.rotations import euler_to_quat, quat_to_rotmat
 from kinetween.errors import BVHError

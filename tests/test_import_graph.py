@@ -86,7 +86,7 @@ def graph() -> dict[str, dict[str, int]]:
 
 def test_the_graph_is_read_from_the_sources(graph):
     # Guards the parser itself: a few edges every reader of the code can see.
-    assert "kinetween.data.rotations" in graph["kinetween.data.bvh"]
+    assert "kinetween.data.rotations" in graph["kinetween.data.bvh_channels"]
     assert "kinetween.sampling.inbetween" in graph["kinetween.evaluation.benchmark"]
     assert "kinetween.evaluation.evaluate" in graph["kinetween.cli.training"]  # a function-local import counts
     assert len(graph) > 40
