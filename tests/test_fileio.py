@@ -1,12 +1,13 @@
-"""kinetween.fileio: atomic file and folder writes, their modes, and what a failure leaves behind."""
+"""kinetween.fileio and kinetween.folderio: atomic file and folder writes, their modes, and what a failure leaves
+behind."""
 
 import os
 
 import pytest
 
 from conftest import file_mode
-from kinetween.fileio import (atomic_open, atomic_path, display_path, write_bytes_atomic, write_dir_atomic,
-                              write_text_atomic)
+from kinetween.fileio import atomic_open, atomic_path, display_path, write_bytes_atomic, write_text_atomic
+from kinetween.folderio import write_dir_atomic
 
 
 
@@ -145,7 +146,7 @@ def test_staged_files_appear_together_or_not_at_all(tmp_path, umask022):
 
 
 def test_recover_dir_completes_an_interrupted_swap_and_removes_dead_temp_folders(tmp_path):
-    from kinetween.fileio import recover_dir
+    from kinetween.folderio import recover_dir
 
     (tmp_path / ".ck.old").mkdir()
     (tmp_path / ".ck.old" / "a").write_text("only copy")

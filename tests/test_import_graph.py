@@ -1,11 +1,11 @@
 """The package's import graph, read from the sources with ``ast`` (every import, function-local ones included,
 since a deferred import is still a dependency): no cycle, and no module importing a layer above its own.
 
-Layers, lowest first, following the pipeline (house style): base (errors, fileio, assets, version) -> data (with
-the file formats and drawing of motions: gltf, render) -> model -> diffusion -> config (the presets, which
-assemble the model's and the schedule's settings) -> training -> sampling -> evaluation -> interface (the public
-API ``kinetween``/``api``, the CLI, the server, the demo and the bench commands). A module may import its own
-layer or any layer below.
+Layers, lowest first, following the pipeline (house style): base (errors, fileio, folderio, assets, version) ->
+data (with the file formats and drawing of motions: gltf, render) -> model -> diffusion -> config (the presets,
+which assemble the model's and the schedule's settings) -> training -> sampling -> evaluation -> interface (the
+public API ``kinetween``/``api``, the CLI, the server, the demo and the bench commands). A module may import its
+own layer or any layer below.
 """
 
 from __future__ import annotations
@@ -18,8 +18,9 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = SRC / "kinetween"
 LAYERS = ["base", "data", "model", "diffusion", "training", "sampling", "evaluation", "interface"]
-TOP_LEVEL = {"errors": "base", "fileio": "base", "jsonio": "base", "assets": "base", "version": "base",
-             "config": "base", "gltf": "data", "render": "data"}  # every other top-level module is the interface
+# Every other top-level module is the interface.
+TOP_LEVEL = {"errors": "base", "fileio": "base", "folderio": "base", "jsonio": "base", "assets": "base",
+             "version": "base", "config": "base", "gltf": "data", "render": "data"}
 
 
 def modules() -> dict[str, Path]:

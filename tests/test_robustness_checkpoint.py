@@ -269,20 +269,20 @@ def test_resume_recovers_from_dot_old_too(run_copy, sample_dataset, capsys):
 
 
 def test_the_folder_swap_is_one_atomic_exchange_and_its_fallback_recovers(tmp_path, monkeypatch):
-    import kinetween.fileio as fileio
+    import kinetween.folderio as folderio
 
     path = tmp_path / "ck"
-    fileio.write_dir_atomic(path, {"a.txt": lambda p: p.write_text("old")})
+    folderio.write_dir_atomic(path, {"a.txt": lambda p: p.write_text("old")})
     renames = []
     real_replace = os.replace
-    monkeypatch.setattr(fileio.os, "replace", lambda a, b: (renames.append((a, b)), real_replace(a, b))[1])
-    fileio.write_dir_atomic(path, {"a.txt": lambda p: p.write_text("new")})
+    monkeypatch.setattr(folderio.os, "replace", lambda a, b: (renames.append((a, b)), real_replace(a, b))[1])
+    folderio.write_dir_atomic(path, {"a.txt": lambda p: p.write_text("new")})
     assert (path / "a.txt").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["ck"]
-    if fileio._exchange(tmp_path, tmp_path) is not False:  # (Linux: renameat2 exists)
+    if folderio._exchange(tmp_path, tmp_path) is not False:  # (Linux: renameat2 exists)
         assert renames == []  # no rename at all: one exchange
 
     # Without an exchange: a crash right after the first rename leaves .ck.old; recover_dir restores it.
-    monkeypatch.setattr(fileio, "_exchange", lambda a, b: False)
+    monkeypatch.setattr(folderio, "_exchange", lambda a, b: False)
     calls = []
 
     def crash_second(a, b):
@@ -291,12 +291,12 @@ def test_the_folder_swap_is_one_atomic_exchange_and_its_fallback_recovers(tmp_pa
             raise KeyboardInterrupt  # a kill, as far as the folder is concerned
         real_replace(a, b)
 
-    monkeypatch.setattr(fileio.os, "replace", crash_second)
+    monkeypatch.setattr(folderio.os, "replace", crash_second)
     with pytest.raises(KeyboardInterrupt):
-        fileio.write_dir_atomic(path, {"a.txt": lambda p: p.write_text("newer")})
-    monkeypatch.setattr(fileio.os, "replace", real_replace)
+        folderio.write_dir_atomic(path, {"a.txt": lambda p: p.write_text("newer")})
+    monkeypatch.setattr(folderio.os, "replace", real_replace)
     assert not path.exists() and (tmp_path / ".ck.old").is_dir()
-    fileio.recover_dir(path)
+    folderio.recover_dir(path)
     assert (path / "a.txt").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["ck"]
 
 
@@ -383,7 +383,7 @@ def test_prepare_still_refuses_a_folder_of_other_files(tmp_path):
 # --- 8. the run-folder lock --------------------------------------------------------------------------------
 
 def test_a_second_run_on_a_locked_folder_is_refused_naming_the_holder(run_copy, sample_dataset, capsys):
-    from kinetween.fileio import RunLock
+    from kinetween.folderio import RunLock
     from kinetween.training.loop import train
 
     before = (run_copy / "log.csv").read_text()
@@ -401,7 +401,7 @@ def test_a_second_run_on_a_locked_folder_is_refused_naming_the_holder(run_copy, 
 
 LOCK_HOLDER = textwrap.dedent("""
     import sys, time
-    from kinetween.fileio import RunLock
+    from kinetween.folderio import RunLock
     with RunLock(sys.argv[1]):
         print("locked", flush=True)
         time.sleep(60)
@@ -409,7 +409,7 @@ LOCK_HOLDER = textwrap.dedent("""
 
 
 def test_the_lock_holds_across_processes_and_dies_with_its_holder(tmp_path):
-    from kinetween.fileio import RunLock
+    from kinetween.folderio import RunLock
 
     holder = subprocess.Popen([sys.executable, "-c", LOCK_HOLDER, str(tmp_path / "run")], stdout=subprocess.PIPE,
                               text=True)

@@ -28,7 +28,8 @@ from kinetween.data.skeleton import Skeleton, skeleton_to_json
 from kinetween.data.sources import find_clips, open_clip
 from kinetween.data.splits import RULE as SPLIT_RULE, SPLIT_FRACTIONS, SPLITS, clip_key, split_clips
 from kinetween.errors import BVHError, ConfigError, DatasetError, write_reason
-from kinetween.fileio import MAX_FPS, MAX_JOINT_FRAMES, MAX_OUTPUT_FRAMES, MIN_FPS, recover_dir, write_dir_atomic
+from kinetween.fileio import MAX_FPS, MAX_JOINT_FRAMES, MAX_OUTPUT_FRAMES, MIN_FPS
+from kinetween.folderio import recover_dir, write_dir_atomic
 
 __all__ = ["prepare", "PrepareSummary"]
 

@@ -41,7 +41,7 @@ from kinetween.data.features import (FeatureLayout, Normalizer, body_subtree, ca
 from kinetween.data.interpolation import interpolation, zero_velocity
 from kinetween.data.skeleton import skeleton_from_json
 from kinetween.errors import CheckpointError, ConfigError
-from kinetween.fileio import write_dir_atomic
+from kinetween.folderio import write_dir_atomic
 from kinetween.jsonio import read_versioned_json
 from kinetween.training.checkpoint import dataset_json
 

@@ -33,7 +33,8 @@ from kinetween.data.skeleton import skeleton_from_json, skeleton_to_json
 from kinetween.diffusion.conditioning import KinetweenModel
 from kinetween.diffusion.schedule import make_schedule
 from kinetween.errors import CheckpointError, ConfigError, quote, write_reason
-from kinetween.fileio import open_regular, write_dir_atomic
+from kinetween.fileio import open_regular
+from kinetween.folderio import write_dir_atomic
 from kinetween.jsonio import check_format, read_json_file
 from kinetween.model.denoiser import Denoiser, ModelConfig
 from kinetween.training.checkpoint_schema import _is_int, _is_num, check_config_json
@@ -288,7 +289,7 @@ def load_train_state(path, model, optimizer):
 def recover_run(out_dir) -> list[str]:
     """Under the run folder's lock: complete a checkpoint swap that a kill cut short (``last/`` restored from
     ``.last.old``), remove stale temp folders. Nothing is deleted that holds the only copy of a checkpoint."""
-    from kinetween.fileio import RunLock, recover_dir
+    from kinetween.folderio import RunLock, recover_dir
 
     out_dir = Path(out_dir)
     if not out_dir.is_dir():

@@ -50,7 +50,7 @@ def train(config: Config, data_dir, out_dir, *, resume: bool = False, device: st
     """``_train`` (below) with the run folder locked (a second run on it is refused, naming the process that holds
     it) and what a killed save left behind repaired first: a checkpoint swap cut between its renames is completed
     from ``.last.old``, stale ``.last.tmp*`` folders are removed; the only good checkpoint is never deleted."""
-    from kinetween.fileio import RunLock, recover_dir
+    from kinetween.folderio import RunLock, recover_dir
 
     if not isinstance(config.train.steps, int) or config.train.steps < 1:
         raise ConfigError(f"train.steps: must be >= 1, got {config.train.steps!r}")
