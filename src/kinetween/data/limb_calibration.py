@@ -25,9 +25,18 @@ def calibrate_limbs(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, b
     """``twist_hinges`` then ``plant_feet`` on one forward kinematics of at most about 2,000 evenly spaced frames of
     ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place."""
     step = max(1, frames.num_frames // 2000)
-    G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents)
+    G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
+                              joints=_limb_joints(skeleton, drivers, starts, bidx))
     twist_hinges(M, skeleton, G, P, W, drivers, starts, body_offsets, bidx)
     plant_feet(M, skeleton, G, P, frames.fps / step, W, drivers, starts, body_offsets, bidx, rig_leg)
+
+
+def _limb_joints(skeleton: Skeleton, drivers, starts, bidx) -> list[int]:
+    """The rig joints ``twist_hinges`` and ``plant_feet`` read (forward kinematics computes these and their
+    ancestors only: not the head, the fingers or the props)."""
+    names = [*BODY_HINGES, *(v[0] for v in BODY_HINGES.values()), *(v[1] for v in BODY_HINGES.values()),
+             *BODY_PLANTED_UP, *(f.replace("Foot", "Toes") for f in BODY_PLANTED_UP)]
+    return sorted({int(j) for n in names for j in (drivers[bidx[n]], starts[bidx[n]]) if j >= 0})
 
 
 def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, bidx) -> None:

@@ -134,9 +134,12 @@ def interpolate_poses(times, local_rotations, local_positions, new_times, degree
         spline = lambda y: CubicSpline(t, y, axis=0)  # noqa: E731
     else:
         raise ValueError(f"interpolate_poses: degree must be 3 or 5, got {degree}")
-    pos = spline(p)(tc)
     qc = _continuous_quats(q)
-    rot = spline(qc)(tc)
+    if qc.shape[:-1] == p.shape[:-1]:  # one spline through both (its columns are independent: the same values)
+        both = spline(np.concatenate([qc, p], axis=-1))(tc)
+        rot, pos = np.ascontiguousarray(both[..., :4]), np.ascontiguousarray(both[..., 4:])
+    else:
+        pos, rot = spline(p)(tc), spline(qc)(tc)
     rot /= np.maximum(np.linalg.norm(rot, axis=-1, keepdims=True), 1e-12)
     # Key poses exact, and each output quaternion on the hemisphere of the nearest known one.
     nearest = np.clip(np.searchsorted(t, tc), 1, len(t) - 1)

@@ -6,7 +6,10 @@ pose exact on every joint (``body_to_rig`` with ``at=``). ``api.inbetween_clip``
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import threading
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +17,9 @@ import numpy as np
 
 from kinetween.data.motion import Motion
 from kinetween.data.retarget import (Body, RigMapping, body_of_model, body_to_rig, check_mapping, detect_mapping,
-                                     is_body_skeleton, load_mapping, make_plan, mapping_from_json, move_rig, rig_floor, rig_to_body)
+                                     is_body_skeleton, load_mapping, make_plan, mapping_from_json, mapping_to_json,
+                                     move_rig, rig_floor, rig_to_body)
+from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError
 
 
@@ -48,11 +53,67 @@ class RigContext:
         return self.plan.scale
 
 
+# A rig context is a pure function of the rig's skeleton, its clip's frames, the mapping, the reference frame, the
+# floor's motion and the body; making one costs a forward kinematics of the whole clip (the limb calibration) and
+# more than the rest of retargeting an in-between together (``kinetween bench --only retarget``). The last few are
+# kept, under a digest of everything they are made from, so a clip in-betweened again (the server's and the
+# editor's uploads, the check run before writing, a batch of jobs on one clip) reuses its own.
+CONTEXT_CACHE_SIZE = 8
+_contexts: OrderedDict = OrderedDict()
+_mappings: OrderedDict = OrderedDict()
+_lock = threading.Lock()
+
+
+def _digest(*parts) -> bytes:
+    """SHA-1 of ``parts``: numpy arrays by dtype, shape and bytes, Motions and Skeletons by their contents, anything
+    else by ``repr``."""
+    h = hashlib.sha1()
+
+    def add(x):
+        if isinstance(x, np.ndarray):
+            h.update(f"{x.dtype.str}{x.shape}".encode())
+            h.update(np.ascontiguousarray(x).data)
+        elif isinstance(x, Motion):
+            for y in ("motion", x.skeleton, float(x.fps), x.local_rotations, x.local_positions):
+                add(y)
+        elif isinstance(x, Skeleton):
+            for y in ("skeleton", x.names, x.parents, x.channels, x.offsets, sorted(x.end_sites)):
+                add(y)
+            for j in sorted(x.end_sites):
+                add(np.asarray(x.end_sites[j], dtype=np.float64))
+        else:
+            h.update(repr(x).encode())
+    for p in parts:
+        add(p)
+    return h.digest()
+
+
+def _cached(cache: OrderedDict, key: bytes, make):
+    """``cache[key]``, made by ``make()`` when absent; the CONTEXT_CACHE_SIZE most recently used are kept."""
+    with _lock:
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+    value = make()
+    with _lock:
+        cache[key] = value
+        while len(cache) > CONTEXT_CACHE_SIZE:
+            cache.popitem(last=False)
+    return value
+
+
+def clear_context_cache() -> None:
+    """Forget the kept rig contexts and detected mappings (the next ``rig_context`` makes its own again)."""
+    with _lock:
+        _contexts.clear()
+        _mappings.clear()
+
+
 def resolve_mapping(map, skeleton) -> RigMapping:
     """``map``: None (detect from the skeleton), a RigMapping, a mapping file's JSON object (a dict, as the
     server receives it) or the path of a mapping file."""
     if map is None:
-        return detect_mapping(skeleton)
+        return _cached(_mappings, _digest(skeleton), lambda: detect_mapping(skeleton))
     if isinstance(map, dict):
         mapping = mapping_from_json(map, "map")
         check_mapping(mapping, skeleton, "map")
@@ -64,7 +125,8 @@ def resolve_mapping(map, skeleton) -> RigMapping:
 
 def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from: Motion | None = None,
                 where: str = "clip") -> RigContext | None:
-    """None when ``clip`` is on the model's own skeleton and no mapping is given; else the RigContext.
+    """None when ``clip`` is on the model's own skeleton and no mapping is given; else the RigContext (the same
+    one for the same inputs while it is among the last CONTEXT_CACHE_SIZE made: it is never modified).
     ``reference_frame``: a frame of ``clip`` as the rig's reference pose; ``floor_from``: the motion whose lowest
     ankle is the floor (default ``clip``)."""
     if map is None and is_body_skeleton(clip.skeleton, model.skeleton):
@@ -76,16 +138,25 @@ def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from:
     except RetargetError as err:
         raise RetargetError(f"{where}: not the model's skeleton, and it does not map onto the model's body: {err}"
                             if map is None else str(err)) from None
-    reference = None
     if reference_frame is not None:
         if isinstance(reference_frame, bool) or not isinstance(reference_frame, (int, np.integer)) or \
                 not 0 <= reference_frame < clip.num_frames:
             raise RetargetError(f"reference_frame: {reference_frame!r} is outside {where}'s frames "
                                 f"0..{clip.num_frames - 1}")
-        reference = clip.slice(int(reference_frame), int(reference_frame) + 1)
+        reference_frame = int(reference_frame)
     body = body_of_model(model)
+    key = _digest(clip, repr(mapping_to_json(mapping)), reference_frame, floor_from, body.skeleton,
+                  body.local_positions, body.reference_rotations)
+    return _cached(_contexts, key, lambda: _make_context(clip, mapping, body, reference_frame, floor_from))
+
+
+def _make_context(clip: Motion, mapping: RigMapping, body: Body, reference_frame, floor_from) -> RigContext:
+    reference = None if reference_frame is None else clip.slice(reference_frame, reference_frame + 1)
     plan = make_plan(clip, mapping, body=body, reference_frame=reference)
     floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan)
+    for value in vars(plan).values():  # shared by every call that gets this context: read-only
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
     return RigContext(mapping, body, reference, floor, plan)
 
 
