@@ -155,3 +155,20 @@ def test_global_poses_equal_fk_of_the_motion_the_features_describe(path):
     g_true = global_positions(m)
     np.testing.assert_allclose(pos.numpy(), g_true, atol=1e-2)
     assert np.ptp(g_true[..., 1]) > 1.0
+
+
+def test_numpy_fk_of_some_joints_is_the_full_fk_on_those_and_their_ancestors_nan_elsewhere():
+    m = loaded(REAL[0])
+    parents = m.skeleton.parents
+    full_rot, full_pos = forward_kinematics(m.local_rotations, m.local_positions, parents)
+    hand = m.skeleton.index("Hand_L")
+    rot, pos = forward_kinematics(m.local_rotations, m.local_positions, parents, joints=[hand])
+    chain = [hand]
+    while parents[chain[-1]] >= 0:
+        chain.append(parents[chain[-1]])
+    others = [j for j in range(m.skeleton.num_joints) if j not in chain]
+    assert np.array_equal(rot[:, chain], full_rot[:, chain]) and np.array_equal(pos[:, chain], full_pos[:, chain])
+    assert np.isnan(rot[:, others]).all() and np.isnan(pos[:, others]).all()
+    with pytest.raises(TypeError, match="numpy"):
+        forward_kinematics(torch.from_numpy(m.local_rotations), torch.from_numpy(m.local_positions), parents,
+                           joints=[hand])

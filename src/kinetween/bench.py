@@ -7,7 +7,8 @@ without a checkpoint get random ones. Other processes on the machine slow every 
 load average at the start and end, and figures taken under load are not comparable with idle ones.
 
 The training figures come from ``kinetween.bench_training`` (its DDP worker runs under ``torch.distributed.run``),
-the start-up and server figures from ``kinetween.bench_server``.
+the start-up and server figures from ``kinetween.bench_server``, the retargeting overhead (an in-between on
+another rig against the same request on the body) from ``kinetween.bench_retarget``.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from kinetween.errors import ConfigError
 from kinetween.fileio import write_text_atomic
 
 PARSE_SAMPLE = SAMPLE_CLIP
-SECTIONS = ("sampling", "training", "parse", "prepare", "startup", "server")
+SECTIONS = ("sampling", "training", "parse", "prepare", "startup", "server", "retarget")
 WINDOW = 75
 KEYS = list(range(10)) + list(range(WINDOW - 10, WINDOW))  # 10 context frames each side, as in LaFAN1 tests
 
@@ -60,12 +61,14 @@ class BenchPlan:
     parse_runs: int = 7
     server_requests: int = 20  # timed round trips of kinetween serve (bench_server.py); start-up runs: repeats
     server_clients: tuple = (1, 4, 16)  # clients sending at once, for the throughput
+    retarget_repeats: int = 9  # runs of each retarget cell (bench_retarget.py)
+    rig_clip: str | None = None  # its clip of another rig (None: bench_retarget.default_rig_clip)
 
 
 QUICK = BenchPlan(sample_models=("shipped",), steps=(20, 5), bf16_batches=(1,), train_configs=("tiny", "small"),
                   train_procs=(1,), train_batch={"tiny": 16, "small": 16}, train_steps=3, train_budget_s=4.0,
                   cell_budget_s=6.0, parse_mb=2.0, parse_runs=3, repeats=3, server_requests=10,
-                  server_clients=(1, 4))
+                  server_clients=(1, 4), retarget_repeats=5)
 
 
 def check_plan(plan: BenchPlan) -> BenchPlan:
@@ -86,6 +89,7 @@ def check_plan(plan: BenchPlan) -> BenchPlan:
     for what, values in (("step count", plan.steps), ("batch", plan.batches),
                          ("training steps", [plan.train_steps]), ("repeats", [plan.repeats]),
                          ("server request count", [plan.server_requests]),
+                         ("retarget repeats", [plan.retarget_repeats]),
                          ("server client count", plan.server_clients)):
         if not values or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in values):
             raise ConfigError(f"bench: every {what} must be a positive integer, got {list(values)}")
@@ -330,6 +334,8 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
             notes.append(result["parse"]["note"])
     if "prepare" in plan.sections:
         result["prepare"] = prepare_speed(runs=plan.repeats)
+    if "retarget" in plan.sections:
+        result["retarget"] = _retarget(plan, checkpoint, notes, print_fn)
     if {"startup", "server"} & set(plan.sections):
         from kinetween.api import SHIPPED_MODEL
         from kinetween.bench_server import server_speed, startup_speed
@@ -345,6 +351,30 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
     result["machine"].update(loadavg_end=list(os.getloadavg()), busy_end=cpu_busy())
     result["seconds"] = time.perf_counter() - t0
     return result
+
+
+def _retarget(plan: BenchPlan, checkpoint, notes: list, print_fn) -> dict:
+    """bench_retarget.retarget_speed with the shipped model (or ``checkpoint``; without either, the small preset
+    with random weights: the same speed)."""
+    from kinetween.api import SHIPPED_MODEL, load_model
+    from kinetween.bench_retarget import retarget_speed
+
+    if checkpoint is not None or (SHIPPED_MODEL / "config.json").exists():
+        model = load_model(checkpoint)
+    else:
+        from kinetween.data.dataset import load_dataset
+        from kinetween.data.prepare import prepare
+
+        notes.append(f"no shipped model at {SHIPPED_MODEL}: the retarget figures use the small preset with random "
+                     "weights (same speed)")
+        with tempfile.TemporaryDirectory(prefix="kinetween-bench-") as tmp:
+            prepare([CLIPS], Path(tmp) / "data", workers=1, progress=False)
+            model = random_model("small", load_dataset(Path(tmp) / "data"))
+    r = retarget_speed(model, plan.rig_clip, repeats=plan.retarget_repeats)
+    if print_fn:
+        print_fn(f"  retarget on {r['clip']}: body {r['body_ms']:.1f} ms, rig {r['rig_first_ms']:.1f} ms first, "
+                 f"{r['rig_again_ms']:.1f} ms again")
+    return r
 
 
 def _pct(x) -> str:
@@ -398,9 +428,11 @@ def format_report(result: dict) -> str:
     if q:
         lines.append(f"prepare (1 worker) on the {q['files']} shipped clips, {q['minutes']:.2f} min of motion: "
                      f"{q['seconds']:.2f} s, i.e. {q['seconds_per_minute']:.2f} s per minute of motion")
+    from kinetween.bench_retarget import format_lines as retarget_lines
     from kinetween.bench_server import format_lines
 
     lines += format_lines(result)
+    lines += retarget_lines(result)
     lines += [""] + [f"note: {n}" for n in result["notes"]] + [f"bench took {result['seconds']:.0f} s"]
     return "\n".join(lines)
 

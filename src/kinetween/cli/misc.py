@@ -18,13 +18,16 @@ def add_parsers(sub) -> None:
     p.add_argument("--no-render", action="store_true", help="skip the GIF previews")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("bench", help="speed of sampling, training, BVH parsing and prepare on this machine",
-                       formatter_class=FORMAT)
+    p = sub.add_parser("bench", formatter_class=FORMAT,
+                       help="speed of sampling, training, BVH parsing, prepare and retargeting on this machine")
     p.add_argument("--quick", action="store_true", help="fewer models, step counts and runs (about a minute)")
     p.add_argument("--json", default=None, metavar="OUT", help="also write the figures to this JSON file")
     p.add_argument("--checkpoint", default=None, help="time this checkpoint instead of the shipped model")
     p.add_argument("--only", default=None, metavar="SECTIONS", help="comma-separated sections to measure, of "
-                   "sampling, training, parse, prepare, startup, server (default: all)")
+                   "sampling, training, parse, prepare, startup, server, retarget (default: all)")
+    p.add_argument("--rig-clip", default=None, metavar="BVH", help="the retarget section's clip of another rig "
+                   "(default: ../shared/data/cmu_131/131_01.bvh above the package when there, else the sample clip "
+                   "on a renamed rig)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("serve", help="local HTTP server with the model loaded once: JSON API and a browser editor",
@@ -67,6 +70,8 @@ def cmd_bench(args) -> int:
     plan = QUICK if args.quick else BenchPlan()
     if args.only:
         plan = dataclasses.replace(plan, sections=tuple(s.strip() for s in args.only.split(",") if s.strip()))
+    if args.rig_clip:
+        plan = dataclasses.replace(plan, rig_clip=args.rig_clip)
     result = run_bench(plan, checkpoint=args.checkpoint, print_fn=progress)
     print(format_report(result))
     if args.json:

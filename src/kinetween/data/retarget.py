@@ -296,33 +296,37 @@ def _base_frames(template: Motion, T: int, at, fps: float):
 
 
 def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Body, lift):
-    """Body globals (T, B, 3, 3) and positions (T, B, 3) -> the rig's local rotation matrices and translations."""
+    """Body globals (T, B, 3, 3) and positions (T, B, 3) -> the rig's local rotation matrices and translations.
+    Joint-major inside (each joint's frames contiguous, as in ``forward_kinematics``): the same products."""
     T, J = base_rot.shape[:2]
-    L = quat_to_rotmat(base_rot)
-    G = np.empty((T, J, 3, 3))
+    L = quat_to_rotmat(np.ascontiguousarray(np.moveaxis(base_rot, 1, 0)))  # (J, T, 3, 3)
+    Gb = np.moveaxis(Gb, -3, 0)  # (B, T, 3, 3)
+    G = np.empty((J, T, 3, 3))
+    eye = np.eye(3)
     member = {c[0]: b for b, c in plan.chains.items()}
     in_chain = {j for c in plan.chains.values() for j in c}
     for j, p in enumerate(sk.parents):
         if j in member:
             b = member[j]
             chain = plan.chains[b]
-            Gp = G[:, p] if p >= 0 else np.eye(3)
-            target = plan.W.T @ Gb[:, b] @ plan.M[b].T
-            ref_p = plan.ref_globals[p] if p >= 0 else np.eye(3)
+            Gp = G[p] if p >= 0 else eye
+            target = plan.W.T @ Gb[b] @ plan.M[b].T
+            ref_p = plan.ref_globals[p] if p >= 0 else eye
             X = [ref_p.T @ plan.ref_globals[c] for c in chain]
             delta = np.swapaxes(Gp, -1, -2) @ target @ X[-1].T
             n = len(chain)
             for k, c in enumerate(chain[:-1]):
                 if b in plan.spread:  # a spine or neck bent evenly along its joints
-                    G[:, c] = Gp @ rotmat_power(delta, (k + 1) / n) @ X[k]
+                    G[c] = Gp @ rotmat_power(delta, (k + 1) / n) @ X[k]
                 else:  # a limb's hip bone or collar ahead of its driver keeps the rig's own values
-                    G[:, c] = (G[:, sk.parents[c]] if sk.parents[c] >= 0 else np.eye(3)) @ L[:, c]
-            G[:, chain[-1]] = target
+                    G[c] = (G[sk.parents[c]] if sk.parents[c] >= 0 else eye) @ L[c]
+            G[chain[-1]] = target
         elif j not in in_chain:
-            G[:, j] = L[:, j] if p < 0 else G[:, p] @ L[:, j]
+            G[j] = L[j] if p < 0 else G[p] @ L[j]
     for j in in_chain:
         p = sk.parents[j]
-        L[:, j] = G[:, j] if p < 0 else np.swapaxes(G[:, p], -1, -2) @ G[:, j]
+        L[j] = G[j] if p < 0 else np.swapaxes(G[p], -1, -2) @ G[j]
+    L, G = np.moveaxis(L, 0, 1), np.moveaxis(G, 0, 1)  # (T, J, 3, 3) views
     pos = base_pos.copy()
     r = plan.rig_root
     world = ((Pb[:, body.trajectory_joint] - lift) / plan.scale) @ plan.W  # W orthonormal: W.T @ x, row-wise
