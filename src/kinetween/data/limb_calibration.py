@@ -14,7 +14,7 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
-from kinetween.data.reference_pose import about_axis, hinge_twist, signed_angle
+from kinetween.data.reference_pose import about_axis, bent_frames, hinge_twist, signed_angle
 from kinetween.data.rig_names import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
 from kinetween.data.rotations import quat_inverse, quat_multiply
 from kinetween.data.skeleton import Skeleton
@@ -56,9 +56,11 @@ def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, 
         else:
             continue
         limb = (P[:, drivers[bu]] @ W.T, P[:, starts[bm]] @ W.T, p_end @ W.T)
+        bent = bent_frames(*limb)  # hinge_twist reads only these frames: the rotations of the others are not made
+        limb = tuple(p[bent] for p in limb)
         turns = []
         for b, bone, normal in ((bu, body_offsets[bm], normal_upper), (bm, body_offsets[be], normal_mid)):
-            angle = hinge_twist(W @ G[:, drivers[b]] @ M[b], *limb, bone, np.asarray(normal))
+            angle = hinge_twist(W @ G[bent, drivers[b]] @ M[b], *limb, bone, np.asarray(normal))
             turns.append(None if angle is None else about_axis(bone / np.linalg.norm(bone), angle))
         for b, turn in zip((bu, bm), turns):
             if turn is not None:

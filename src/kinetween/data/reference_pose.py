@@ -122,8 +122,7 @@ def hinge_twist(frames: np.ndarray, p_upper, p_mid, p_end, bone: np.ndarray, nor
     more than ``min_bend_deg``, is turned onto ``normal``. Twisting the limb's frame by the result R (frame @ R)
     leaves every position unchanged."""
     a, b = p_mid - p_upper, p_end - p_mid
-    cos = (a * b).sum(-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
-    bent = cos < np.cos(np.radians(min_bend_deg))
+    bent = bent_frames(p_upper, p_mid, p_end, min_bend_deg)
     if bent.sum() < min_frames:
         return None
     n = np.einsum("tji,tj->ti", frames[bent], np.cross(a[bent], b[bent]))
@@ -132,6 +131,14 @@ def hinge_twist(frames: np.ndarray, p_upper, p_mid, p_end, bone: np.ndarray, nor
     if np.linalg.norm(n - (n @ u) * u) < 0.3 or np.linalg.norm(normal - (normal @ u) * u) < 1e-6:
         return None  # bends that disagree, or a normal along the bone
     return signed_angle(u, normal, n)
+
+
+def bent_frames(p_upper, p_mid, p_end, min_bend_deg: float = 20.0) -> np.ndarray:
+    """(T,) bool: the frames where a limb (its three joints' positions, (T, 3) each) bends by more than
+    ``min_bend_deg``."""
+    a, b = p_mid - p_upper, p_end - p_mid
+    cos = (a * b).sum(-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    return cos < np.cos(np.radians(min_bend_deg))
 
 
 def signed_angle(axis: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
