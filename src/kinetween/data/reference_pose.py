@@ -10,6 +10,15 @@ from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.rotations import quat_to_rotmat, rotmat_to_quat
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two float64 3-vectors, the same products and differences without its axis handling (ten
+    times faster on one pair: the plan makes dozens); anything else goes to ``np.cross``."""
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape == (3,) and \
+            a.dtype == b.dtype == np.float64:
+        return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return np.cross(a, b)
+
+
 def bone_frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
     """(3, 3) orthonormal columns: the primary direction, the secondary made perpendicular to it, their cross."""
     p = primary / max(np.linalg.norm(primary), 1e-12)
@@ -18,7 +27,7 @@ def bone_frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
         s = np.eye(3)[int(np.argmin(np.abs(p)))]
         s = s - p * (p @ s)
     s /= np.linalg.norm(s)
-    return np.stack([p, s, np.cross(p, s)], axis=1)
+    return np.stack([p, s, cross(p, s)], axis=1)
 
 
 def snap_to_axis(v: np.ndarray, exclude: int | None = None) -> np.ndarray:
@@ -40,7 +49,7 @@ def char_frame(pos: np.ndarray, bottom: int, top: int, left_joint: int, right_jo
     left = pos[left_joint] - pos[right_joint]
     left = left - up * (left @ up)
     left /= max(np.linalg.norm(left), 1e-12)
-    return left, np.cross(left, up)
+    return left, cross(left, up)
 
 
 def body_frames(P: np.ndarray, joint, shoulder: str) -> dict:
@@ -65,7 +74,7 @@ def t_pose_direction(name: str, standing: np.ndarray, up: np.ndarray, left: np.n
 def turn_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The rotation taking unit vector ``a`` onto unit vector ``b`` about their common perpendicular (a half
     turn about a perpendicular axis when they are opposite)."""
-    v, c = np.cross(a, b), float(a @ b)
+    v, c = cross(a, b), float(a @ b)
     if c < -1 + 1e-9:
         axis = np.eye(3)[int(np.argmin(np.abs(a)))]
         axis = axis - a * (a @ axis)
@@ -145,4 +154,4 @@ def signed_angle(axis: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     """The angle (radians) of the turn about the unit ``axis`` that takes ``a`` to ``b``, both seen across the axis
     (their parts along it left out)."""
     a_p, b_p = a - (a @ axis) * axis, b - (b @ axis) * axis
-    return float(np.arctan2(axis @ np.cross(a_p, b_p), a_p @ b_p))
+    return float(np.arctan2(axis @ cross(a_p, b_p), a_p @ b_p))

@@ -225,8 +225,8 @@ def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None) ->
     a calibration frame can put an ankle far below the others). Rigs put their world origin anywhere
     (ReActIdle's is at the hips), so the body is stood on its own floor from this."""
     plan = plan or _plan(motion.skeleton, mapping, default_body(), None, motion)
-    _, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
     feet = [int(plan.drivers[i]) for i in plan.feet]
+    _, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents, joints=feet)
     return float(np.percentile((P[:, feet] @ plan.up).min(axis=1), 5))
 
 
@@ -251,7 +251,8 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
     default: from ``motion``); give the same to ``body_to_rig``."""
     body = body or default_body()
     plan = plan or _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
-    G, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
+    G, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents,
+                              joints=[int(d) for d in plan.drivers if d >= 0] + [plan.rig_root])
     T, B = motion.num_frames, body.skeleton.num_joints
     ref_local = quat_to_rotmat(body.reference_rotations)
     Gb = np.empty((T, B, 3, 3))
@@ -305,23 +306,29 @@ def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Bod
     eye = np.eye(3)
     member = {c[0]: b for b, c in plan.chains.items()}
     in_chain = {j for c in plan.chains.values() for j in c}
+    needed = set()  # joints whose globals are read: chain joints' parents, and their ancestors
+    for j in in_chain:
+        p = sk.parents[j]
+        while p >= 0 and p not in needed:
+            needed.add(p)
+            p = sk.parents[p]
     for j, p in enumerate(sk.parents):
         if j in member:
             b = member[j]
             chain = plan.chains[b]
             Gp = G[p] if p >= 0 else eye
             target = plan.W.T @ Gb[b] @ plan.M[b].T
-            ref_p = plan.ref_globals[p] if p >= 0 else eye
-            X = [ref_p.T @ plan.ref_globals[c] for c in chain]
-            delta = np.swapaxes(Gp, -1, -2) @ target @ X[-1].T
             n = len(chain)
-            for k, c in enumerate(chain[:-1]):
-                if b in plan.spread:  # a spine or neck bent evenly along its joints
+            if n > 1 and b in plan.spread:  # a spine or neck bent evenly along its joints
+                ref_p = plan.ref_globals[p] if p >= 0 else eye
+                X = [ref_p.T @ plan.ref_globals[c] for c in chain]
+                delta = np.swapaxes(Gp, -1, -2) @ target @ X[-1].T
+                for k, c in enumerate(chain[:-1]):
                     G[c] = Gp @ rotmat_power(delta, (k + 1) / n) @ X[k]
-                else:  # a limb's hip bone or collar ahead of its driver keeps the rig's own values
-                    G[c] = (G[sk.parents[c]] if sk.parents[c] >= 0 else eye) @ L[c]
+            for c in chain[:-1] if b not in plan.spread else ():  # a limb's hip bone or collar ahead of its
+                G[c] = (G[sk.parents[c]] if sk.parents[c] >= 0 else eye) @ L[c]  # driver keeps the rig's values
             G[chain[-1]] = target
-        elif j not in in_chain:
+        elif j not in in_chain and j in needed:  # not the fingers, eyes or props: nothing reads their globals
             G[j] = L[j] if p < 0 else G[p] @ L[j]
     for j in in_chain:
         p = sk.parents[j]
