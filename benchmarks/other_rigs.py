@@ -32,7 +32,7 @@ from kinetween.data.bvh import load_bvh
 from kinetween.data.kinematics import global_positions
 from kinetween.data.retarget import detect_mapping, standing_height
 from kinetween.data.splits import SPLITS, split_of_key
-from kinetween.sampling.on_rig import rig_context
+from kinetween.sampling.on_rig import clear_context_cache, rig_context
 
 RIGS = ("cmu_salsa", "cmu_131", "reactidle")
 GAPS = (5, 15, 30)
@@ -86,6 +86,7 @@ def overhead(model, clip, repeats: int = 5) -> tuple[float, float]:
     [out] = inbetween(model, body_poses, keys, seed=0)
     t_rig, t_body = [], []
     for _ in range(repeats):
+        clear_context_cache()  # a clip seen for the first time (kinetween bench --only retarget: also when kept)
         t = time.perf_counter()
         c = rig_context(model, clip, floor_from=source)
         c.to_body(poses)

@@ -335,7 +335,9 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
     if "prepare" in plan.sections:
         result["prepare"] = prepare_speed(runs=plan.repeats)
     if "retarget" in plan.sections:
-        result["retarget"] = _retarget(plan, checkpoint, notes, print_fn)
+        from kinetween.bench_retarget import retarget_section
+
+        result["retarget"] = retarget_section(plan, checkpoint, notes, print_fn)
     if {"startup", "server"} & set(plan.sections):
         from kinetween.api import SHIPPED_MODEL
         from kinetween.bench_server import server_speed, startup_speed
@@ -351,30 +353,6 @@ def run_bench(plan: BenchPlan = BenchPlan(), checkpoint=None, print_fn=None) -> 
     result["machine"].update(loadavg_end=list(os.getloadavg()), busy_end=cpu_busy())
     result["seconds"] = time.perf_counter() - t0
     return result
-
-
-def _retarget(plan: BenchPlan, checkpoint, notes: list, print_fn) -> dict:
-    """bench_retarget.retarget_speed with the shipped model (or ``checkpoint``; without either, the small preset
-    with random weights: the same speed)."""
-    from kinetween.api import SHIPPED_MODEL, load_model
-    from kinetween.bench_retarget import retarget_speed
-
-    if checkpoint is not None or (SHIPPED_MODEL / "config.json").exists():
-        model = load_model(checkpoint)
-    else:
-        from kinetween.data.dataset import load_dataset
-        from kinetween.data.prepare import prepare
-
-        notes.append(f"no shipped model at {SHIPPED_MODEL}: the retarget figures use the small preset with random "
-                     "weights (same speed)")
-        with tempfile.TemporaryDirectory(prefix="kinetween-bench-") as tmp:
-            prepare([CLIPS], Path(tmp) / "data", workers=1, progress=False)
-            model = random_model("small", load_dataset(Path(tmp) / "data"))
-    r = retarget_speed(model, plan.rig_clip, repeats=plan.retarget_repeats)
-    if print_fn:
-        print_fn(f"  retarget on {r['clip']}: body {r['body_ms']:.1f} ms, rig {r['rig_first_ms']:.1f} ms first, "
-                 f"{r['rig_again_ms']:.1f} ms again")
-    return r
 
 
 def _pct(x) -> str:

@@ -125,6 +125,31 @@ def retarget_speed(model, clip=None, label: str | None = None, repeats: int = 7)
             "loadavg_start": load_start, "loadavg_end": list(os.getloadavg())}
 
 
+def retarget_section(plan, checkpoint, notes: list, print_fn=None) -> dict:
+    """bench_retarget.retarget_speed with the shipped model (or ``checkpoint``; without either, the small preset
+    with random weights: the same speed)."""
+    from kinetween.api import SHIPPED_MODEL, load_model
+    from kinetween.assets import CLIPS
+    from kinetween.bench import random_model
+
+    if checkpoint is not None or (SHIPPED_MODEL / "config.json").exists():
+        model = load_model(checkpoint)
+    else:
+        from kinetween.data.dataset import load_dataset
+        from kinetween.data.prepare import prepare
+
+        notes.append(f"no shipped model at {SHIPPED_MODEL}: the retarget figures use the small preset with random "
+                     "weights (same speed)")
+        with tempfile.TemporaryDirectory(prefix="kinetween-bench-") as tmp:
+            prepare([CLIPS], Path(tmp) / "data", workers=1, progress=False)
+            model = random_model("small", load_dataset(Path(tmp) / "data"))
+    r = retarget_speed(model, plan.rig_clip, repeats=plan.retarget_repeats)
+    if print_fn:
+        print_fn(f"  retarget on {r['clip']}: body {r['body_ms']:.1f} ms, rig {r['rig_first_ms']:.1f} ms first, "
+                 f"{r['rig_again_ms']:.1f} ms again")
+    return r
+
+
 def format_lines(result: dict) -> list[str]:
     r = result.get("retarget")
     if not r:
