@@ -8,6 +8,7 @@ import pytest
 
 from kinetween.data.bvh import load_bvh
 from kinetween.data.motion import Motion
+from kinetween.data.retarget import rig_floor
 from kinetween.sampling import on_rig
 from kinetween.sampling.on_rig import CONTEXT_CACHE_SIZE, clear_context_cache, resolve_mapping, rig_context
 from test_retarget import FIXTURES, everything
@@ -48,9 +49,11 @@ def test_anything_it_is_made_from_changing_gives_another_context(model, rig):
     assert rig_context(model, moved) is not ctx
     assert rig_context(model, rig, reference_frame=2) is not ctx
     assert rig_context(model, rig, reference_frame=2) is rig_context(model, rig, reference_frame=2)
-    assert rig_context(model, rig, floor_from=rig.slice(0, 10)) is not ctx
+    later = rig_context(model, rig, floor_from=rig.slice(10))  # another start frame: its own floor, the same plan
+    assert later is not ctx and later.plan is ctx.plan
+    assert later.floor == rig_floor(rig.slice(10), ctx.mapping, ctx.plan)
     assert rig_context(model, Motion(rig.skeleton, rig.fps * 2, rig.local_rotations, rig.local_positions)) is not ctx
-    assert rig_context(model, rig) is ctx  # still kept (5 made since, fewer than CONTEXT_CACHE_SIZE)
+    assert rig_context(model, rig) is ctx  # still kept (4 made since, fewer than CONTEXT_CACHE_SIZE)
 
 
 def test_only_the_last_few_are_kept(model, rig):

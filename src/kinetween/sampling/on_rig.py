@@ -57,9 +57,11 @@ class RigContext:
 # floor's motion and the body; making one costs a forward kinematics of the whole clip (the limb calibration) and
 # more than the rest of retargeting an in-between together (``kinetween bench --only retarget``). The last few are
 # kept, under a digest of everything they are made from, so a clip in-betweened again (the server's and the
-# editor's uploads, the check run before writing, a batch of jobs on one clip) reuses its own.
+# editor's uploads, the check run before writing, a batch of jobs on one clip) reuses its own; the plan, the costly
+# part, does not depend on the floor's motion, so another start frame of the same clip reuses that.
 CONTEXT_CACHE_SIZE = 8
 _contexts: OrderedDict = OrderedDict()
+_plans: OrderedDict = OrderedDict()  # (reference, plan) by all but the floor's motion: other start frames share it
 _mappings: OrderedDict = OrderedDict()
 _lock = threading.Lock()
 
@@ -106,6 +108,7 @@ def clear_context_cache() -> None:
     """Forget the kept rig contexts and detected mappings (the next ``rig_context`` makes its own again)."""
     with _lock:
         _contexts.clear()
+        _plans.clear()
         _mappings.clear()
 
 
@@ -126,7 +129,8 @@ def resolve_mapping(map, skeleton) -> RigMapping:
 def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from: Motion | None = None,
                 where: str = "clip") -> RigContext | None:
     """None when ``clip`` is on the model's own skeleton and no mapping is given; else the RigContext (the same
-    one for the same inputs while it is among the last CONTEXT_CACHE_SIZE made: it is never modified).
+    one for the same inputs while it is among the last CONTEXT_CACHE_SIZE made, and the same plan for another
+    ``floor_from``, as a later start frame of the clip gives: neither is ever modified).
     ``reference_frame``: a frame of ``clip`` as the rig's reference pose; ``floor_from``: the motion whose lowest
     ankle is the floor (default ``clip``)."""
     if map is None and is_body_skeleton(clip.skeleton, model.skeleton):
@@ -145,19 +149,24 @@ def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from:
                                 f"0..{clip.num_frames - 1}")
         reference_frame = int(reference_frame)
     body = body_of_model(model)
-    key = _digest(clip, repr(mapping_to_json(mapping)), reference_frame, floor_from, body.skeleton,
-                  body.local_positions, body.reference_rotations)
-    return _cached(_contexts, key, lambda: _make_context(clip, mapping, body, reference_frame, floor_from))
+    key = _digest(clip, repr(mapping_to_json(mapping)), reference_frame, body.skeleton, body.local_positions,
+                  body.reference_rotations)
+
+    def make():
+        reference, plan = _cached(_plans, key, lambda: _make_plan(clip, mapping, body, reference_frame))
+        floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan)
+        return RigContext(mapping, body, reference, floor, plan)
+
+    return _cached(_contexts, key + _digest(floor_from), make)
 
 
-def _make_context(clip: Motion, mapping: RigMapping, body: Body, reference_frame, floor_from) -> RigContext:
+def _make_plan(clip: Motion, mapping: RigMapping, body: Body, reference_frame):
     reference = None if reference_frame is None else clip.slice(reference_frame, reference_frame + 1)
     plan = make_plan(clip, mapping, body=body, reference_frame=reference)
-    floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan)
-    for value in vars(plan).values():  # shared by every call that gets this context: read-only
+    for value in vars(plan).values():  # shared by every call that gets this plan: read-only
         if isinstance(value, np.ndarray):
             value.setflags(write=False)
-    return RigContext(mapping, body, reference, floor, plan)
+    return reference, plan
 
 
 def path_to_body(path, ctx: RigContext, clip: Motion):
