@@ -14,7 +14,7 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
-from kinetween.data.reference_pose import about_axis, hinge_twist, signed_angle
+from kinetween.data.reference_pose import about_axis, bent_frames, hinge_twist, signed_angle
 from kinetween.data.rig_names import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
 from kinetween.data.rotations import quat_inverse, quat_multiply
 from kinetween.data.skeleton import Skeleton
@@ -25,9 +25,18 @@ def calibrate_limbs(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, b
     """``twist_hinges`` then ``plant_feet`` on one forward kinematics of at most about 2,000 evenly spaced frames of
     ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place."""
     step = max(1, frames.num_frames // 2000)
-    G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents)
+    G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
+                              joints=_limb_joints(skeleton, drivers, starts, bidx))
     twist_hinges(M, skeleton, G, P, W, drivers, starts, body_offsets, bidx)
     plant_feet(M, skeleton, G, P, frames.fps / step, W, drivers, starts, body_offsets, bidx, rig_leg)
+
+
+def _limb_joints(skeleton: Skeleton, drivers, starts, bidx) -> list[int]:
+    """The rig joints ``twist_hinges`` and ``plant_feet`` read (forward kinematics computes these and their
+    ancestors only: not the head, the fingers or the props)."""
+    names = [*BODY_HINGES, *(v[0] for v in BODY_HINGES.values()), *(v[1] for v in BODY_HINGES.values()),
+             *BODY_PLANTED_UP, *(f.replace("Foot", "Toes") for f in BODY_PLANTED_UP)]
+    return sorted({int(j) for n in names for j in (drivers[bidx[n]], starts[bidx[n]]) if j >= 0})
 
 
 def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, bidx) -> None:
@@ -47,9 +56,11 @@ def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, 
         else:
             continue
         limb = (P[:, drivers[bu]] @ W.T, P[:, starts[bm]] @ W.T, p_end @ W.T)
+        bent = bent_frames(*limb)  # hinge_twist reads only these frames: the rotations of the others are not made
+        limb = tuple(p[bent] for p in limb)
         turns = []
         for b, bone, normal in ((bu, body_offsets[bm], normal_upper), (bm, body_offsets[be], normal_mid)):
-            angle = hinge_twist(W @ G[:, drivers[b]] @ M[b], *limb, bone, np.asarray(normal))
+            angle = hinge_twist(W @ G[bent, drivers[b]] @ M[b], *limb, bone, np.asarray(normal))
             turns.append(None if angle is None else about_axis(bone / np.linalg.norm(bone), angle))
         for b, turn in zip((bu, bm), turns):
             if turn is not None:
