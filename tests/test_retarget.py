@@ -15,6 +15,7 @@ from kinetween.data.kinematics import forward_kinematics, global_positions
 from kinetween.data.motion import Motion
 from kinetween.data.retarget import (body_to_rig, describe_mapping, detect_mapping, load_mapping, rig_to_body,
                                      save_mapping, standing_height)
+from kinetween.data.rig_names import BODY_ANKLE_HEIGHT
 from kinetween.data.rotations import quat_to_rotmat, rotmat_to_quat
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import KinetweenError, RetargetError
@@ -377,8 +378,42 @@ def test_real_rigs(folder, expect):
     assert err < 0.03  # spines of 3+ joints come back bent evenly; keys are made exact by at=
     hips = global_positions(body)[:, 1]
     assert 70 < np.median(hips[:, 1]) < 110  # the body stands at its own height, Y up, in centimetres
+    assert abs(lowest_ankle(body) - BODY_ANKLE_HEIGHT) < 0.01  # on its floor (cmu_131's was 5-7 cm above it)
     text = describe_mapping(mapping, clip.skeleton)
     assert "unmapped" in text and "Y-up" in text
+
+
+def lowest_ankle(body: Motion) -> float:
+    """The body's lower ankle on the 5th percentile of the frames (cm)."""
+    P = global_positions(body)
+    feet = [body.skeleton.index("Foot_L"), body.skeleton.index("Foot_R")]
+    return float(np.percentile(P[:, feet, 1].min(axis=1), 5))
+
+
+def wide_hips(m: Motion, factor: float = 3.0) -> Motion:
+    """The hip joints three times as far from the root (6.6 cm under it and 19 cm aside, against 2.2 and 6.5), the
+    legs as long as they were: a rig that hangs its legs lower under its root than the body does (CMU's do)."""
+    sk = m.skeleton
+    legs = [sk.index("UpperLeg_L"), sk.index("UpperLeg_R")]
+    off = sk.offsets.copy()
+    off[legs] *= factor
+    pos = m.local_positions.copy()
+    pos[:, legs] *= factor
+    return Motion(Skeleton(sk.names, sk.parents, off, sk.channels, sk.end_sites), m.fps, m.local_rotations, pos)
+
+
+def test_the_body_stands_on_its_floor_whatever_the_rig_s_hips(walk):
+    """The floor is measured on the body: a rig whose legs hang lower under its root still puts the body's lower
+    ankle at BODY_ANKLE_HEIGHT (measured on the rig it was 4.4 cm above), and comes back within 0.1 cm."""
+    for rig in (walk, wide_hips(walk), z_up(metres(wide_hips(walk)))):
+        mapping = detect_mapping(rig.skeleton)
+        body, _ = rig_to_body(rig, mapping)
+        assert abs(lowest_ankle(body) - BODY_ANKLE_HEIGHT) < 0.01
+        unit = 0.01 if np.abs(rig.skeleton.offsets).max() < 5 else 1.0
+        back = body_to_rig(body, mapping, rig)
+        assert np.linalg.norm(global_positions(back) - global_positions(rig), axis=-1).max() / unit < 0.1
+    body, _ = rig_to_body(walk, detect_mapping(walk.skeleton))  # the training skeleton's proportions: as before,
+    assert np.abs(global_positions(body) - global_positions(walk))[:, 1:].max() < 0.1  # its own floor
 
 
 # ------------------------------------------------------------------------------ map files and errors

@@ -219,15 +219,23 @@ def _to_quat(R: np.ndarray) -> np.ndarray:
     return quat_fix_sign_flips(np.asarray(rotmat_to_quat(R)), dim=0)
 
 
-def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None) -> float:
-    """The height of the rig's floor along its up axis (file units): where its lower ankle is on the 5th
-    percentile of the motion's frames (the feet touch the floor now and then; a percentile, because a glitch or
-    a calibration frame can put an ankle far below the others). Rigs put their world origin anywhere
-    (ReActIdle's is at the hips), so the body is stood on its own floor from this."""
+def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None, body: Body | None = None) -> float:
+    """The rig's floor: the height along its up axis (file units) that ``_lift`` takes to the body's floor, so
+    that the body's lower ankle, on the 5th percentile of the motion's frames retargeted onto it, is at
+    BODY_ANKLE_HEIGHT (the feet touch the floor now and then; a percentile, because a glitch or a calibration frame
+    can put an ankle far below the others). Rigs put their world origin anywhere (ReActIdle's is at the hips), so
+    the body is stood on its own floor from this. Measured on the body, not on the rig: the body hangs its legs
+    from its own hips, so a rig whose hip joints sit lower under its root (CMU's, 9 cm against the body's 2) would
+    otherwise put the body's feet above the floor (5 to 7 cm on cmu_131) or below it (5 cm on cmu_salsa). On the
+    training skeleton's own proportions this is the rig's lower ankle on the 5th percentile, as before."""
     plan = plan or _plan(motion.skeleton, mapping, default_body(), None, motion)
-    _, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)
-    feet = [int(plan.drivers[i]) for i in plan.feet]
-    return float(np.percentile((P[:, feet] @ plan.up).min(axis=1), 5))
+    body = body or default_body()
+    step = max(1, motion.num_frames // 2000)  # the percentile needs no more frames
+    frames = Motion(motion.skeleton, motion.fps / step, motion.local_rotations[::step], motion.local_positions[::step])
+    on_body, _ = rig_to_body(frames, mapping, body=body, floor=0.0, plan=plan)  # lift: ankle height - 0
+    _, P = forward_kinematics(on_body.local_rotations, on_body.local_positions, body.skeleton.parents)
+    low = float(np.percentile(P[:, list(plan.feet), 1].min(axis=1), 5))
+    return (low - BODY_ANKLE_HEIGHT) / plan.scale
 
 
 def _lift(plan: _Plan, floor: float) -> np.ndarray:
@@ -266,7 +274,7 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
     pos = np.broadcast_to(body.local_positions, (T, B, 3)).copy()
     h = body.trajectory_joint
     if floor is None:
-        floor = rig_floor(motion, mapping, plan)
+        floor = rig_floor(motion, mapping, plan, body)
     world = plan.scale * (P[:, plan.rig_root] @ plan.W.T) + _lift(plan, floor)
     hp = body.skeleton.parents[h]
     if hp >= 0:
@@ -350,7 +358,7 @@ def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, a
     T = body_motion.num_frames
     Gb, Pb = forward_kinematics(body_motion.local_rotations, body_motion.local_positions, body_motion.skeleton.parents)
     base_rot, base_pos = _base_frames(template, T, at, body_motion.fps)
-    floor = rig_floor(template, mapping, plan) if floor is None else floor
+    floor = rig_floor(template, mapping, plan, body) if floor is None else floor
     L, pos = _rig_frames(plan, Gb, Pb, sk, base_rot, base_pos, body, _lift(plan, floor))
     if at is not None:
         at = np.asarray(at, dtype=np.int64)
@@ -376,7 +384,7 @@ def move_rig(rig_motion: Motion, body_before: Motion, body_after: Motion, mappin
     and a shift, as stitching places a clip): the same rigid motion applied at the rig's top joint."""
     body = body or default_body()
     plan = plan or _plan(rig_motion.skeleton, mapping, body, _reference_pose(rig_motion, reference_frame), rig_motion)
-    floor = rig_floor(rig_motion, mapping, plan) if floor is None else floor
+    floor = rig_floor(rig_motion, mapping, plan, body) if floor is None else floor
     h = body.trajectory_joint
     Ga, Pa = forward_kinematics(body_before.local_rotations[:1], body_before.local_positions[:1],
                                 body.skeleton.parents)

@@ -85,7 +85,7 @@ def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from:
         reference = clip.slice(int(reference_frame), int(reference_frame) + 1)
     body = body_of_model(model)
     plan = make_plan(clip, mapping, body=body, reference_frame=reference)
-    floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan)
+    floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan, body)
     return RigContext(mapping, body, reference, floor, plan)
 
 
