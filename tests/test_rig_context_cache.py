@@ -51,7 +51,7 @@ def test_anything_it_is_made_from_changing_gives_another_context(model, rig):
     assert rig_context(model, rig, reference_frame=2) is rig_context(model, rig, reference_frame=2)
     later = rig_context(model, rig, floor_from=rig.slice(10))  # another start frame: its own floor, the same plan
     assert later is not ctx and later.plan is ctx.plan
-    assert later.floor == rig_floor(rig.slice(10), ctx.mapping, ctx.plan)
+    assert later.floor == rig_floor(rig.slice(10), ctx.mapping, ctx.plan, ctx.body)
     assert rig_context(model, Motion(rig.skeleton, rig.fps * 2, rig.local_rotations, rig.local_positions)) is not ctx
     assert rig_context(model, rig) is ctx  # still kept (4 made since, fewer than CONTEXT_CACHE_SIZE)
 

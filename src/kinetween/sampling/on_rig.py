@@ -154,7 +154,7 @@ def rig_context(model, clip: Motion, map=None, reference_frame=None, floor_from:
 
     def make():
         reference, plan = _cached(_plans, key, lambda: _make_plan(clip, mapping, body, reference_frame))
-        floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan)
+        floor = rig_floor(floor_from if floor_from is not None else clip, mapping, plan, body)
         return RigContext(mapping, body, reference, floor, plan)
 
     return _cached(_contexts, key + _digest(floor_from), make)
