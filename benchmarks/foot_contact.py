@@ -43,6 +43,8 @@ def main():
     ap.add_argument("--split", default="test")
     ap.add_argument("--checkpoint", default=None, help="default: the shipped model")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-plant-feet", dest="plant_feet", action="store_false",
+                    help="score the samples without the sampler's foot planting (sampling/plant.py)")
     args = ap.parse_args()
     from kinetween.data.dataset import load_dataset
 
@@ -50,7 +52,7 @@ def main():
     lay, parents = ds.layout, ds.skeleton.parents
     sub = list(body_subtree(parents, lay.trajectory_joint))  # the joints features_to_positions gives, in order
     toes = [sub.index(ds.skeleton.index(n)) for n in ("Toes_L", "Toes_R")]
-    cfg = SampleConfig()
+    cfg = SampleConfig(plant_feet=args.plant_feet)
     groups = windows_by_content(ds, args.split)
     print(f"{args.split}: toe ground speed (m/s) near the ground over the gap, mean over near-ground frames\n"
           "| content | windows | gap | real | model (x real) | interpolation (x real) |\n|---|---|---|---|---|---|")

@@ -38,6 +38,8 @@ def main():
     ap.add_argument("--split", default="test")
     ap.add_argument("--checkpoint", default=None, help="default: the shipped model")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-plant-feet", dest="plant_feet", action="store_false",
+                    help="score the samples without the sampler's foot planting (sampling/plant.py)")
     ap.add_argument("--noise-scale", type=float, default=SampleConfig.noise_scale, help="sampling temperature")
     args = ap.parse_args()
     model, ds = load_model(args.checkpoint), load_dataset(args.data)
@@ -48,7 +50,8 @@ def main():
           "interpolation L2P 5 / 15 / 30 | joint error (cm) model vs interpolation 15 / 30 |\n|---|---|---|---|---|")
     summed = {T: [0.0, 0.0] for T in TRANSITIONS}
     for name in sorted(groups, key=lambda k: -len(groups[k])):
-        b = inbetweening_benchmark(model, ds, groups[name], stats, config=SampleConfig(noise_scale=args.noise_scale),
+        cfg = SampleConfig(noise_scale=args.noise_scale, plant_feet=args.plant_feet)
+        b = inbetweening_benchmark(model, ds, groups[name], stats, config=cfg,
                                    generator=torch.Generator().manual_seed(args.seed))["inbetweening"]
         m = [b["model"][str(T)]["l2p"] for T in TRANSITIONS]
         i = [b["interpolation"][str(T)]["l2p"] for T in TRANSITIONS]

@@ -20,7 +20,7 @@ from kinetween.evaluation.metrics import foot_joints, foot_skating_ratio
 from kinetween.sampling.constraints import (RootPath, constrained_joint_error, feature_joint_mask, joint_groups,
                                             key_feature_mask, masked_interpolation, read_path_csv)
 from kinetween.sampling.feet import foot_contacts, leg_chains, two_bone_ik
-from kinetween.sampling.inbetween import generate, impose_keys, inbetween
+from kinetween.sampling.inbetween import SampleConfig, generate, impose_keys, inbetween
 
 WALK = REAL / "dataset-1_walk_happy_002.bvh"
 KICK = REAL / "dataset-1_kick_normal_001.bvh"
@@ -281,8 +281,11 @@ def test_fix_feet_reduces_skating_on_real_clips_and_keeps_keys(model):
         # shipped model's own output hardly skates on these clips any more (its foot-contact term), and a test of
         # --fix-feet needs skating to remove; two poses at each end leave it some on the walk
         keys = [0, 1, n - 2, n - 1]
-        [raw] = inbetween_clip(model, clip, keys, seed=0)
-        [fixed] = inbetween_clip(model, clip, keys, seed=0, fix_feet=True)
+        # --fix-feet on the sample itself (the default sampler's own planting, sampling/plant.py, leaves it nothing
+        # to remove on these clips: tests/test_plant.py)
+        raw_config = SampleConfig(plant_feet=False)
+        [raw] = inbetween_clip(model, clip, keys, seed=0, config=raw_config)
+        [fixed] = inbetween_clip(model, clip, keys, seed=0, fix_feet=True, config=raw_config)
         g0, g1 = global_positions(raw), global_positions(fixed)
         own = foot_skating_ratio(global_positions(clip)[:n][:, feet], model.fps)
         before += max(0.0, foot_skating_ratio(g0[:, feet], model.fps) - own)

@@ -57,6 +57,8 @@ class SampleConfig:
     blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
     # makes the correction vanish at key poses by construction, so no blend is needed: README "Key poses")
     overlap: int = 15  # frames shared by consecutive windows of a long output
+    # hold still the feet the sample plants (sampling/plant.py): only leg rotations of generated frames change
+    plant_feet: bool = True
     bf16: bool = False
 
     def __post_init__(self):
@@ -76,7 +78,7 @@ class SampleConfig:
     @classmethod
     def from_options(cls, *, sampler: str | None = None, num_inference_steps: int | None = None,
                      eta: float | None = None, noise_scale: float | None = None, blend_frames: int | None = None,
-                     impute: bool = False, bf16: bool = False) -> SampleConfig:
+                     impute: bool = False, bf16: bool = False, plant_feet: bool | None = None) -> SampleConfig:
         """The config of a request as the CLI and the server take it: an option left None is the default, and
         ``num_inference_steps=0`` is all of the model's diffusion steps. Raises ConfigError naming the option."""
         d = cls()
@@ -91,7 +93,8 @@ class SampleConfig:
                    num_inference_steps=d.num_inference_steps if steps is None else (steps or None),
                    eta=d.eta if eta is None else float(eta),
                    noise_scale=d.noise_scale if noise_scale is None else float(noise_scale),
-                   blend_frames=d.blend_frames if blend_frames is None else blend_frames, impute=impute, bf16=bf16)
+                   blend_frames=d.blend_frames if blend_frames is None else blend_frames, impute=impute, bf16=bf16,
+                   plant_feet=d.plant_feet if plant_feet is None else bool(plant_feet))
 
 
 def check_seed(seed, what: str = "seed") -> int:

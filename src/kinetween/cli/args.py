@@ -113,6 +113,9 @@ def add_sampler_args(p) -> None:
                    "likeliest motion (0 = the same motion for every seed)")
     p.add_argument("--blend-frames", type=int_in(0, MAX_OUTPUT_FRAMES), default=default.blend_frames,
                    help="frames over which the final key-pose correction is spread")
+    p.add_argument("--no-plant-feet", dest="plant_feet", action="store_false",
+                   help="keep the sample's own foot drift (default: the feet the sample plants are held still by "
+                   "its leg rotations; docs/sampling.md \"Planted feet\")")
     p.add_argument("--seed", type=seed, default=0)
 
 
@@ -142,7 +145,8 @@ def sample_config(args) -> SampleConfig:
     """The command line's sampling settings as the library's config (``SampleConfig.from_options``)."""
     return SampleConfig.from_options(sampler=args.sampler, num_inference_steps=args.num_inference_steps,
                                      eta=args.eta, noise_scale=args.noise_scale, blend_frames=args.blend_frames,
-                                     impute=getattr(args, "impute", False), bf16=getattr(args, "bf16", False))
+                                     impute=getattr(args, "impute", False), bf16=getattr(args, "bf16", False),
+                                     plant_feet=args.plant_feet)
 
 
 def previews(args) -> tuple[str, ...]:

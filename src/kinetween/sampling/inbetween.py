@@ -27,6 +27,7 @@ from kinetween.errors import CheckpointError, KeyframeError
 from kinetween.sampling.baselines import BASELINES
 from kinetween.sampling.constraints import (FeatureConstraints, RootPath, constrained_condition, impose_yaw,
                                             key_feature_mask, masked_interpolation, path_in_frame)
+from kinetween.sampling.plant import plant_feet
 from kinetween.sampling.progress import counter_for, inbetween_steps
 
 assert METHODS == ("model", *BASELINES)  # config.METHODS names them without importing torch
@@ -207,7 +208,11 @@ def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: 
                 c = FeatureConstraints(c.dims, (torch.remainder(c.yaw.double() - turn + np.pi, 2 * np.pi)
                                                 - np.pi).float())
             c = c.to(device)
-        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c, on_step).cpu()
+        g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c, on_step)
+        if config.plant_feet:
+            g = plant_feet(g, m.to(device), p, model.layout, model.skeleton, model.fps,
+                           None if c is None else c.dims)
+        g = g.cpu()
         out.append(from_frame(g, frame))
     return torch.cat(out)
 

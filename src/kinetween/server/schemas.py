@@ -84,6 +84,8 @@ class _Sampling(_Body):
     num_inference_steps: StrictInt | None = Field(None, description="sampling steps; 0 = all of the model's")
     eta: StrictFloat | StrictInt | None = Field(None, description="DDIM stochasticity")
     noise_scale: StrictFloat | StrictInt | None = Field(None, description="scale of the starting noise (temperature)")
+    plant_feet: StrictBool | None = Field(None, description="hold still the feet the sample plants (default: the "
+                                          "library's, on; the CLI's --no-plant-feet is false)")
     include_positions: StrictBool = Field(True, description="return joint positions for display")
     include_bvh: StrictBool = Field(True, description="return the BVH text")
 
