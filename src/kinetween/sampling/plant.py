@@ -99,18 +99,23 @@ def _jacobian(points: torch.Tensor) -> torch.Tensor:
 
 
 def _solve_block_tridiagonal(diag, upper, rhs):
-    """diag (B, T, n, n), upper (B, T - 1, n, n) (lower = its transpose), rhs (B, T, n) -> x (B, T, n): the block
-    Thomas algorithm, one batched n x n inverse per frame (the matrix is symmetric positive definite)."""
-    T = diag.shape[1]
-    inv, r = [torch.linalg.inv(diag[:, 0])], [rhs[:, 0]]
-    for t in range(1, T):
-        m = upper[:, t - 1].transpose(-1, -2) @ inv[-1]  # L_{t-1} D'_{t-1}^-1
-        inv.append(torch.linalg.inv(diag[:, t] - m @ upper[:, t - 1]))
-        r.append(rhs[:, t] - (m @ r[-1][..., None])[..., 0])
-    x = [(inv[-1] @ r[-1][..., None])[..., 0]]
-    for t in range(T - 2, -1, -1):
-        x.append((inv[t] @ (r[t] - (upper[:, t] @ x[-1][..., None])[..., 0])[..., None])[..., 0])
-    return torch.stack(x[::-1], dim=1)
+    """diag (B, T, n, n), upper (B, T - 1, n, n) (lower = its transpose), rhs (B, T, n) -> x (B, T, n), the matrix
+    symmetric positive definite. As a banded Cholesky solve (LAPACK's pbsv through ``scipy.linalg.solveh_banded``,
+    bandwidth 2n - 1): a block Thomas loop in torch, one batched n x n inverse per frame, took 30 ms of a 50 ms
+    in-between on one core, nearly all of it per-operation overhead."""
+    from scipy.linalg import solveh_banded
+    B, T, n, _ = diag.shape
+    d, u, r = diag.cpu().numpy(), upper.cpu().numpy(), rhs.cpu().numpy().reshape(B, T * n)
+    width = 2 * n - 1
+    bands = np.zeros((B, width + 1, T * n))
+    rows, cols = np.triu_indices(n)
+    frames = np.arange(T)[:, None] * n
+    bands[:, width + rows - cols, frames + cols] = d[:, :, rows, cols]  # (B, T, n(n+1)/2)
+    if T > 1:
+        rows, cols = np.indices((n, n)).reshape(2, -1)
+        bands[:, width + rows - cols - n, frames[:-1] + n + cols] = u[:, :, rows, cols]
+    x = np.stack([solveh_banded(bands[k], r[k], check_finite=False) for k in range(B)])
+    return torch.as_tensor(x.reshape(B, T, n), dtype=rhs.dtype, device=rhs.device)
 
 
 def _horizontal_steps(p: torch.Tensor) -> torch.Tensor:
