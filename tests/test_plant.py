@@ -125,3 +125,21 @@ def test_the_cli_and_the_server_can_turn_it_off():
     from kinetween.server.schemas import InbetweenRequest
     assert server_config(InbetweenRequest(clip="a", keyframes="0,5")).plant_feet is True
     assert server_config(InbetweenRequest(clip="a", keyframes="0,5", plant_feet=False)).plant_feet is False
+
+
+def test_the_banded_solve_is_the_dense_solve():
+    from kinetween.sampling.plant import _solve_block_tridiagonal
+    g = torch.Generator().manual_seed(0)
+    B, T, n = 3, 7, 9
+    diag = torch.randn(B, T, n, n, generator=g, dtype=torch.float64)
+    diag = diag @ diag.transpose(-1, -2) + 20 * torch.eye(n, dtype=torch.float64)
+    upper = torch.randn(B, T - 1, n, n, generator=g, dtype=torch.float64)
+    dense = torch.zeros(B, T * n, T * n, dtype=torch.float64)
+    for t in range(T):
+        dense[:, t * n:(t + 1) * n, t * n:(t + 1) * n] = diag[:, t]
+        if t < T - 1:
+            dense[:, t * n:(t + 1) * n, (t + 1) * n:(t + 2) * n] = upper[:, t]
+            dense[:, (t + 1) * n:(t + 2) * n, t * n:(t + 1) * n] = upper[:, t].transpose(-1, -2)
+    rhs = torch.randn(B, T, n, generator=g, dtype=torch.float64)
+    expected = torch.linalg.solve(dense, rhs.reshape(B, -1)).reshape(B, T, n)
+    assert torch.allclose(_solve_block_tridiagonal(diag, upper, rhs), expected, atol=1e-10)
