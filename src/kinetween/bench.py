@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from kinetween.assets import CLIPS, SAMPLE_CLIP
+from kinetween.bench_models import random_model
 from kinetween.errors import ConfigError
 from kinetween.fileio import write_text_atomic
 
@@ -207,22 +208,6 @@ def prepare_speed(sources=CLIPS, runs: int = 3) -> dict:
 
 
 # --------------------------------------------------------------------------------------- sampling
-
-def random_model(preset: str, dataset):
-    """A KinetweenModel of preset ``preset`` with random weights and ``dataset``'s skeleton and statistics."""
-    from kinetween.config import get_preset
-    from kinetween.diffusion.schedule import make_schedule
-    from kinetween.model.denoiser import Denoiser
-    from kinetween.diffusion.conditioning import KinetweenModel
-
-    cfg = get_preset(preset)
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, feature_dim=dataset.layout.feature_dim,
-                                                             window=dataset.window))
-    torch.manual_seed(0)
-    den = Denoiser(cfg.model).eval()
-    return KinetweenModel(den, make_schedule(cfg.diffusion), cfg, dataset.skeleton, dataset.layout,
-                          dataset.normalizer, dataset.fps, dataset.window, {})
-
 
 def _sampling_models(plan: BenchPlan, dataset, checkpoint, notes: list) -> dict:
     from kinetween.api import SHIPPED_MODEL, load_model
