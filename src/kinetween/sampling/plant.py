@@ -28,8 +28,9 @@ import numpy as np
 import torch
 
 from kinetween.data.features import FeatureLayout, body_subtree, features_to_globals
-from kinetween.data.rotations import rot6d_to_rotmat
+from kinetween.data.rotations import axis_angle_to_rotmat, rot6d_to_rotmat, rotmat_to_rot6d
 from kinetween.errors import KinetweenError
+from kinetween.sampling.feet import leg_chains
 
 UP = 1  # Y up, as the features
 HEIGHT_CM = 3.0
@@ -41,7 +42,6 @@ JOINTS = "toes"  # or "feet": the ankles too (see the module docstring)
 
 def _legs(skeleton, layout: FeatureLayout):
     """The leg chains whose hip, knee and ankle rotations are features, or [] (no legs to plant)."""
-    from kinetween.sampling.feet import leg_chains
     try:
         chains = leg_chains(skeleton, layout)
     except KinetweenError:
@@ -209,7 +209,6 @@ def _turn_legs(x, rots, parent_rot, turn, cols, movable):
     """Apply the world rotations ``turn`` (N, T, L, 9: hip, knee, ankle rotation vectors, each turning its joint and
     everything below it) to the legs' global rotations ``rots`` (N, T, L, 3, 3, 3) and write the new local 6D
     rotations into ``x`` where ``movable`` (N, T, L)."""
-    from kinetween.data.rotations import axis_angle_to_rotmat, rotmat_to_rot6d
     step = axis_angle_to_rotmat(turn.unflatten(-1, (3, 3)))  # (N, T, L, 3, 3, 3)
     new, acc = [], None
     for level in range(3):
