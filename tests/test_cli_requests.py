@@ -113,7 +113,9 @@ def test_the_blender_addon_defaults_are_the_config_ones():
     """The add-on runs in Blender without kinetween, so its property defaults are literals: they must be config's."""
     import ast
 
-    source = Path(config.__file__).parent / "assets" / "blender" / "kinetween_addon" / "__init__.py"
+    from kinetween.assets import BLENDER_ADDON
+
+    source = BLENDER_ADDON / "__init__.py"
     defaults = {}
     for node in ast.walk(ast.parse(source.read_text())):
         if isinstance(node, ast.AnnAssign) and isinstance(node.annotation, ast.Call):
