@@ -2,10 +2,10 @@
 since a deferred import is still a dependency): no cycle, and no module importing a layer above its own.
 
 Layers, lowest first, following the pipeline (house style): base (errors, fileio, folderio, assets, version) ->
-data (with the file formats and drawing of motions: gltf, render) -> model -> diffusion -> config (the presets,
-which assemble the model's and the schedule's settings) -> training -> sampling -> evaluation -> interface (the
-public API ``kinetween``/``api``, the CLI, the server, the demo and the bench commands). A module may import its
-own layer or any layer below.
+data (with the file formats and drawing of motions: gltf, render with render_figure and render_write) -> model ->
+diffusion -> config (the presets, which assemble the model's and the schedule's settings) -> training -> sampling
+-> evaluation -> interface (the public API ``kinetween``/``api``, the CLI, the server, the demo and the bench
+commands). A module may import its own layer or any layer below.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ PACKAGE = SRC / "kinetween"
 LAYERS = ["base", "data", "model", "diffusion", "training", "sampling", "evaluation", "interface"]
 # Every other top-level module is the interface.
 TOP_LEVEL = {"errors": "base", "fileio": "base", "folderio": "base", "jsonio": "base", "assets": "base",
-             "version": "base", "config": "base", "gltf": "data", "render": "data"}
+             "version": "base", "config": "base", "gltf": "data", "render": "data",
+             "render_figure": "data", "render_write": "data"}
 
 
 def modules() -> dict[str, Path]:
