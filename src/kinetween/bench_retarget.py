@@ -130,7 +130,7 @@ def retarget_section(plan, checkpoint, notes: list, print_fn=None) -> dict:
     with random weights: the same speed)."""
     from kinetween.api import SHIPPED_MODEL, load_model
     from kinetween.assets import CLIPS
-    from kinetween.bench import random_model
+    from kinetween.bench_sampling import random_model
 
     if checkpoint is not None or (SHIPPED_MODEL / "config.json").exists():
         model = load_model(checkpoint)
