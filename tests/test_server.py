@@ -65,8 +65,9 @@ def test_health_version_and_schema(client, model):
 def test_editor_and_vendored_three_are_served(client):
     page = client.get("/")
     assert page.status_code == 200 and "importmap" in page.text and "/static/js/ui.js" in page.text
-    for path in ("js/ui.js", "js/main.js", "js/generate.js", "js/viewer.js", "js/figure.js", "js/posing.js",
-                 "js/bvh.js", "js/rig.js", "js/timeline.js", "js/result.js", "js/work.js", "js/api.js",
+    for path in ("js/ui.js", "js/main.js", "js/clips.js", "js/groups.js", "js/snapshot.js", "js/generate.js",
+                 "js/viewer.js", "js/figure.js", "js/posing.js", "js/bvh.js", "js/rig.js", "js/timeline.js",
+                 "js/result.js", "js/work.js", "js/api.js",
                  "vendor/three/three.module.js", "vendor/three/three.core.js", "vendor/three/OrbitControls.js",
                  "vendor/three/TransformControls.js"):
         r = client.get(f"/static/{path}")

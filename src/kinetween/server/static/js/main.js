@@ -1,21 +1,22 @@
 // The editor: a shot is key poses on a timeline, each a pose of the loaded clip, a generated frame or a pose made
 // by hand (posing.js), at the model's frame rate; generate in-betweens (variants, the interpolation for
 // comparison), stitch two clips, download BVH or glTF at the clip's own rate. Every edit is an undo step and the
-// work is kept in the browser (work.js); requests are built and run in generate.js (the work is the server's:
-// /static/help.html).
+// work is kept in the browser (work.js, snapshot.js); clips are opened in clips.js, a key's joint groups set in
+// groups.js, requests built and run in generate.js (the work is the server's: /static/help.html). The names of
+// those modules that ui.js and generate.js use are exported from here too.
 
-import { api } from "./api.js";
-import { mirrorPose, parseBVH, positionsOf, standingPose } from "./bvh.js";
+import { mirrorPose, positionsOf, standingPose } from "./bvh.js";
+import { loadClip, loadPath, refreshClips, switchClip, uploadFile } from "./clips.js";
+import { buildGroupBoxes, showKeyJoints } from "./groups.js";
 import { Posing } from "./posing.js";
-import { moveNote as rigMoveNote, rigNote, rigOf, upOf } from "./rig.js";
+import { moveNote as rigMoveNote } from "./rig.js";
+import { capture, persist, restore, restoreSaved } from "./snapshot.js";
 import { Timeline } from "./timeline.js";
 import { Viewer } from "./viewer.js";
-import { History, load, save } from "./work.js";
+import { History, load } from "./work.js";
 import * as R from "./result.js";
 
 const $ = (id) => document.getElementById(id);
-const SETTINGS = ["length", "samples", "seed", "sampler", "steps", "noise-scale", "fix-feet", "interp", "path-facing",
-                  "transition", "stitch-select", "download-fps", "layout", "onion"];
 
 const state = {
   info: null,      // GET /api/version
@@ -207,39 +208,6 @@ function keysChanged() {
   rebuildScene();
 }
 
-// --- joint groups of a key -------------------------------------------------------------------------------
-
-function buildGroupBoxes() {
-  for (const g of state.groups) {
-    const label = document.createElement("label");
-    label.title = g.joints.join(", ");
-    const box = Object.assign(document.createElement("input"), { type: "checkbox", value: g.name });
-    box.addEventListener("change", () => setGroups(g.name, box.checked));
-    label.append(box, ` ${g.name}`);
-    $("group-boxes").appendChild(label);
-  }
-}
-
-function showKeyJoints() {
-  const key = state.mode === "stitch" ? null : state.keys.find((k) => k.at === state.frame);
-  $("key-joints").hidden = !key;
-  if (!key) return;
-  $("key-joints-title").textContent = `the key at ${key.at} keys`;
-  for (const box of $("group-boxes").querySelectorAll("input")) {
-    box.checked = key.groups ? key.groups.includes(box.value) : box.value === "all";
-  }
-}
-
-function setGroups(name, on) {
-  const key = state.keys.find((k) => k.at === state.frame);
-  if (!key) return;
-  edit(`joint groups of the key at ${key.at}`, () => {
-    const chosen = (key.groups || []).filter((g) => g !== name).concat(on && name !== "all" ? [name] : []);
-    key.groups = (name === "all" && on) || !chosen.length ? null
-      : state.groups.map((g) => g.name).filter((g) => chosen.includes(g));
-  });
-}
-
 // --- posing ----------------------------------------------------------------------------------------------
 
 const posing = new Posing({
@@ -306,179 +274,7 @@ function poseEdit(label, fn) {
   status(`${label} at frame ${state.frame}`);
 }
 
-// --- clips -----------------------------------------------------------------------------------------------
-
-async function refreshClips(selectId) {
-  state.clips = (await api.clips()).clips;
-  for (const sel of [$("clip-select"), $("stitch-select"), $("path-select")]) {
-    const keep = sel === $("clip-select") ? selectId || sel.value : sel.value;
-    sel.innerHTML = "";
-    if (sel === $("path-select")) sel.add(new Option("no clip (the root is generated)", ""));
-    for (const c of state.clips) {
-      const o = new Option(`${c.name} (${c.frames} f, ${c.fps} fps, ${c.duration_s.toFixed(1)} s)`, c.id);
-      o.disabled = !c.maps_onto_model;
-      sel.add(o);
-    }
-    if (keep && state.clips.some((c) => c.id === keep)) sel.value = keep;
-  }
-}
-
-async function loadClip(id, { keep = false } = {}) {
-  const modelFps = state.info.model.fps;
-  const data = await api.clip(id, modelFps, true);
-  const bvh = parseBVH(data.motion.bvh, data.name);
-  const sk = data.skeleton;
-  const rig = rigOf(sk.names, sk.parents, data.rig || null);
-  if (bvh.names.length === sk.names.length && bvh.names.every((n, j) => n === sk.names[j])) bvh.rig = rig;
-  bvh.up = upOf(data.motion.positions, rig, sk.trajectory_joint || 0);
-  state.clip = { id, name: data.name, fps: modelFps, frames: data.motion.frames, positions: data.motion.positions,
-                 skeleton: { ...sk, sides: rig.sides, head: rig.head }, bvh, rig: data.rig || null,
-                 sourceFrames: data.frames, sourceFps: data.fps, joints: sk.names.length };
-  posing.joint = -1;
-  jointChoices();
-  $("clip-select").value = id;
-  if (!keep) {
-    state.keys = [];
-    state.useClip = true;
-    state.mode = "edit";
-    state.frame = 0;
-    $("length").value = Math.min(state.clip.frames, state.info.model.window);
-  }
-  $("clip-info").textContent = `${data.frames} frames at ${data.fps} fps (${data.duration_s.toFixed(2)} s) = `
-    + `${state.clip.frames} frames at the model's ${modelFps} fps` + rigNote(data);
-  const dl = $("download-fps");
-  dl.innerHTML = "";
-  dl.add(new Option(`the clip's ${data.fps} fps`, String(data.fps)));
-  if (data.fps !== 15) dl.add(new Option("15 fps", "15"));
-  if (data.fps !== modelFps && modelFps !== 15) dl.add(new Option(`the model's ${modelFps} fps`, String(modelFps)));
-  viewer.setUp(bvh.up);
-  viewer.frameScene(state.clip.positions, state.clip.skeleton);
-  // stitching joins clips of one rig: clips with another joint count are not offered
-  for (const o of $("stitch-select").options) {
-    const c = state.clips.find((x) => x.id === o.value);
-    o.disabled = !c || !c.maps_onto_model || c.joints !== state.clip.joints;
-  }
-  const other = state.clips.find((c) => c.maps_onto_model && c.id !== id && c.joints === state.clip.joints);
-  const chosen = $("stitch-select").selectedOptions[0];
-  if (($("stitch-select").value === id || !chosen || chosen.disabled) && other) $("stitch-select").value = other.id;
-  keysChanged();
-  status(`loaded ${data.name}`);
-}
-
-async function switchClip(id) {
-  if (state.keys.length && !window.confirm(`Open ${id}? The ${state.keys.length} key pose`
-      + `${state.keys.length > 1 ? "s" : ""} of this shot are dropped (Ctrl+Z brings them back).`)) {
-    $("clip-select").value = state.clip.id;
-    return status("kept the shot");
-  }
-  await loadClip(id);
-  history.commit(`open ${id}`);
-}
-
-async function uploadFile(file) {
-  const limit = state.info.limits.upload_bytes;
-  const tooBig = (n) => `${file.name}: ${(n / 1e6).toFixed(1)} MB, more than the ${(limit / 1e6).toFixed(1)} MB this `
-    + "server accepts (kinetween serve --max-upload-mb); nothing was sent";
-  if (file.size > limit) throw new Error(tooBig(file.size));
-  const text = await file.text();
-  const body = JSON.stringify({ name: file.name, bvh: text });
-  const size = new Blob([body]).size;
-  if (size > limit) throw new Error(tooBig(size));
-  const clip = await api.upload(body);
-  if (!clip.maps_onto_model) {  // a rig the model cannot take: the server's reason, and nothing kept
-    await api.remove(clip.id);
-    throw new Error(`${file.name}: not the model's skeleton, and it does not map onto the model's body: `
-                    + clip.rig_error);
-  }
-  state.upload = { id: clip.id, name: file.name, text: text.length < 2e6 ? text : null };
-  await refreshClips(clip.id);
-  if (state.keys.length && !window.confirm(`Open ${file.name}? The ${state.keys.length} key poses of this shot `
-      + "are dropped (Ctrl+Z brings them back).")) return status(`uploaded ${file.name}; kept the shot`);
-  await loadClip(clip.id);
-  history.commit(`open ${file.name}`);
-}
-
-async function loadPath(id) {
-  state.path = null;
-  if (id) {
-    const data = await api.clip(id, state.info.model.fps);
-    const j = data.skeleton.trajectory_joint;
-    state.path = { id, name: data.name, xz: data.motion.positions.map((pose) => {
-      const p = viewer.upright(pose[j]);  // on the ground as shown (a Z-up file's x, y)
-      return [p.x, p.z];
-    }) };
-  }
-  rebuildScene();
-  status(state.path ? `the root will follow the path of ${state.path.name} (${state.path.xz.length} frames)`
-                    : "no root path");
-}
-
-// --- undo, saved work ------------------------------------------------------------------------------------
-
-function settings() {
-  return Object.fromEntries(SETTINGS.map((id) => [id, $(id).type === "checkbox" ? $(id).checked : $(id).value]));
-}
-
-function capture() {
-  return { clip: state.clip ? state.clip.id : null, useClip: state.useClip, path: state.path ? state.path.id : "",
-           keys: state.keys.map(({ at, src, values, posed, groups }) => ({ at, src, values, posed, groups })),
-           settings: settings() };
-}
-
-async function restore(doc) {
-  if (doc.clip && (!state.clip || state.clip.id !== doc.clip)) await loadClip(doc.clip);
-  for (const [id, v] of Object.entries(doc.settings || {})) {
-    if (!$(id)) continue;
-    if ($(id).type === "checkbox") $(id).checked = v;
-    else if (id !== "download-fps" || [...$(id).options].some((o) => o.value === v)) $(id).value = v;
-  }
-  viewer.setOnion($("onion").checked);
-  state.useClip = doc.useClip !== false;
-  state.keys = doc.keys.map((k) => ({ ...k }));
-  if ((doc.path || "") !== (state.path ? state.path.id : "")) {
-    $("path-select").value = doc.path || "";
-    await loadPath(doc.path || "");
-  }
-  if (state.mode !== "edit" && !state.result) state.mode = "edit";
-  keysChanged();
-}
-
-function persist() {
-  if (!state.clip) return;
-  const ok = save({ doc: capture(), frame: state.frame, upload: state.upload, mode: state.mode,
-                    selected: state.selected, result: state.result });
-  $("saved").textContent = ok ? "saved" : "saved (the result is too large to keep)";
-}
-
-async function restoreSaved(saved) {
-  // The work of the last visit: its clip (uploaded again when the server no longer has it), keys and result.
-  const doc = saved.doc;
-  if (doc.clip && !state.clips.some((c) => c.id === doc.clip)) {
-    if (!saved.upload || !saved.upload.text) {
-      throw new Error(`the saved shot's clip ${doc.clip} is gone from the server`);
-    }
-    const clip = await api.upload({ name: saved.upload.name, bvh: saved.upload.text });
-    state.upload = { ...saved.upload, id: clip.id };
-    await refreshClips(clip.id);
-    doc.clip = clip.id;
-  } else if (saved.upload) {
-    state.upload = saved.upload;
-  }
-  await restore(doc);
-  if (saved.result) {
-    R.show(state, saved.result, { silent: true });
-    state.mode = saved.mode === "edit" ? "edit" : saved.result.kind;
-    state.selected = Math.min(saved.selected || 0, saved.result.motions.length - 1);
-    R.variantButtons(state, rebuildScene);
-    $("back").disabled = false;
-  }
-  state.frame = saved.frame || 0;
-  rebuildScene();
-  status(`restored the saved shot: ${state.keys.length} key pose${state.keys.length === 1 ? "" : "s"} on `
-         + `${state.clip.name}${saved.result ? ", with its result" : ""}`);
-}
-
 export { state, setFrame, shownFrames, status, guarded, history, keyOnScreen, deleteKeys, poseEdit, posing,
          restAt, valuesOnScreen, rebuildScene, switchClip, uploadFile, loadClip, loadPath, refreshClips, restoreSaved,
          buildGroupBoxes, keysChanged, persist, fps, edit, mirrorPose, timeline, viewer, load, moveNote,
-         drawnSkeleton };
+         drawnSkeleton, jointChoices };
