@@ -114,8 +114,8 @@ def add_sampler_args(p) -> None:
     p.add_argument("--blend-frames", type=int_in(0, MAX_OUTPUT_FRAMES), default=default.blend_frames,
                    help="frames over which the final key-pose correction is spread")
     p.add_argument("--no-plant-feet", dest="plant_feet", action="store_false",
-                   help="keep the sample's own foot drift (default: the feet the sample plants are held still by "
-                   "its leg rotations; docs/sampling.md \"Planted feet\")")
+                   help="keep the sample's own foot drift: by default the toes it plants are held still by its leg "
+                   "rotations (docs/sampling.md \"Planted feet\"; planting by default: %(default)s)")
     p.add_argument("--seed", type=seed, default=0)
 
 
