@@ -113,6 +113,21 @@ def test_editor_workflow(page, server_url, tmp_path):
     assert not np.allclose(cooler, other) and np.allclose(cooler[[0, 30, 50]], other[[0, 30, 50]], atol=2e-3)
     page.fill("#noise-scale", str(SampleConfig().noise_scale))
 
+    # Planted feet (on, as the library's default) reach the request: off, the same seed moves the legs only.
+    assert page.is_checked("#plant-feet") and SampleConfig().plant_feet
+    page.fill("#noise-scale", "0.2")
+    page.uncheck("#plant-feet")
+    page.evaluate("window.previousResult = window.kinetweenEditor.state.result")
+    page.click("#generate")
+    page.wait_for_function("window.kinetweenEditor.state.result !== window.previousResult", timeout=30_000)
+    assert page.get_attribute("#status", "class") != "error", page.inner_text("#status")
+    unplanted = np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions"))
+    moved = np.abs(unplanted - cooler).max(axis=(0, 2)) > 1e-6  # per joint
+    names = page.evaluate("window.kinetweenEditor.state.result.skeleton.names")
+    assert moved.any() and all(any(s in names[j] for s in ("Leg", "Foot", "Toe")) for j in np.flatnonzero(moved))
+    page.check("#plant-feet")
+    page.fill("#noise-scale", str(SampleConfig().noise_scale))
+
     # Three variants overlaid, with the interpolation for comparison; the screenshot of the README.
     page.fill("#samples", "3")
     page.check("#interp")

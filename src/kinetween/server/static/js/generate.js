@@ -13,7 +13,8 @@ const $ = (id) => document.getElementById(id);
 
 function samplingRequest() {
   return { seed: Number($("seed").value) || 0, sampler: $("sampler").value,
-           num_inference_steps: Number($("steps").value), noise_scale: Number($("noise-scale").value) };
+           num_inference_steps: Number($("steps").value), noise_scale: Number($("noise-scale").value),
+           plant_feet: $("plant-feet").checked };
 }
 
 function constraintsRequest() {
