@@ -48,6 +48,22 @@ def test_inbetween_poses_and_joint_groups_on_a_rig(model, rig):
     assert np.abs(P[:11] - Q[:11]).max() < 1e-6
 
 
+def test_a_partial_key_on_a_rig_keys_only_its_joints(model, rig):
+    """``--joints 25:legs,root`` on another rig: at frame 25 the rig's leg and root joints are the clip's exactly,
+    the arms, spine and fingers are generated (they used to be copied from the key too); whole keys stay exact."""
+    keys = list(range(10)) + [25, 40]
+    [out] = api.inbetween_clip(model, rig, keys, joints={25: "legs,root"}, seed=0)
+    assert _key_error(out, rig, list(range(10)) + [40], model.fps) <= 1e-4
+    src = rig.resample(model.fps)
+    names = rig.skeleton.names
+    legs = [j for j, n in enumerate(names) if any(t in n for t in ("UpLeg", "Leg", "Foot", "Toe"))]
+    arms = [j for j, n in enumerate(names) if any(t in n for t in ("Arm", "Hand"))]
+    P, Q = global_positions(out)[25], global_positions(src)[25]
+    height = standing_height(rig.skeleton)
+    assert legs and np.abs(P[legs] - Q[legs]).max() / height <= 1e-4
+    assert np.abs(out.local_rotations[25, arms] - src.local_rotations[25, arms]).max() > 1e-3
+
+
 def test_stitch_on_a_rig_keeps_every_clip_frame(model, rig):
     a, b = rig.slice(0, 40), rig.slice(80, 135)
     out = api.stitch(model, [a, b], transition=12, method="interpolation")

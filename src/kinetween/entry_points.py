@@ -72,7 +72,25 @@ def _inbetween_on(model, rig, poses: Motion, keys, floor_clip: Motion, kwargs) -
         kwargs = dict(kwargs, path=path_to_body(kwargs["path"], rig, floor_clip))
     body = rig.to_body(poses)
     outs = inbetween(model, body, keys, **_anchored(model, kwargs, body, keys))
-    return [rig.to_rig(o, poses, keys) for o in outs]
+    keyed = _body_keyed(model, keys, kwargs.get("joints"))
+    return [rig.to_rig(o, poses, keys, keyed) for o in outs]
+
+
+def _body_keyed(model, keys, joints) -> np.ndarray | None:
+    """(K, B) the body joints each key pose keys (``joints`` as ``inbetween`` takes it), or None (whole poses). A
+    joint outside the features (a static one) goes with its parent."""
+    if joints is None:
+        return None
+    from kinetween.sampling.partial_keys import feature_joint_mask, key_feature_mask
+
+    sk, layout = model.skeleton, model.layout
+    dims = key_feature_mask(sk, layout, keys, joints)
+    keyed = feature_joint_mask(dims, sk, layout) | dims.all(axis=1)[:, None]
+    moving = set(layout.feature_joints)
+    for j, p in enumerate(sk.parents):  # parents come first
+        if j not in moving and p >= 0:
+            keyed[:, j] |= keyed[:, p]
+    return keyed
 
 
 def inbetween_poses(model, poses, at, *, map=None, reference_frame: int | None = None, rig_from: Motion | None = None,

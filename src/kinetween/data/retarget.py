@@ -355,7 +355,8 @@ def _rig_frames(plan: _Plan, Gb, Pb, sk: Skeleton, base_rot, base_pos, body: Bod
 
 
 def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, at=None, body: Body | None = None,
-                reference_frame=None, floor: float | None = None, plan: _Plan | None = None) -> Motion:
+                reference_frame=None, floor: float | None = None, plan: _Plan | None = None,
+                key_joints: np.ndarray | None = None) -> Motion:
     """A motion on the body -> the same motion on the user's rig (``template``'s skeleton: its joints, names,
     channel layout, rest offsets and units; the body motion's frames and fps).
 
@@ -363,7 +364,10 @@ def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, a
     parent to its driver evenly; twist bones and joints outside the body take the template's values: its frames
     (``at`` None: as many frames as the body motion, or one), or its key poses placed at output frames ``at`` and
     interpolated between them. With ``at``, every key pose is exact on every joint: the difference between each key
-    pose and its retargeted version is interpolated between the keys and added back, then the keys are copied."""
+    pose and its retargeted version is interpolated between the keys and added back, then the keys are copied.
+    ``key_joints`` (K, J) bool, in the order of ``at`` (None: all): the rig joints each key pose keys (a partial key
+    pose, ``--joints``); a joint's difference is interpolated through the keys that key it, and only they are
+    copied, so a partial key's free joints stay generated."""
     body = body or default_body()
     sk = template.skeleton
     plan = plan or _plan(sk, mapping, body, _reference_pose(template, reference_frame), template)
@@ -379,14 +383,37 @@ def body_to_rig(body_motion: Motion, mapping: RigMapping, template: Motion, *, a
         key_L = quat_to_rotmat(template.local_rotations[order])
         res_rot = _to_quat(np.swapaxes(L[keys], -1, -2) @ key_L)  # (K, J, 4) what the key adds to the retargeted pose
         res_pos = template.local_positions[order] - pos[keys]
-        r_rot, r_pos = interpolate_poses(keys / body_motion.fps, res_rot, res_pos, np.arange(T) / body_motion.fps,
-                                         degree=3)
+        keyed = np.ones(res_pos.shape[:2], dtype=bool) if key_joints is None else np.asarray(key_joints, bool)[order]
+        r_rot, r_pos = np.tile([0.0, 0.0, 0.0, 1.0], (T, sk.num_joints, 1)), np.zeros((T, sk.num_joints, 3))
+        for pattern in np.unique(keyed.T, axis=0):  # the joints keyed by the same keys share one interpolation
+            cols = np.flatnonzero((keyed.T == pattern).all(axis=1))
+            if pattern.any():
+                r_rot[:, cols], r_pos[:, cols] = interpolate_poses(
+                    keys[pattern] / body_motion.fps, res_rot[pattern][:, cols], res_pos[pattern][:, cols],
+                    np.arange(T) / body_motion.fps, degree=3)
         L = L @ quat_to_rotmat(r_rot)
         pos = pos + r_pos
     rot = _to_quat(L)
     if at is not None:
-        rot[keys], pos[keys] = template.local_rotations[order], template.local_positions[order]
+        frames, joints = np.nonzero(keyed)
+        rot[keys[frames], joints] = template.local_rotations[order][frames, joints]
+        pos[keys[frames], joints] = template.local_positions[order][frames, joints]
     return Motion(sk, body_motion.fps, rot, pos)
+
+
+def rig_joints_keyed(plan: _Plan, skeleton: Skeleton, body_keyed: np.ndarray, root: int) -> np.ndarray:
+    """(K, B) body joints each key pose keys -> (K, J) rig joints it keys: a rig joint goes with the body joint whose
+    chain it is in, else with its nearest ancestor's (twist bones, fingers, props below a mapped joint), else with the
+    body's ``root`` (joints above the rig's root)."""
+    owner = np.full(skeleton.num_joints, -1)
+    for b, chain in plan.chains.items():
+        owner[list(chain)] = b
+    for j in range(skeleton.num_joints):  # parents come before their children
+        if owner[j] < 0:
+            p = skeleton.parents[j]
+            owner[j] = owner[p] if p >= 0 and owner[p] >= 0 else -1
+    owner[owner < 0] = root
+    return np.asarray(body_keyed, dtype=bool)[:, owner]
 
 
 def move_rig(rig_motion: Motion, body_before: Motion, body_after: Motion, mapping: RigMapping, *,

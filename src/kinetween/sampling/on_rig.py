@@ -18,7 +18,7 @@ import numpy as np
 from kinetween.data.motion import Motion
 from kinetween.data.retarget import (Body, RigMapping, body_of_model, body_to_rig, check_mapping, detect_mapping,
                                      is_body_skeleton, load_mapping, make_plan, mapping_from_json, mapping_to_json,
-                                     move_rig, rig_floor, rig_to_body)
+                                     move_rig, rig_floor, rig_joints_keyed, rig_to_body)
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError
 
@@ -42,8 +42,12 @@ class RigContext:
         """(B,) the body joints this rig has."""
         return self.plan.mask
 
-    def to_rig(self, body_motion: Motion, keys: Motion, at) -> Motion:
-        return body_to_rig(body_motion, self.mapping, keys, at=at, body=self.body, floor=self.floor, plan=self.plan)
+    def to_rig(self, body_motion: Motion, keys: Motion, at, body_keyed: np.ndarray | None = None) -> Motion:
+        """``body_keyed`` (K, B) bool: the body joints each key pose keys (partial keys; None: whole poses)."""
+        key_joints = None if body_keyed is None else rig_joints_keyed(self.plan, keys.skeleton, body_keyed,
+                                                                      self.body.trajectory_joint)
+        return body_to_rig(body_motion, self.mapping, keys, at=at, body=self.body, floor=self.floor, plan=self.plan,
+                           key_joints=key_joints)
 
     def move(self, clip: Motion, body_before: Motion, body_after: Motion) -> Motion:
         return move_rig(clip, body_before, body_after, self.mapping, body=self.body, floor=self.floor, plan=self.plan)
