@@ -162,7 +162,7 @@ def plant_feet(features: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: to
     above = [sub.index(skeleton.parents[c.hip]) for c in chains]
     g_rot, g_pos = features_to_globals(x, layout, skeleton.parents)
     base = (g_rot[..., above, :, :], g_pos[..., above, :])
-    _, points = _leg_globals(x, chains, layout, base)
+    rots, points = _leg_globals(x, chains, layout, base)
     feet = points[..., 2:, :].flatten(-3, -2)  # (N, T, L * 2, 3): ankle, toe of each leg
     weights = contact_weights(feet, keyframe_mask, pad_mask, height_cm, 100.0 * speed_mps / fps)
     weights = weights.unflatten(-1, (len(chains), 2))  # (N, T - 1, L, 2)
@@ -174,16 +174,18 @@ def plant_feet(features: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: to
     # frames far from any contact, would cost solver steps for nothing)
     steps = torch.nonzero(weights.flatten(2).any(-1).any(0)).flatten()
     a, b = int(steps[0]), int(steps[-1]) + 2
-    return torch.cat([x[:, :a], _plant_frames(x[:, a:b], weights[:, a:b - 1], movable[:, a:b], chains, layout,
-                                               (base[0][:, a:b], base[1][:, a:b]), cols, stiffness, iterations),
-                      x[:, b:]], dim=1).to(features.dtype)
+    planted = _plant_frames(x[:, a:b], weights[:, a:b - 1], movable[:, a:b], chains, layout,
+                            (base[0][:, a:b], base[1][:, a:b]), (rots[:, a:b], points[:, a:b]), cols, stiffness,
+                            iterations)
+    return torch.cat([x[:, :a], planted, x[:, b:]], dim=1).to(features.dtype)
 
 
-def _plant_frames(x, weights, movable, chains, layout, base, cols, stiffness, iterations):
+def _plant_frames(x, weights, movable, chains, layout, base, legs, cols, stiffness, iterations):
     """Gauss-Newton on the frames of ``x`` (N, T', F): ``weights`` (N, T' - 1, L, 2) of the planted steps,
-    ``movable`` (N, T', L); see ``plant_feet``."""
+    ``movable`` (N, T', L), ``legs`` = ``_leg_globals`` of ``x`` (already computed for the contacts); see
+    ``plant_feet``."""
     N, T, _ = x.shape
-    rots, points = _leg_globals(x, chains, layout, base)
+    rots, points = legs
     w = weights.repeat_interleave(2, dim=-1).permute(0, 2, 1, 3).flatten(0, 1)  # (N L, T - 1, 4) per Jacobian row
     ridge = torch.where(movable, stiffness, 1e12).permute(0, 2, 1).flatten(0, 1)  # (N L, T)
     eye = torch.eye(9, dtype=x.dtype, device=x.device)
