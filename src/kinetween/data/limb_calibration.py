@@ -21,14 +21,15 @@ from kinetween.data.skeleton import Skeleton
 
 
 def calibrate_limbs(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx,
-                    rig_leg: float) -> None:
+                    rig_leg: float) -> set[str]:
     """``twist_hinges`` then ``plant_feet`` on one forward kinematics of at most about 2,000 evenly spaced frames of
-    ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place."""
+    ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place. Returns the feet
+    ``plant_feet`` could judge."""
     step = max(1, frames.num_frames // 2000)
     G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
                               joints=_limb_joints(skeleton, drivers, starts, bidx))
     twist_hinges(M, skeleton, G, P, W, drivers, starts, body_offsets, bidx)
-    plant_feet(M, skeleton, G, P, frames.fps / step, W, drivers, starts, body_offsets, bidx, rig_leg)
+    return plant_feet(M, skeleton, G, P, frames.fps / step, W, drivers, starts, body_offsets, bidx, rig_leg)
 
 
 def _limb_joints(skeleton: Skeleton, drivers, starts, bidx) -> list[int]:
@@ -70,7 +71,7 @@ def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, 
 
 
 def plant_feet(M, skeleton: Skeleton, G, P, fps: float, W, drivers, starts, body_offsets, bidx,
-               rig_leg: float) -> None:
+               rig_leg: float) -> set[str]:
     """Roll each mapped foot (and the toes, aligned with it) about its bone so that where the motion has it flat on
     the floor, it stands as the training body's planted feet do (``rig_names.BODY_PLANTED_UP``); M is changed in
     place. A foot's bone (ankle to ball, or to its End Site) fixes its alignment only up to a roll about that bone:
@@ -80,8 +81,10 @@ def plant_feet(M, skeleton: Skeleton, G, P, fps: float, W, drivers, starts, body
     ``benchmarks/other_rigs.py`` (cmu_131 1.26x against 1.17x at 5 frames). Flat: the ankle and the ball (the
     toes' joint, or the foot's End Site) each within 3% of the leg's length of their 5th-percentile height, the
     ankle moving under 15% of it per second, in at least 5 frames that agree. Feet never flat in the motion, or
-    already within the training data's own spread (``PLANTED_SPREAD_DEG``), are left as they are."""
+    already within the training data's own spread (``PLANTED_SPREAD_DEG``), are left as they are. Returns the feet
+    judged (turned or found within the spread)."""
     up = np.array([0.0, 1.0, 0.0])
+    judged = set()
     for foot, planted_up in BODY_PLANTED_UP.items():
         f, toes = int(drivers[bidx[foot]]), bidx[foot.replace("Foot", "Toes")]
         if f < 0 or len(P) < 6:
@@ -104,11 +107,13 @@ def plant_feet(M, skeleton: Skeleton, G, P, fps: float, W, drivers, starts, body
         target = np.asarray(planted_up) / np.linalg.norm(planted_up)
         bone = body_offsets[toes] / np.linalg.norm(body_offsets[toes])
         turn = about_axis(bone, signed_angle(bone, target, local_up))
+        judged.add(foot)
         if np.degrees(np.arccos(np.clip((np.trace(turn) - 1) / 2, -1.0, 1.0))) <= PLANTED_SPREAD_DEG:
             continue
         M[bidx[foot]] = M[bidx[foot]] @ turn
         if drivers[toes] >= 0 and foot.replace("Foot", "Toes") not in BODY_AIMS:
             M[toes] = M[toes] @ turn
+    return judged
 
 
 def forearm_twist(motion: Motion, pairs=(("LowerArm_L", "Hand_L"), ("LowerArm_R", "Hand_R"))) -> Motion:

@@ -34,6 +34,7 @@ import numpy as np
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion, interpolate_poses
 from kinetween.data.limb_calibration import calibrate_limbs
+from kinetween.data.mean_pose_fit import MEAN_FIT_JOINTS, fit_to_mean_pose
 from kinetween.data.reference_pose import (body_frames, bone_frame, leg_length, rotmat_power, t_pose_direction,
                                            turn_onto, world_up)
 from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain,  # noqa: F401
@@ -197,7 +198,10 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
         if drivers[b] >= 0:
             M[b] = G[drivers[b]].T @ W.T @ A[b].T @ S[b] @ Gb[b]
     if frames is not None:
-        calibrate_limbs(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx, rig_leg)
+        planted = calibrate_limbs(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx, rig_leg)
+        fit = MEAN_FIT_JOINTS + tuple(f for f in ("Foot_L", "Foot_R") if f not in planted)
+        fit_to_mean_pose(M, skeleton, frames, W, drivers, body.skeleton.names, body.skeleton.parents,
+                         body.local_positions, fit)
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
     return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread, (bi("Foot_L"), bi("Foot_R")))
 

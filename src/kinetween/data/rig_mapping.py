@@ -48,9 +48,26 @@ def detect_mapping(skeleton: Skeleton) -> RigMapping:
     return RigMapping(tuple(skeleton.names), tuple(groups.items()), tuple(notes))
 
 
-def is_body_skeleton(skeleton: Skeleton, body_skeleton: Skeleton) -> bool:
-    """Whether a rig is the body's own skeleton (same names and hierarchy): no retargeting needed."""
-    return skeleton.names == body_skeleton.names and skeleton.parents == body_skeleton.parents
+def is_body_skeleton(skeleton: Skeleton, body_skeleton: Skeleton, max_turn_deg: float = 5.0,
+                     max_stretch: float = 0.05) -> bool:
+    """Whether a rig is the body's own skeleton, so no retargeting is needed: the same names and hierarchy, and
+    every bone along the body's in the rest pose (within ``max_turn_deg``) and of its length (within
+    ``max_stretch``). A rig with the training skeleton's names but other bone axes (re-exported with bones along
+    Y, an A-pose rest) means other things by the same rotations, and one in other units or proportions (metres, a
+    taller character) needs its root scaled: both are retargeted. The root and its children (whose offsets only
+    place the animated hips) are not compared; bones of zero length must be so in both. The training data's own
+    clips agree to 1e-6 degrees and 1e-6 of each length."""
+    if skeleton.names != body_skeleton.names or skeleton.parents != body_skeleton.parents:
+        return False
+    parents = skeleton.parents
+    deep = [j for j, p in enumerate(parents) if p >= 0 and parents[p] >= 0]
+    a, b = skeleton.offsets[deep], body_skeleton.offsets[deep]
+    na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+    la, lb = na > 1e-6 * max(na.max(initial=0.0), 1e-12), nb > 1e-6 * max(nb.max(initial=0.0), 1e-12)
+    if np.any(la != lb):
+        return False
+    cos = (a[la] * b[la]).sum(axis=1) / (na[la] * nb[la])
+    return bool(np.all(cos >= np.cos(np.radians(max_turn_deg))) and np.all(np.abs(na[la] / nb[la] - 1) <= max_stretch))
 
 
 def mapping_to_json(mapping: RigMapping) -> dict:

@@ -52,6 +52,21 @@ BODY_STANDING_POSE = (
     (0.9893, 0.0293, -0.0787, 0.119), (0.0014, 0.1693, -0.0001, 0.9856), (-0.1478, -0.5195, 0.0995, 0.8357),
     (-0.0004, -0.1476, 0.0005, 0.9891))
 
+# The training data's mean pose (local XYZW quaternions): per joint, the chordal mean (the nearest rotation to the
+# sum of rotation matrices) over every frame of the training split of `kinetween prepare
+# ../shared/data/bandai_namco ../shared/data/bandai_namco_part2_more.zip` (161 minutes; runs-only script
+# recorded in docs/retargeting.md). Retargeting fits what a rig's bones leave free to it (``mean_pose_fit``).
+# joint_Root and Hips are the standing pose's: the hips' rotation is the character's heading, never fitted.
+BODY_MEAN_POSE = (
+    (0.0, 0.0, 0.0, 1.0), (-0.0181, -0.0387, 0.7102, 0.7027), (0.7041, -0.032, 0.0384, 0.7083),
+    (-0.006, 0.0092, 0.032, 0.9994), (-0.0115, 0.0029, 0.0394, 0.9992), (-0.0091, 0.0006, 0.0013, 1.0),
+    (-0.4124, -0.4231, -0.5768, 0.564), (-0.0448, -0.2002, -0.4836, 0.8509), (0.159, -0.3704, 0.0725, 0.9123),
+    (0.0347, 0.0345, 0.1546, 0.9868), (0.4492, -0.4207, 0.5401, 0.574), (-0.0304, -0.2105, -0.4645, 0.8596),
+    (0.0154, -0.3636, 0.0147, 0.9313), (0.0547, -0.0203, 0.1895, 0.9801), (-0.0623, 0.0631, -0.9952, 0.0409),
+    (0.0003, 0.2736, -0.0001, 0.9618), (0.0384, -0.5419, -0.024, 0.8392), (-0.0004, -0.1432, -0.0, 0.9897),
+    (0.9924, -0.0089, -0.0497, 0.112), (0.0002, 0.2583, -0.0, 0.9661), (0.0508, -0.5381, -0.0076, 0.8413),
+    (-0.0006, -0.1454, -0.0, 0.9894))
+
 # The hinges of the training body: upper joint -> (its child, the child's child, the bend's normal in the upper
 # joint's frame, the same normal in the child's frame). The normal, (child - upper) x (grandchild - child), over
 # the frames where the limb bends by more than 20 degrees (about 3,000 frames per limb of 31 bandai_namco clips,

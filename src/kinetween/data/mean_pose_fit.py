@@ -1,0 +1,81 @@
+"""What the bones of a rig leave free, fitted to the training data's mean pose (``data.retarget``).
+
+Retargeting fixes each body joint's rotation from where the rig's bones point; that leaves a turn about each bone
+(and, for a joint the body has no bone after (the head, the hands, the toes), the whole rotation) to the rig's
+rest pose and its bone axes, which mean nothing to the body. ``limb_calibration`` fixes the elbows, knees and feet
+from the motion's bends and planted feet. Here the rest is fitted: each joint's constant turn is the one that
+brings its local rotations over the motion's frames closest (chordal mean) to the training data's mean local
+rotation (``rig_names.BODY_MEAN_POSE``), parents first, about the bone where the joint has one (positions do not
+change), whole where it has none. Like the limb calibration this changes only ``M`` (G_body = W @ G_rig @ M), so
+the motion comes back to the rig exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinetween.data.kinematics import forward_kinematics
+from kinetween.data.motion import Motion
+from kinetween.data.reference_pose import about_axis
+from kinetween.data.rig_names import BODY_AIMS, BODY_MEAN_POSE
+from kinetween.data.rotations import quat_to_rotmat
+from kinetween.data.skeleton import Skeleton
+
+# The joints fitted always (feet too, where the motion never stands on them: ``limb_calibration.plant_feet``).
+# Chosen on the training skeleton in disguise (tests/test_retarget.py's rigs of the sample clips: every bone of the
+# body's retargeted motion should come back to the source's rotation) and on ``benchmarks/other_rigs.py``:
+# - the collars: the training skeleton's rest (every bone along X) turned the right collar half a turn about its
+#   bone (179.8 degrees off, and the upper arm below it), so its renamed clips in-betweened at 1.6x interpolation
+#   against 0.64x on the skeleton itself; fitted, 0.65x. The data's collars barely twist (each clip's mean within
+#   6 degrees of all the data's);
+# - the toes: 12-17 degrees off from the rest pose, 4-13 fitted; cmu_131 1.21 -> 1.08x at 5 frames;
+# - not the head and the hands: their clips' means spread 8-13 degrees (a bow looks down), as far as the rest
+#   pose leaves them (10-12); fitted, a bow's head came out 20 degrees off and reactidle scored 5% worse;
+# - not the arms and legs: the bends (``twist_hinges``) fix them better (fitted to the mean: 1.19x, not 0.65x).
+MEAN_FIT_JOINTS = ("Shoulder_L", "Shoulder_R", "Toes_L", "Toes_R")
+
+
+def nearest_rotation(K: np.ndarray) -> np.ndarray:
+    """(3, 3) the rotation N maximising trace(N^T K) (the polar factor of K)."""
+    U, _, Vt = np.linalg.svd(K)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    return U @ D @ Vt
+
+
+def best_twist(K: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """(3, 3) the rotation R about the unit ``axis`` maximising trace(R^T K): with R = I + sin(a) X + (1 - cos a) X²
+    (X the cross-product matrix of ``axis``) the trace is c0 + sin(a) tr(X^T K) - cos(a) tr(X² K) + const."""
+    X = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return about_axis(axis, float(np.arctan2(np.trace(X.T @ K), -np.trace(X @ X @ K))))
+
+
+def fit_to_mean_pose(M, skeleton: Skeleton, frames: Motion, W, drivers, body_names, body_parents, body_offsets,
+                     joints, max_frames: int = 500) -> None:
+    """Turn ``M`` (B, 3, 3) in place for each body joint in ``joints`` (names; fitted in body order, parents
+    first) so that its local rotation over (at most ``max_frames`` evenly spaced) frames of ``frames`` is closest
+    to ``BODY_MEAN_POSE``. Joints the rig lacks are left alone; their children are fitted through the body's
+    mean pose in their place."""
+    step = max(1, frames.num_frames // max_frames)
+    mapped = [int(d) for d in drivers if d >= 0]
+    G, _ = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
+                              joints=mapped)
+    mean = quat_to_rotmat(np.asarray(BODY_MEAN_POSE, dtype=np.float64))
+    T, B = len(G), len(body_names)
+    Gb = np.empty((T, B, 3, 3))
+    fit = set(joints)
+    for b, p in enumerate(body_parents):
+        if drivers[b] < 0:
+            Gb[:, b] = mean[b] if p < 0 else Gb[:, p] @ mean[b]
+            continue
+        Gb[:, b] = W @ G[:, drivers[b]] @ M[b]
+        if p < 0 or body_names[b] not in fit:
+            continue
+        K = (np.swapaxes(Gb[:, p], -1, -2) @ Gb[:, b]).sum(axis=0).T @ mean[b]  # sum of L_t^T, times the mean
+        aims = BODY_AIMS.get(body_names[b], ((), None))[0]
+        if aims:
+            bone = body_offsets[body_names.index(aims[0])]
+            N = best_twist(K, bone / np.linalg.norm(bone))
+        else:
+            N = nearest_rotation(K)
+        M[b] = M[b] @ N
+        Gb[:, b] = Gb[:, b] @ N

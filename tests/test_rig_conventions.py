@@ -1,0 +1,64 @@
+"""The training skeleton in disguise must reach the model as the training data does: its own rotations, joint by
+joint (data/mean_pose_fit.py, limb_calibration.py), and never the body path when its bone axes or units differ
+(rig_mapping.is_body_skeleton). What the model sees is what it was trained on, or it in-betweens worse than
+interpolation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import kinetween.api as api
+from kinetween.data.bvh import load_bvh
+from kinetween.data.kinematics import global_positions
+from kinetween.data.retarget import detect_mapping, is_body_skeleton, rig_to_body, standing_height
+from test_retarget import FIXTURES, MIXAMO, _angle_deg, bones_along_y, metres, rename, z_up
+
+CLIPS = ("dataset-1_walk_happy_002.bvh", "dataset-2_run_active_001.bvh")
+RIGS = {"renamed": lambda m: rename(m, MIXAMO), "bones along Y": bones_along_y,
+        "renamed, metres, Z-up": lambda m: rename(z_up(metres(m)), MIXAMO)}
+
+
+@pytest.mark.parametrize("clip", CLIPS)
+@pytest.mark.parametrize("rig", list(RIGS))
+def test_the_training_skeleton_in_disguise_keeps_its_rotations(clip, rig):
+    """Collars, upper arms, thighs, shins and feet come back within 5 degrees of the source's local rotations and
+    the toes within 15 (they were 180 degrees off at the right collar and upper arm, from the rest pose's half
+    turn about the bone, and 158 at the right foot of the run). The head and hands keep what the rest pose gives
+    (about 12 degrees here): the motion does not say more."""
+    src = load_bvh(FIXTURES / clip)
+    disguised = RIGS[rig](src)
+    body, _ = rig_to_body(disguised, detect_mapping(disguised.skeleton))
+    names = src.skeleton.names
+    limits = {n: 5.0 for n in names if n.startswith(("Shoulder", "UpperArm", "UpperLeg", "LowerLeg", "Foot"))}
+    limits.update({"Toes_L": 15.0, "Toes_R": 15.0, "Spine": 3.0, "Chest": 3.0, "Neck": 3.0})
+    for name, limit in limits.items():
+        j = names.index(name)
+        err = _angle_deg(body.local_rotations[:, j], src.local_rotations[:, j]).mean()
+        assert err < limit, f"{rig}, {clip}: {name} {err:.1f} degrees from the source's rotation"
+
+
+def test_only_the_training_skeleton_itself_takes_the_body_path(model):
+    walk = load_bvh(FIXTURES / "dataset-1_walk_happy_002.bvh")
+    assert is_body_skeleton(walk.skeleton, model.skeleton)
+    for built in (bones_along_y, metres, z_up):
+        assert not is_body_skeleton(built(walk).skeleton, model.skeleton), built.__name__
+
+
+@pytest.mark.parametrize("built", [metres, bones_along_y])
+def test_the_training_skeleton_in_metres_or_other_axes_in_betweens_as_itself(model, built):
+    """The walk fixture with the training skeleton's names, in metres (or with its bones along Y), in-betweened
+    through the public path: the same motion as on the skeleton itself, to a few millimetres per metre of height.
+    In metres it used to go in as the body, its root 100 times too close: 8 m of error."""
+    walk = load_bvh(FIXTURES / "dataset-1_walk_happy_002.bvh")
+    rig = built(walk)
+    keys = list(range(10)) + [25]
+    [own] = api.inbetween_clip(model, walk, keys, method="interpolation")
+    [out] = api.inbetween_clip(model, rig, keys, method="interpolation")
+    scale = standing_height(rig.skeleton) / standing_height(walk.skeleton)
+    gap = np.linalg.norm(global_positions(out) / scale - global_positions(own), axis=-1)[10:25]
+    assert gap.max() / standing_height(walk.skeleton) < 0.01
+    [gen] = api.inbetween_clip(model, rig, keys, seed=0)
+    truth = rig.resample(model.fps).slice(0, 26)
+    err = np.linalg.norm(global_positions(gen) - global_positions(truth), axis=-1)[10:25].mean()
+    assert err / standing_height(rig.skeleton) < 0.05  # 8.8 cm at 1.75 m; it was 845 cm in metres
