@@ -49,33 +49,42 @@ def best_twist(K: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return about_axis(axis, float(np.arctan2(np.trace(X.T @ K), -np.trace(X @ X @ K))))
 
 
-def fit_to_mean_pose(M, skeleton: Skeleton, frames: Motion, W, drivers, body_names, body_parents, body_offsets,
-                     joints, max_frames: int = 500) -> None:
+def fit_to_mean_pose(M, skeleton: Skeleton, frames: Motion, drivers, body_names, body_parents, body_offsets,
+                     absent_local, joints, max_frames: int = 500) -> None:
     """Turn ``M`` (B, 3, 3) in place for each body joint in ``joints`` (names; fitted in body order, parents
     first) so that its local rotation over (at most ``max_frames`` evenly spaced) frames of ``frames`` is closest
-    to ``BODY_MEAN_POSE``. Joints the rig lacks are left alone; their children are fitted through the body's
-    mean pose in their place."""
+    to ``BODY_MEAN_POSE``. Joints the rig lacks are not fitted; between a fitted joint and its nearest mapped
+    ancestor they take ``absent_local`` (B, 4), as ``rig_to_body`` gives them. With q that ancestor and R the
+    absent joints' rotations between, the body's local rotation is R^T M_q^T G_rig[q]^T G_rig[b] M_b (the world
+    turn W cancels), so only the two drivers' rotations are needed."""
+    order = sorted(body_names.index(n) for n in joints)
+    pairs = {}
+    for b in order:
+        q, R = body_parents[b], np.eye(3)
+        while q >= 0 and drivers[q] < 0:
+            R = _absent(absent_local, q) @ R
+            q = body_parents[q]
+        if drivers[b] >= 0 and q >= 0:
+            pairs[b] = (q, R)
+    if not pairs:
+        return
     step = max(1, frames.num_frames // max_frames)
-    mapped = [int(d) for d in drivers if d >= 0]
+    rig_joints = sorted({int(drivers[j]) for b, (q, _) in pairs.items() for j in (b, q)})
     G, _ = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
-                              joints=mapped)
-    mean = quat_to_rotmat(np.asarray(BODY_MEAN_POSE, dtype=np.float64))
-    T, B = len(G), len(body_names)
-    Gb = np.empty((T, B, 3, 3))
-    fit = set(joints)
-    for b, p in enumerate(body_parents):
-        if drivers[b] < 0:
-            Gb[:, b] = mean[b] if p < 0 else Gb[:, p] @ mean[b]
-            continue
-        Gb[:, b] = W @ G[:, drivers[b]] @ M[b]
-        if p < 0 or body_names[b] not in fit:
-            continue
-        K = (np.swapaxes(Gb[:, p], -1, -2) @ Gb[:, b]).sum(axis=0).T @ mean[b]  # sum of L_t^T, times the mean
+                              joints=rig_joints)
+    for b, (q, R) in pairs.items():
+        S = np.einsum("tji,tjk->ik", G[:, drivers[q]], G[:, drivers[b]])  # sum over frames of G_q^T G_b
+        K = (R.T @ M[q].T @ S @ M[b]).T @ _MEAN[b]
         aims = BODY_AIMS.get(body_names[b], ((), None))[0]
         if aims:
             bone = body_offsets[body_names.index(aims[0])]
-            N = best_twist(K, bone / np.linalg.norm(bone))
+            M[b] = M[b] @ best_twist(K, bone / np.linalg.norm(bone))
         else:
-            N = nearest_rotation(K)
-        M[b] = M[b] @ N
-        Gb[:, b] = Gb[:, b] @ N
+            M[b] = M[b] @ nearest_rotation(K)
+
+
+def _absent(absent_local, j) -> np.ndarray:
+    return quat_to_rotmat(np.asarray(absent_local[j], dtype=np.float64))
+
+
+_MEAN = quat_to_rotmat(np.asarray(BODY_MEAN_POSE, dtype=np.float64))

@@ -200,8 +200,8 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
     if frames is not None:
         planted = calibrate_limbs(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx, rig_leg)
         fit = MEAN_FIT_JOINTS + tuple(f for f in ("Foot_L", "Foot_R") if f not in planted)
-        fit_to_mean_pose(M, skeleton, frames, W, drivers, body.skeleton.names, body.skeleton.parents,
-                         body.local_positions, fit)
+        fit_to_mean_pose(M, skeleton, frames, drivers, body.skeleton.names, body.skeleton.parents,
+                         body.local_positions, body.reference_rotations, fit)
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
     return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread, (bi("Foot_L"), bi("Foot_R")))
 
