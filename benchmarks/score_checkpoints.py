@@ -33,6 +33,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-plant-feet", dest="plant_feet", action="store_false",
                     help="score the samples without the sampler's foot planting (sampling/plant.py)")
+    ap.add_argument("--no-smooth-keys", dest="smooth_keys", action="store_false",
+                    help="score the samples without the smoothing through the key poses (sampling/smooth_keys.py)")
     args = ap.parse_args()
     ds = load_dataset(args.data)
     Ts = " / ".join(map(str, TRANSITIONS))
@@ -42,7 +44,8 @@ def main():
         model = load_model(None if ck == "shipped" else ck)
         for scale in args.noise_scales:
             v = validation_benchmark(model, ds, split=args.split, windows=args.windows, seed=args.seed,
-                                     config=SampleConfig(noise_scale=scale, plant_feet=args.plant_feet))
+                                     config=SampleConfig(noise_scale=scale, plant_feet=args.plant_feet,
+                                                                       smooth_keys=args.smooth_keys))
             name = ck if args.noise_scales == [SampleConfig.noise_scale] else f"{ck}, noise scale {scale:g}"
             print(f"| {name} | " + " / ".join(f"{v[f'ratio_{T}']:.3f}" for T in TRANSITIONS) + " | "
                   + " / ".join(f"{v[f'mpe_ratio_{T}']:.3f}" for T in TRANSITIONS)

@@ -128,6 +128,19 @@ def test_editor_workflow(page, server_url, tmp_path):
     page.check("#plant-feet")
     page.fill("#noise-scale", str(SampleConfig().noise_scale))
 
+    # Smooth keys (on, as the library's default) reach the request: off and on, the same seed, two motions
+    # through the same key poses.
+    assert page.is_checked("#smooth-keys") and SampleConfig().smooth_keys
+    runs = []
+    for smooth in (False, True):
+        page.set_checked("#smooth-keys", smooth)
+        page.evaluate("window.previousResult = window.kinetweenEditor.state.result")
+        page.click("#generate")
+        page.wait_for_function("window.kinetweenEditor.state.result !== window.previousResult", timeout=30_000)
+        assert page.get_attribute("#status", "class") != "error", page.inner_text("#status")
+        runs.append(np.array(page.evaluate("window.kinetweenEditor.state.result.motions[0].positions")))
+    assert not np.allclose(runs[0], runs[1]) and np.allclose(runs[0][[0, 30, 50]], runs[1][[0, 30, 50]], atol=2e-3)
+
     # Three variants overlaid, with the interpolation for comparison; the screenshot of the README.
     page.fill("#samples", "3")
     page.check("#interp")

@@ -116,6 +116,9 @@ def add_sampler_args(p) -> None:
     p.add_argument("--no-plant-feet", dest="plant_feet", action="store_false",
                    help="keep the sample's own foot drift: by default the toes it plants are held still by its leg "
                    "rotations (docs/sampling.md \"Planted feet\"; planting by default: %(default)s)")
+    p.add_argument("--no-smooth-keys", dest="smooth_keys", action="store_false",
+                   help="keep the sample's own kink at each key pose: by default its generated frames are corrected "
+                   "so that each key is passed as smoothly as the motion around it (docs/sampling.md \"Smooth keys\")")
     p.add_argument("--seed", type=seed, default=0)
 
 
@@ -146,7 +149,7 @@ def sample_config(args) -> SampleConfig:
     return SampleConfig.from_options(sampler=args.sampler, num_inference_steps=args.num_inference_steps,
                                      eta=args.eta, noise_scale=args.noise_scale, blend_frames=args.blend_frames,
                                      impute=getattr(args, "impute", False), bf16=getattr(args, "bf16", False),
-                                     plant_feet=args.plant_feet)
+                                     plant_feet=args.plant_feet, smooth_keys=args.smooth_keys)
 
 
 def previews(args) -> tuple[str, ...]:

@@ -40,6 +40,8 @@ class SampleConfig:
     overlap: int = 15  # frames shared by consecutive windows of a long output
     # hold still the feet the sample plants (sampling/plant.py): only leg rotations of generated frames change
     plant_feet: bool = True
+    # take the kink out of the motion at each key pose (sampling/smooth_keys.py): only generated frames change
+    smooth_keys: bool = True
     bf16: bool = False
 
     def __post_init__(self):
@@ -59,7 +61,8 @@ class SampleConfig:
     @classmethod
     def from_options(cls, *, sampler: str | None = None, num_inference_steps: int | None = None,
                      eta: float | None = None, noise_scale: float | None = None, blend_frames: int | None = None,
-                     impute: bool = False, bf16: bool = False, plant_feet: bool | None = None) -> SampleConfig:
+                     impute: bool = False, bf16: bool = False, plant_feet: bool | None = None,
+                     smooth_keys: bool | None = None) -> SampleConfig:
         """The config of a request as the CLI and the server take it: an option left None is the default, and
         ``num_inference_steps=0`` is all of the model's diffusion steps. Raises ConfigError naming the option."""
         d = cls()
@@ -75,7 +78,8 @@ class SampleConfig:
                    eta=d.eta if eta is None else float(eta),
                    noise_scale=d.noise_scale if noise_scale is None else float(noise_scale),
                    blend_frames=d.blend_frames if blend_frames is None else blend_frames, impute=impute, bf16=bf16,
-                   plant_feet=d.plant_feet if plant_feet is None else bool(plant_feet))
+                   plant_feet=d.plant_feet if plant_feet is None else bool(plant_feet),
+                   smooth_keys=d.smooth_keys if smooth_keys is None else bool(smooth_keys))
 
 
 def check_seed(seed, what: str = "seed") -> int:

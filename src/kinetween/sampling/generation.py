@@ -1,8 +1,8 @@
 """The sampling core: windows of features in, generated windows out, in the frame they came in.
 
 ``generate`` canonicalises each row of known features at its first key frame (as in training), denoises it
-(``_sample_canonical``; ``_sample_constrained`` when partial keys or a path fix some dims), plants the feet
-(``sampling/plant.py``) and brings it back; ``impose_keys`` (``blend_keyframes``) then puts the known frames back
+(``_sample_canonical``; ``_sample_constrained`` when partial keys or a path fix some dims), smooths it through the
+key poses (``sampling/smooth_keys.py``), plants the feet (``sampling/plant.py``) and brings it back; ``impose_keys`` (``blend_keyframes``) then puts the known frames back
 exactly. ``inbetween_windows`` is the two together: the path every in-between takes (``sampling/inbetween.py``
 window by window, ``evaluate`` and the benchmarks), so what is scored is what users get.
 """
@@ -21,6 +21,7 @@ from kinetween.errors import KeyframeError
 from kinetween.sampling.baselines import BASELINES
 from kinetween.sampling.constraints import FeatureConstraints, constrained_condition, impose_yaw, masked_interpolation
 from kinetween.sampling.plant import plant_feet
+from kinetween.sampling.smooth_keys import smooth_through_keys
 
 assert METHODS == ("model", *BASELINES)  # config.METHODS names them without importing torch
 
@@ -163,6 +164,8 @@ def generate(model, known: torch.Tensor, keyframe_mask: torch.Tensor, pad_mask: 
                                                 - np.pi).float())
             c = c.to(device)
         g = _sample_canonical(model, canon.to(device), m.to(device), p, config, generator, c, on_step)
+        if config.smooth_keys:
+            g = smooth_through_keys(g, m, p, None if c is None else c.dims)
         if config.plant_feet:
             g = plant_feet(g, m.to(device), p, model.layout, model.skeleton, model.fps,
                            None if c is None else c.dims)

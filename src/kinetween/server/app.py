@@ -202,6 +202,7 @@ def _add_info_routes(app: FastAPI, server: Server) -> None:
         return {"kinetween": __version__, "samplers": list(SAMPLER_NAMES),
                 "defaults": {"sampler": d.sampler, "num_inference_steps": d.num_inference_steps, "eta": d.eta,
                              "noise_scale": d.noise_scale, "blend_frames": d.blend_frames, "plant_feet": d.plant_feet,
+                             "smooth_keys": d.smooth_keys,
                              "seed": 0, "num_samples": 1,
                              "context": STITCH_CONTEXT},
                 "limits": {"upload_bytes": server.upload_bytes, "max_clips": server.clips.max_clips,

@@ -32,7 +32,8 @@ def sample_config(req) -> SampleConfig:
     return SampleConfig.from_options(sampler=req.sampler, num_inference_steps=req.num_inference_steps, eta=req.eta,
                                      noise_scale=getattr(req, "noise_scale", None),
                                      blend_frames=getattr(req, "blend_frames", None),
-                                     plant_feet=getattr(req, "plant_feet", None))
+                                     plant_feet=getattr(req, "plant_feet", None),
+                                     smooth_keys=getattr(req, "smooth_keys", None))
 
 
 def rig_options(req) -> dict:

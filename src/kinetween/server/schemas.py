@@ -86,6 +86,8 @@ class _Sampling(_Body):
     noise_scale: StrictFloat | StrictInt | None = Field(None, description="scale of the starting noise (temperature)")
     plant_feet: StrictBool | None = Field(None, description="hold still the feet the sample plants (default: the "
                                           "library's, on; the CLI's --no-plant-feet is false)")
+    smooth_keys: StrictBool | None = Field(None, description="pass each key pose as smoothly as the motion around it "
+                                           "(default: the library's, on; the CLI's --no-smooth-keys is false)")
     include_positions: StrictBool = Field(True, description="return joint positions for display")
     include_bvh: StrictBool = Field(True, description="return the BVH text")
 

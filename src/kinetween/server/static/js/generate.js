@@ -14,7 +14,7 @@ const $ = (id) => document.getElementById(id);
 function samplingRequest() {
   return { seed: Number($("seed").value) || 0, sampler: $("sampler").value,
            num_inference_steps: Number($("steps").value), noise_scale: Number($("noise-scale").value),
-           plant_feet: $("plant-feet").checked };
+           plant_feet: $("plant-feet").checked, smooth_keys: $("smooth-keys").checked };
 }
 
 function constraintsRequest() {
