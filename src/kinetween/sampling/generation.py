@@ -2,8 +2,8 @@
 
 ``generate`` canonicalises each row of known features at its first key frame (as in training), denoises it
 (``_sample_canonical``; ``_sample_constrained`` when partial keys or a path fix some dims), smooths it through the
-key poses (``sampling/smooth_keys.py``), plants the feet (``sampling/plant.py``) and brings it back; ``impose_keys`` (``blend_keyframes``) then puts the known frames back
-exactly. ``inbetween_windows`` is the two together: the path every in-between takes (``sampling/inbetween.py``
+key poses (``sampling/smooth_keys.py``), plants the feet (``sampling/plant.py``) and brings it back;
+``impose_keys`` (``blend_keyframes``) then puts the known frames back exactly. ``inbetween_windows`` is the two together: the path every in-between takes (``sampling/inbetween.py``
 window by window, ``evaluate`` and the benchmarks), so what is scored is what users get.
 """
 
