@@ -62,3 +62,29 @@ def test_the_training_skeleton_in_metres_or_other_axes_in_betweens_as_itself(mod
     truth = rig.resample(model.fps).slice(0, 26)
     err = np.linalg.norm(global_positions(gen) - global_positions(truth), axis=-1)[10:25].mean()
     assert err / standing_height(rig.skeleton) < 0.05  # 8.8 cm at 1.75 m; it was 845 cm in metres
+
+
+def test_the_mean_pose_fit_on_the_calibrations_rotations_is_its_own_fit():
+    """The plan hands the limb calibration's forward kinematics on to the mean-pose fit (one pass over the frames,
+    not two): the fit must give the same M, bit for bit, as with its own forward kinematics of the same frames.
+    A rig with extra spine joints (the collars' ancestor found through them) and bones along Y."""
+    from kinetween.data.kinematics import forward_kinematics
+    from kinetween.data.mean_pose_fit import MEAN_FIT_JOINTS, fit_to_mean_pose, mean_fit_rig_joints
+    from kinetween.data.retarget_plan import default_body, make_plan
+
+    rig = rename(bones_along_y(load_bvh(FIXTURES / "dataset-2_run_active_001.bvh")), MIXAMO)
+    mapping = detect_mapping(rig.skeleton)
+    plan, body = make_plan(rig, mapping), default_body()
+    names, parents = body.skeleton.names, body.skeleton.parents
+    joints = MEAN_FIT_JOINTS + ("Foot_L", "Foot_R")
+    need = mean_fit_rig_joints(plan.drivers, names, parents, joints)
+    assert need and all(j >= 0 for j in need)
+    G, _ = forward_kinematics(rig.local_rotations, rig.local_positions, rig.skeleton.parents, joints=need)
+    fits = []
+    for given in (None, G):
+        M = np.array(plan.M, copy=True)
+        fit_to_mean_pose(M, rig.skeleton, rig, plan.drivers, names, parents, body.local_positions,
+                         body.reference_rotations, joints, G=given)
+        fits.append(M)
+    assert np.array_equal(fits[0], fits[1])
+    assert not np.allclose(fits[0], plan.M)  # the fit turned something: the comparison is not of two no-ops

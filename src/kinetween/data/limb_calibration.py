@@ -21,15 +21,16 @@ from kinetween.data.skeleton import Skeleton
 
 
 def calibrate_limbs(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx,
-                    rig_leg: float) -> set[str]:
+                    rig_leg: float, also=()) -> tuple[set[str], np.ndarray]:
     """``twist_hinges`` then ``plant_feet`` on one forward kinematics of at most about 2,000 evenly spaced frames of
-    ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place. Returns the feet
-    ``plant_feet`` could judge."""
+    ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place. ``also``: more rig
+    joints for the same forward kinematics (the mean-pose fit's, which then needs none of its own). Returns the
+    feet ``plant_feet`` could judge and the rig's global rotations in those frames (NaN for joints not computed)."""
     step = max(1, frames.num_frames // 2000)
     G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
-                              joints=_limb_joints(skeleton, drivers, starts, bidx))
+                              joints=sorted(set(_limb_joints(skeleton, drivers, starts, bidx)) | set(also)))
     twist_hinges(M, skeleton, G, P, W, drivers, starts, body_offsets, bidx)
-    return plant_feet(M, skeleton, G, P, frames.fps / step, W, drivers, starts, body_offsets, bidx, rig_leg)
+    return plant_feet(M, skeleton, G, P, frames.fps / step, W, drivers, starts, body_offsets, bidx, rig_leg), G
 
 
 def _limb_joints(skeleton: Skeleton, drivers, starts, bidx) -> list[int]:

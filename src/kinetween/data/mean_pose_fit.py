@@ -50,28 +50,24 @@ def best_twist(K: np.ndarray, axis: np.ndarray) -> np.ndarray:
 
 
 def fit_to_mean_pose(M, skeleton: Skeleton, frames: Motion, drivers, body_names, body_parents, body_offsets,
-                     absent_local, joints, max_frames: int = 500) -> None:
+                     absent_local, joints, max_frames: int = 500, G: np.ndarray | None = None) -> None:
     """Turn ``M`` (B, 3, 3) in place for each body joint in ``joints`` (names; fitted in body order, parents
     first) so that its local rotation over (at most ``max_frames`` evenly spaced) frames of ``frames`` is closest
     to ``BODY_MEAN_POSE``. Joints the rig lacks are not fitted; between a fitted joint and its nearest mapped
     ancestor they take ``absent_local`` (B, 4), as ``rig_to_body`` gives them. With q that ancestor and R the
     absent joints' rotations between, the body's local rotation is R^T M_q^T G_rig[q]^T G_rig[b] M_b (the world
-    turn W cancels), so only the two drivers' rotations are needed."""
-    order = sorted(body_names.index(n) for n in joints)
-    pairs = {}
-    for b in order:
-        q, R = body_parents[b], np.eye(3)
-        while q >= 0 and drivers[q] < 0:
-            R = _absent(absent_local, q) @ R
-            q = body_parents[q]
-        if drivers[b] >= 0 and q >= 0:
-            pairs[b] = (q, R)
+    turn W cancels), so only the two drivers' rotations are needed. ``G`` (N, J, 3, 3): the rig's global
+    rotations in evenly spaced frames of ``frames``, when already computed (``limb_calibration.calibrate_limbs``
+    hands its own on, with every joint ``mean_fit_rig_joints`` names); every (N // max_frames)-th is used."""
+    pairs = _pairs(drivers, body_names, body_parents, absent_local, joints)
     if not pairs:
         return
-    step = max(1, frames.num_frames // max_frames)
-    rig_joints = sorted({int(drivers[j]) for b, (q, _) in pairs.items() for j in (b, q)})
-    G, _ = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
-                              joints=rig_joints)
+    if G is None:
+        step = max(1, frames.num_frames // max_frames)
+        G, _ = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
+                                  joints=_rig_joints(drivers, pairs))
+    else:
+        G = G[::max(1, len(G) // max_frames)]
     for b, (q, R) in pairs.items():
         S = np.einsum("tji,tjk->ik", G[:, drivers[q]], G[:, drivers[b]])  # sum over frames of G_q^T G_b
         K = (R.T @ M[q].T @ S @ M[b]).T @ _MEAN[b]
@@ -81,6 +77,29 @@ def fit_to_mean_pose(M, skeleton: Skeleton, frames: Motion, drivers, body_names,
             M[b] = M[b] @ best_twist(K, bone / np.linalg.norm(bone))
         else:
             M[b] = M[b] @ nearest_rotation(K)
+
+
+def mean_fit_rig_joints(drivers, body_names, body_parents, joints) -> list[int]:
+    """The rig joints whose global rotations ``fit_to_mean_pose`` reads for ``joints``."""
+    return _rig_joints(drivers, _pairs(drivers, body_names, body_parents, None, joints))
+
+
+def _pairs(drivers, body_names, body_parents, absent_local, joints) -> dict:
+    """Body joint -> (its nearest mapped ancestor, the absent joints' rotation between; None without
+    ``absent_local``), for each mapped joint of ``joints`` that has one."""
+    pairs = {}
+    for b in sorted(body_names.index(n) for n in joints):
+        q, R = body_parents[b], np.eye(3)
+        while q >= 0 and drivers[q] < 0:
+            R = None if absent_local is None else _absent(absent_local, q) @ R
+            q = body_parents[q]
+        if drivers[b] >= 0 and q >= 0:
+            pairs[b] = (q, R)
+    return pairs
+
+
+def _rig_joints(drivers, pairs) -> list[int]:
+    return sorted({int(drivers[j]) for b, (q, _) in pairs.items() for j in (b, q)})
 
 
 def _absent(absent_local, j) -> np.ndarray:

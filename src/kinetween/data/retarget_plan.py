@@ -29,7 +29,7 @@ import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.limb_calibration import calibrate_limbs
-from kinetween.data.mean_pose_fit import MEAN_FIT_JOINTS, fit_to_mean_pose
+from kinetween.data.mean_pose_fit import MEAN_FIT_JOINTS, fit_to_mean_pose, mean_fit_rig_joints
 from kinetween.data.motion import Motion
 from kinetween.data.reference_pose import body_frames, bone_frame, leg_length, t_pose_direction, turn_onto, world_up
 from kinetween.data.rig_mapping import RigMapping, _chain, check_mapping
@@ -163,10 +163,13 @@ def _plan(skeleton: Skeleton, mapping: RigMapping, body: Body, reference, frames
         if drivers[b] >= 0:
             M[b] = G[drivers[b]].T @ W.T @ A[b].T @ S[b] @ Gb[b]
     if frames is not None:
-        planted = calibrate_limbs(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx, rig_leg)
+        names, parents = body.skeleton.names, body.skeleton.parents
+        also = mean_fit_rig_joints(drivers, names, parents, MEAN_FIT_JOINTS + ("Foot_L", "Foot_R"))
+        planted, G_frames = calibrate_limbs(M, skeleton, frames, W, drivers, starts, body.local_positions, bidx,
+                                            rig_leg, also)
         fit = MEAN_FIT_JOINTS + tuple(f for f in ("Foot_L", "Foot_R") if f not in planted)
-        fit_to_mean_pose(M, skeleton, frames, drivers, body.skeleton.names, body.skeleton.parents,
-                         body.local_positions, body.reference_rotations, fit)
+        fit_to_mean_pose(M, skeleton, frames, drivers, names, parents, body.local_positions,
+                         body.reference_rotations, fit, G=G_frames)
     spread = frozenset(bidx[b] for b in ("Spine", "Chest", "Neck"))
     return _Plan(drivers, chains, W, body_leg / rig_leg, M, G, d("Hips"), up, spread, (bi("Foot_L"), bi("Foot_R")))
 

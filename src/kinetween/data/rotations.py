@@ -119,7 +119,10 @@ def rotmat_to_euler(rotmat, order: str):
 def quat_to_rotmat(quat):
     """(..., 4) XYZW -> (..., 3, 3)."""
     xp, q = _xp(quat)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    if xp is np:  # the components as contiguous arrays: the same products, bit for bit, in half the time
+        x, y, z, w = np.ascontiguousarray(np.moveaxis(q, -1, 0))  # on a long clip (strided ones are slow)
+    else:
+        x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     x2, y2, z2, w2 = x * x, y * y, z * z, w * w
     xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
     return xp.stack((x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw),
