@@ -32,6 +32,11 @@ def windows_by_content(ds, split: str) -> dict[str, torch.Tensor]:
     return {k: torch.stack(v) for k, v in groups.items()}
 
 
+def is_locomotion(content: str) -> bool:
+    """Walks (straight, turning, sideways) and runs: the issue's "locomotion"."""
+    return content.startswith(("walk", "run"))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", default="datasets/bandai15")
@@ -49,6 +54,7 @@ def main():
     print(f"{args.split}: {total} windows\n| content | windows | L2P model / interpolation 5 / 15 / 30 | "
           "interpolation L2P 5 / 15 / 30 | joint error (cm) model vs interpolation 15 / 30 |\n|---|---|---|---|---|")
     summed = {T: [0.0, 0.0] for T in TRANSITIONS}
+    moving = {T: [0.0, 0.0] for T in TRANSITIONS}  # the locomotion contents (walks, turns, run) together
     for name in sorted(groups, key=lambda k: -len(groups[k])):
         cfg = SampleConfig(noise_scale=args.noise_scale, plant_feet=args.plant_feet)
         b = inbetweening_benchmark(model, ds, groups[name], stats, config=cfg,
@@ -58,12 +64,17 @@ def main():
         cm = " / ".join(f"{b['model'][str(T)]['mpe']:.1f} vs {b['interpolation'][str(T)]['mpe']:.1f}"
                         for T in TRANSITIONS[1:])
         for T, a, c in zip(TRANSITIONS, m, i):
-            summed[T][0] += a * len(groups[name])
-            summed[T][1] += c * len(groups[name])
+            for total_of in (summed, moving) if is_locomotion(name) else (summed,):
+                total_of[T][0] += a * len(groups[name])
+                total_of[T][1] += c * len(groups[name])
         print(f"| {name} | {len(groups[name])} ({100 * len(groups[name]) / total:.0f}%) | "
               + " / ".join(f"{a / c:.2f}" for a, c in zip(m, i)) + " | " + " / ".join(f"{c:.2f}" for c in i)
               + f" | {cm} |", flush=True)
-    print("| all (window-weighted) | " + f"{total} | " + " / ".join(f"{summed[T][0] / summed[T][1]:.2f}"
+    n_moving = sum(len(v) for k, v in groups.items() if is_locomotion(k))
+    if n_moving:
+        print(f"| locomotion: {', '.join(sorted(k for k in groups if is_locomotion(k)))} (window-weighted) | "
+              f"{n_moving} | " + " / ".join(f"{moving[T][0] / moving[T][1]:.3f}" for T in TRANSITIONS) + " | |")
+    print("| all (window-weighted) | " + f"{total} | " + " / ".join(f"{summed[T][0] / summed[T][1]:.3f}"
                                                               for T in TRANSITIONS) + " | |")
 
 
