@@ -88,3 +88,49 @@ def test_the_mean_pose_fit_on_the_calibrations_rotations_is_its_own_fit():
         fits.append(M)
     assert np.array_equal(fits[0], fits[1])
     assert not np.allclose(fits[0], plan.M)  # the fit turned something: the comparison is not of two no-ops
+
+
+def _ball_jointed_elbows(m, degrees: float = 25.0):
+    """The motion with each upper arm twisted about its bone by a turn that changes frame by frame and each forearm
+    turned back (the same joint positions and hands, bit for bit up to rounding), as a rig with ball-jointed elbows
+    animated by real capture has them: the forearm leaves the body's hinge plane."""
+    from kinetween.data.rotations import quat_to_rotmat, rotmat_to_quat
+
+    names, rot = m.skeleton.names, np.array(m.local_rotations, copy=True)
+    t = np.arange(m.num_frames)
+    for side, phase in (("L", 0.0), ("R", 1.3)):
+        u, lo = names.index(f"UpperArm_{side}"), names.index(f"LowerArm_{side}")
+        a = m.local_positions[0, lo] / np.linalg.norm(m.local_positions[0, lo])
+        k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        ang = np.radians(degrees) * np.sin(t / 9.0 + phase)
+        turn = np.eye(3) + np.sin(ang)[:, None, None] * k + (1 - np.cos(ang))[:, None, None] * (k @ k)
+        rot[:, u] = rotmat_to_quat(quat_to_rotmat(rot[:, u]) @ turn)
+        rot[:, lo] = rotmat_to_quat(np.swapaxes(turn, -1, -2) @ quat_to_rotmat(rot[:, lo]))
+    return type(m)(m.skeleton, m.fps, rot, m.local_positions)
+
+
+def test_ball_jointed_elbows_come_back_hinged():
+    """The walk fixture under Mixamo names with ball-jointed elbows (twisted +-25 degrees frame by frame, the
+    positions unchanged) goes onto the body as the same rig with the source's hinged elbows does: where an elbow
+    bends by more than 20 degrees, the upper arm's and forearm's rotations within 0.5 degrees of that (without the
+    per-frame hinge, ``limb_calibration.hinge_elbows``, they were up to 25 off, and on the ReActIdle rig the
+    forearm's features 8-11 std outside the training data's). The joint positions stay the source's."""
+    from kinetween.data.reference_pose import bent_frames
+
+    src = load_bvh(FIXTURES / "dataset-1_walk_happy_002.bvh")
+    hinged, ball = rename(src, MIXAMO), rename(_ball_jointed_elbows(src), MIXAMO)
+    assert np.allclose(global_positions(ball), global_positions(src), atol=1e-6)
+    on_body = {}
+    for name, rig in (("hinged", hinged), ("ball", ball)):
+        on_body[name], _ = rig_to_body(rig, detect_mapping(rig.skeleton))
+    names, P = src.skeleton.names, global_positions(src)
+    assert np.abs(global_positions(on_body["ball"])[:, 1:] - P[:, 1:]).max() < 0.1  # cm, all but the ground root
+    for side in "LR":
+        u, lo, h = (names.index(f"{j}_{side}") for j in ("UpperArm", "LowerArm", "Hand"))
+        bent = bent_frames(P[:, u], P[:, lo], P[:, h])
+        assert bent.sum() > 20
+        for j in (u, lo):
+            err = _angle_deg(on_body["ball"].local_rotations[bent, j], on_body["hinged"].local_rotations[bent, j])
+            twisted = _angle_deg(ball.local_rotations[bent, j], hinged.local_rotations[bent, j])
+            assert twisted.max() > 15  # the rig's own rotations are far off: the test can fail
+            assert err.max() < 0.5, f"{names[j]}: {err.max():.1f} degrees from the hinged rig's"

@@ -138,3 +138,49 @@ def forearm_twist(motion: Motion, pairs=(("LowerArm_L", "Hand_L"), ("LowerArm_R"
         rot[:, f] = np.asarray(quat_multiply(rot[:, f], twist))
         rot[:, h] = np.asarray(quat_multiply(quat_inverse(twist), q))
     return Motion(motion.skeleton, motion.fps, rot, motion.local_positions)
+
+
+# An elbow bent by less than this is nearly straight: its bend plane says little, so the turn fades in from 5 degrees.
+_HINGE_FADE_DEG = (5.0, 20.0)
+
+
+def hinge_elbows(Gb: np.ndarray, Lb: np.ndarray, body_parents, body_offsets, bidx, driven) -> None:
+    """Turn each upper arm about its bone, frame by frame, so that its elbow bends about the training body's hinge
+    (``rig_names.BODY_HINGES``: the forearm's bone in the plane across the upper arm's normal); the forearm's world
+    rotation stays, so every joint position and every rotation below the elbow is unchanged. ``Gb``, ``Lb``
+    (T, B, 3, 3): the body's global and local rotations, changed in place; ``driven`` (B,) bool.
+
+    Why: the training body's elbows bend about one axis in the upper arm's frame (the component of the forearm's
+    bone along it is 0 in every frame of the Bandai data, so its feature's std is the floor, 0.05), and so do the
+    CMU rigs' after ``twist_hinges``. A rig with ball-jointed elbows animated by real capture (ReActIdle) moves the
+    forearm out of that plane by 6 degrees (median) to 30 (95th percentile), which puts those features 8-11 std
+    outside anything trained on; in still idle windows the model answered with a step (7 cm of error where
+    interpolation has 0.1). The constant twist of ``twist_hinges`` fixes the mean plane, this the frames. The turn
+    fades in with the bend (from 5 to 20 degrees: a straight arm has no plane) and out for bends within 30 degrees
+    of sideways (where the nearer of the two in-plane directions switches), so it is continuous in the motion."""
+    r0, r1 = np.sin(np.radians(_HINGE_FADE_DEG))
+    for upper, (lower, end, normal, _) in BODY_HINGES.items():
+        if not upper.startswith("UpperArm"):
+            continue
+        u, lo, e = bidx[upper], bidx[lower], bidx[end]
+        if not (driven[u] and driven[lo]):
+            continue
+        a = body_offsets[lo] / np.linalg.norm(body_offsets[lo])  # the upper arm's bone in its frame
+        n = np.asarray(normal, dtype=np.float64)
+        h = n - a * (a @ n)
+        h /= np.linalg.norm(h)
+        target = -np.cross(a, h)  # where the forearm bends to, across the bone: (a x forearm) is along the normal
+        v = Lb[:, lo] @ (body_offsets[e] / np.linalg.norm(body_offsets[e]))  # the forearm's bone, upper arm's frame
+        across = v - np.outer(v @ a, a)
+        bend = np.linalg.norm(across, axis=-1)
+        phi = np.arctan2(np.cross(across, target) @ a, across @ target)  # the turn about a onto target
+        phi = np.where(np.abs(phi) > np.pi / 2, phi - np.sign(phi) * np.pi, phi)  # or onto -target (bent back)
+        weight = np.clip((bend - r0) / (r1 - r0), 0.0, 1.0) * np.clip((np.pi / 2 - np.abs(phi)) / np.radians(30), 0, 1)
+        phi = weight * phi
+        k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        s, c = np.sin(phi)[:, None, None], np.cos(phi)[:, None, None]
+        turn = np.eye(3) + s * k + (1.0 - c) * (k @ k)  # (T, 3, 3) about a by phi
+        Gb[:, u] = Gb[:, u] @ np.swapaxes(turn, -1, -2)
+        p = body_parents[u]
+        Lb[:, u] = Gb[:, u] if p < 0 else np.swapaxes(Gb[:, p], -1, -2) @ Gb[:, u]
+        Lb[:, lo] = turn @ Lb[:, lo]

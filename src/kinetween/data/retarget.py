@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from kinetween.data.kinematics import forward_kinematics
+from kinetween.data.limb_calibration import hinge_elbows
 from kinetween.data.motion import Motion, interpolate_poses
 from kinetween.data.reference_pose import rotmat_power
 from kinetween.data.retarget_plan import (Body, _Plan, _plan, _reference_pose, body_of_model,  # noqa: F401
@@ -111,6 +112,8 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
         else:
             Lb[:, b] = ref_local[b]
             Gb[:, b] = ref_local[b] if p < 0 else Gb[:, p] @ ref_local[b]
+    hinge_elbows(Gb, Lb, body.skeleton.parents, body.local_positions,
+                 {n: i for i, n in enumerate(body.skeleton.names)}, plan.drivers >= 0)
     pos = np.broadcast_to(body.local_positions, (T, B, 3)).copy()
     h = body.trajectory_joint
     if floor is None:
