@@ -176,10 +176,7 @@ def hinge_elbows(Gb: np.ndarray, Lb: np.ndarray, body_parents, body_offsets, bid
         phi = np.arctan2(np.cross(across, target) @ a, across @ target)  # the turn about a onto target
         phi = np.where(np.abs(phi) > np.pi / 2, phi - np.sign(phi) * np.pi, phi)  # or onto -target (bent back)
         weight = np.clip((bend - r0) / (r1 - r0), 0.0, 1.0) * np.clip((np.pi / 2 - np.abs(phi)) / np.radians(30), 0, 1)
-        phi = weight * phi
-        k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-        s, c = np.sin(phi)[:, None, None], np.cos(phi)[:, None, None]
-        turn = np.eye(3) + s * k + (1.0 - c) * (k @ k)  # (T, 3, 3) about a by phi
+        turn = about_axis(a, weight * phi)  # (T, 3, 3)
         Gb[:, u] = Gb[:, u] @ np.swapaxes(turn, -1, -2)
         p = body_parents[u]
         Lb[:, u] = Gb[:, u] if p < 0 else np.swapaxes(Gb[:, p], -1, -2) @ Gb[:, u]

@@ -111,10 +111,13 @@ def rotmat_power(R: np.ndarray, f: float) -> np.ndarray:
     return quat_to_rotmat(np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1))
 
 
-def about_axis(axis: np.ndarray, angle: float) -> np.ndarray:
-    """(3, 3) the rotation by ``angle`` radians about the unit ``axis``."""
+def about_axis(axis: np.ndarray, angle) -> np.ndarray:
+    """(3, 3) the rotation by ``angle`` radians about the unit ``axis``; (..., 3, 3) for an array of angles."""
     k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+    if np.ndim(angle) == 0:
+        return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
 def hinge_twist(frames: np.ndarray, p_upper, p_mid, p_end, bone: np.ndarray, normal: np.ndarray,
