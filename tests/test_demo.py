@@ -13,7 +13,7 @@ import torch
 from kinetween.api import SHIPPED_MODEL, load_bvh
 from kinetween.cli import main
 from kinetween.data.kinematics import global_positions
-from kinetween.demo import CLIPS, METHODS, format_summary, gap_error_cm, gap_plan, run_demo
+from kinetween.demo import CLIPS, METHODS, format_summary, gap_error_cm, gap_plan, run_demo, variant_keys
 from kinetween.evaluation.metrics import mean_position_error
 
 SHIPPED_CLIPS = sorted(CLIPS.glob("*.bvh"))
@@ -101,13 +101,25 @@ def test_demo_variants_share_the_keys_and_differ_between_them(demo_run):
     v = r["variants"]
     assert v["clip"] == r["preview_clip"] and v["seeds"] == [0, 1, 2] and len(v["errors_cm"]) == 3
     row = next(row for row in r["clips"] if row["clip"] == v["clip"])
-    assert v["errors_cm"][0] == pytest.approx(row["errors_cm"]["model"])  # the first variant is the scored one
     plan = gap_plan(row["frames"], r["fps"])
-    first = load_bvh(row["files"]["model"])
-    for s in v["seeds"][1:]:
-        other = load_bvh(r["files"][f"variant_{s}"])
-        keys = plan["keys"]
-        assert mean_position_error(global_positions(other)[keys], global_positions(first)[keys]) < 1e-2
-        assert not np.allclose(other.local_rotations, first.local_rotations)  # another motion through the same keys
-    assert v["spread_cm"] > 0 and "variants.gif" in r["files"]["variants_gif"]
+    assert v["keys"] == variant_keys(plan) == list(range(10)) + [10 + plan["gap"]]
+    truth = load_bvh(row["files"]["truth"])
+    variants = [load_bvh(r["files"][f"variant_{s}"]) for s in v["seeds"]]
+    g = [global_positions(m) for m in variants]
+    for m, pos, e in zip(variants, g, v["errors_cm"]):
+        assert m.num_frames == v["keys"][-1] + 1
+        # Every variant passes the same keys, the real ones.
+        assert mean_position_error(pos[v["keys"]], global_positions(truth)[v["keys"]]) < 1e-2
+        assert gap_error_cm(m, truth.slice(0, m.num_frames), plan["gap"]) == pytest.approx(e, rel=1e-3, abs=1e-3)
+    # The reported spread and the joint where they differ most are those of the written files.
+    gap = slice(10, 10 + plan["gap"])
+    pairs = [(a, b) for a in range(3) for b in range(a + 1, 3)]
+    spread = np.mean([np.linalg.norm(g[a][gap] - g[b][gap], axis=-1).mean() for a, b in pairs])
+    assert v["spread_cm"] == pytest.approx(spread, rel=1e-3)
+    far = v["most_apart"]
+    j = variants[0].skeleton.names.index(far["joint"])
+    assert max(np.linalg.norm(g[a][far["frame"], j] - g[b][far["frame"], j]) for a, b in pairs) == pytest.approx(
+        far["cm"], rel=1e-3)
+    assert far["cm"] > 5  # the variants differ visibly somewhere in the gap
+    assert "variants.gif" in r["files"]["variants_gif"]
     assert "Variants of" in format_summary(r)

@@ -8,8 +8,11 @@
 2. stitches a run into a walk with a 1-second transition;
 3. writes the BVH files of every gap (model, interpolation, truth) and the stitch, and GIFs of one example (key
    poses in red; a side-by-side interpolation | model | truth) and of the stitch;
-4. samples the example's gap with two more seeds (``variants.gif``, side by side), and says how far apart the
-   variants are and how close each is to the real motion: the same keys leave the model a choice.
+4. samples the example's gap three times (seeds seed .. seed + 2; ``variants.gif``, side by side) with the context
+   frames and only the gap's last pose as keys, so the keys leave the model a choice of how to arrive (with 10 key
+   frames after the gap the variants are nearly one motion: 0.45 cm apart on the kick), and says how far apart the
+   variants are (on average and at the joint and frame where they differ most) and how close each is to the real
+   motion.
 """
 
 from __future__ import annotations
@@ -31,6 +34,11 @@ CONTEXT = 10  # key frames before the gap and after it, as in the LaFAN1 set-up
 GAP_SECONDS = 2.0
 METHODS = ("model", "interpolation")
 NUM_VARIANTS = 3  # samples of the preview clip's gap, seeds seed .. seed + 2
+
+
+def variant_keys(plan: dict) -> list[int]:
+    """The variants' key frames: the context before the gap and the gap's last pose only (its end, not its exit)."""
+    return list(range(CONTEXT)) + [CONTEXT + plan["gap"]]
 
 
 def gap_plan(num_frames: int, fps: float) -> dict | None:
@@ -94,16 +102,21 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
                      "files": {k: str(v) for k, v in clip_files.items()}})
         if path == PREVIEW_CLIP or (preview is None and path == clips[-1]):
             preview = (motions, keys)
-            # Variants: other seeds through the same keys (the first is the one above), to show the choice a user has.
-            seeds = [seed + i for i in range(NUM_VARIANTS)]
-            variants = [generated] + [inbetween_clip(model, clip, keys, length=length, seed=s, **sampling)[0]
-                                      for s in seeds[1:]]
-            g = [global_positions(v)[CONTEXT:CONTEXT + gap] for v in variants]
-            spread = float(np.mean([np.linalg.norm(g[a] - g[b], axis=-1).mean()
-                                    for a in range(len(g)) for b in range(a + 1, len(g))]))
-            variant_info = {"clip": path.stem, "seeds": seeds, "spread_cm": spread,
-                            "errors_cm": [gap_error_cm(v, truth, gap) for v in variants]}
-            for s, v in zip(seeds[1:], variants[1:]):
+            # Variants: the same gap with only its last pose after it, so the keys leave a choice; one file per seed.
+            seeds, vkeys = [seed + i for i in range(NUM_VARIANTS)], variant_keys(plan)
+            vtruth = truth_full.slice(0, vkeys[-1] + 1)
+            variants = [inbetween_clip(model, clip, vkeys, length=vtruth.num_frames, seed=s, **sampling)[0]
+                        for s in seeds]
+            g = np.stack([global_positions(v)[CONTEXT:CONTEXT + gap] for v in variants])  # (variant, frame, joint, 3)
+            pairs = [(a, b) for a in range(len(g)) for b in range(a + 1, len(g))]
+            spread = float(np.mean([np.linalg.norm(g[a] - g[b], axis=-1).mean() for a, b in pairs]))
+            apart = np.max([np.linalg.norm(g[a] - g[b], axis=-1) for a, b in pairs], axis=0)  # (frame, joint)
+            frame, joint = np.unravel_index(int(np.argmax(apart)), apart.shape)
+            variant_info = {"clip": path.stem, "seeds": seeds, "keys": vkeys, "spread_cm": spread,
+                            "most_apart": {"cm": float(apart[frame, joint]), "frame": int(CONTEXT + frame),
+                                           "joint": clip.skeleton.names[joint]},
+                            "errors_cm": [gap_error_cm(v, vtruth, gap) for v in variants]}
+            for s, v in zip(seeds, variants):
                 files[f"variant_{s}"] = out_dir / f"{path.stem}_kinetween_seed{s}.bvh"
                 save_bvh(v, files[f"variant_{s}"])
         bar.update(1)
@@ -123,7 +136,8 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
         render_comparison([motions["interpolation"], motions["model"], motions["truth"]],
                           ["interpolation", "kinetween", "truth"], files["comparison_gif"], highlight=keys)
         files["variants_gif"] = out_dir / "variants.gif"
-        render_comparison(variants, [f"seed {s}" for s in variant_info["seeds"]], files["variants_gif"], highlight=keys)
+        render_comparison(variants, [f"seed {s}" for s in variant_info["seeds"]], files["variants_gif"],
+                          highlight=variant_info["keys"])
     if render:
         files["stitch_gif"] = out_dir / "stitch.gif"
         a = run.num_frames
@@ -158,7 +172,9 @@ def format_summary(result: dict) -> str:
         lines.append(f"  skipped {s['clip']}: {s['why']}")
     v = result.get("variants")
     if v:
-        lines.append(f"Variants of {v['clip']}'s gap (seeds {', '.join(map(str, v['seeds']))}): "
-                     f"{v['spread_cm']:.2f} cm apart on average, errors "
+        far = v["most_apart"]
+        lines.append(f"Variants of {v['clip']}'s gap with only its last pose after it (seeds "
+                     f"{', '.join(map(str, v['seeds']))}): {v['spread_cm']:.2f} cm apart on average, up to "
+                     f"{far['cm']:.1f} cm ({far['joint']}, frame {far['frame']}); errors "
                      + " / ".join(f"{e:.2f}" for e in v["errors_cm"]) + " cm (variants.gif)")
     return "\n".join(lines)
