@@ -12,7 +12,7 @@ from kinetween.data.bvh import load_bvh
 from kinetween.data.kinematics import global_positions
 from kinetween.data.motion import Motion
 from kinetween.data.retarget import body_to_rig, describe_mapping, detect_mapping, rig_to_body, standing_height
-from kinetween.data.rig_names import BODY_ANKLE_HEIGHT
+from kinetween.data.body import BODY_ANKLE_HEIGHT
 from kinetween.data.skeleton import Skeleton
 from rig_builders import SHARED, metres, z_up
 from rig_builders import walk_fixture  # noqa: F401 (the fixture `walk`)

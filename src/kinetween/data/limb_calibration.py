@@ -15,7 +15,7 @@ import numpy as np
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.reference_pose import about_axis, bent_frames, hinge_twist, signed_angle
-from kinetween.data.rig_names import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
+from kinetween.data.body import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
 from kinetween.data.rotations import quat_inverse, quat_multiply
 from kinetween.data.skeleton import Skeleton
 
@@ -43,7 +43,7 @@ def _limb_joints(skeleton: Skeleton, drivers, starts, bidx) -> list[int]:
 
 def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, bidx) -> None:
     """Turn each mapped upper arm, forearm, thigh and shin about its bone so that the motion's elbow and knee bends
-    have the body's normals in its frame (``reference_pose.hinge_twist``, ``rig_names.BODY_HINGES``); M is changed
+    have the body's normals in its frame (``reference_pose.hinge_twist``, ``body.BODY_HINGES``); M is changed
     in place. A hand, aligned with its forearm, turns with it (a foot has its own alignment, from the toes and the
     hips). Limbs the motion never bends keep the reference pose's twist.
     ``G``, ``P``: the rig's global rotations and positions in the motion's frames."""
@@ -74,7 +74,7 @@ def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, 
 def plant_feet(M, skeleton: Skeleton, G, P, fps: float, W, drivers, starts, body_offsets, bidx,
                rig_leg: float) -> set[str]:
     """Roll each mapped foot (and the toes, aligned with it) about its bone so that where the motion has it flat on
-    the floor, it stands as the training body's planted feet do (``rig_names.BODY_PLANTED_UP``); M is changed in
+    the floor, it stands as the training body's planted feet do (``body.BODY_PLANTED_UP``); M is changed in
     place. A foot's bone (ankle to ball, or to its End Site) fixes its alignment only up to a roll about that bone:
     the training skeleton's own rest pose (every bone along X) left its feet rolled by 180 degrees, CMU's and
     ReActIdle's by 20-35, their rotation features up to 7 std off the training data's. Only the roll: also tipping
@@ -146,7 +146,7 @@ _HINGE_FADE_DEG = (5.0, 20.0)
 
 def hinge_elbows(Gb: np.ndarray, Lb: np.ndarray, body_parents, body_offsets, bidx, driven) -> None:
     """Turn each upper arm about its bone, frame by frame, so that its elbow bends about the training body's hinge
-    (``rig_names.BODY_HINGES``: the forearm's bone in the plane across the upper arm's normal); the forearm's world
+    (``body.BODY_HINGES``: the forearm's bone in the plane across the upper arm's normal); the forearm's world
     rotation stays, so every joint position and every rotation below the elbow is unchanged. ``Gb``, ``Lb``
     (T, B, 3, 3): the body's global and local rotations, changed in place; ``driven`` (B,) bool.
 

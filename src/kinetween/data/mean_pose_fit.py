@@ -5,7 +5,7 @@ Retargeting fixes each body joint's rotation from where the rig's bones point; t
 rest pose and its bone axes, which mean nothing to the body. ``limb_calibration`` fixes the elbows, knees and feet
 from the motion's bends and planted feet. Here the rest is fitted: each joint's constant turn is the one that
 brings its local rotations over the motion's frames closest (chordal mean) to the training data's mean local
-rotation (``rig_names.BODY_MEAN_POSE``), parents first, about the bone where the joint has one (positions do not
+rotation (``body.BODY_MEAN_POSE``), parents first, about the bone where the joint has one (positions do not
 change), whole where it has none. Like the limb calibration this changes only ``M`` (G_body = W @ G_rig @ M), so
 the motion comes back to the rig exactly.
 """
@@ -17,7 +17,7 @@ import numpy as np
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.reference_pose import about_axis
-from kinetween.data.rig_names import BODY_AIMS, BODY_MEAN_POSE
+from kinetween.data.body import BODY_AIMS, BODY_MEAN_POSE
 from kinetween.data.rotations import quat_to_rotmat
 from kinetween.data.skeleton import Skeleton
 

@@ -26,7 +26,7 @@ from kinetween.data.retarget_plan import (Body, _Plan, _plan, _reference_pose, b
 from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain,  # noqa: F401
                                         check_mapping, detect_mapping, is_body_skeleton, load_mapping,
                                         mapping_from_json, mapping_to_json, save_mapping, standing_height, units_of)
-from kinetween.data.rig_names import BODY_ANKLE_HEIGHT, BODY_JOINTS
+from kinetween.data.body import BODY_ANKLE_HEIGHT, BODY_JOINTS
 from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError

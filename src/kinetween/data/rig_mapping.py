@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kinetween.data.rig_names import BODY_JOINTS, find_body_parts, rest_positions
+from kinetween.data.body import BODY_JOINTS
+from kinetween.data.rig_names import find_body_parts, rest_positions
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError, quote
 
