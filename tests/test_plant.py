@@ -116,15 +116,17 @@ def test_a_walk_keeps_its_steps(model):
     assert torch.allclose(after[fast].sum(), before[fast].sum(), rtol=0.05)
 
 
-def test_the_cli_and_the_server_can_turn_it_off():
+@pytest.mark.parametrize("field, flag", [("plant_feet", "--no-plant-feet"), ("smooth_keys", "--no-smooth-keys")])
+def test_the_cli_and_the_server_can_turn_each_finishing_step_off(field, flag):
+    """Planted feet and smooth keys (tests/test_smooth_keys.py): on by default, off with a flag or a request field."""
     p = Parser(prog="kinetween")
     add_sampler_args(p)
-    assert sample_config(p.parse_args([])).plant_feet is True
-    assert sample_config(p.parse_args(["--no-plant-feet"])).plant_feet is False
+    assert getattr(sample_config(p.parse_args([])), field) is True
+    assert getattr(sample_config(p.parse_args([flag])), field) is False
     from kinetween.server.inputs import sample_config as server_config
     from kinetween.server.schemas import InbetweenRequest
-    assert server_config(InbetweenRequest(clip="a", keyframes="0,5")).plant_feet is True
-    assert server_config(InbetweenRequest(clip="a", keyframes="0,5", plant_feet=False)).plant_feet is False
+    assert getattr(server_config(InbetweenRequest(clip="a", keyframes="0,5")), field) is True
+    assert getattr(server_config(InbetweenRequest(clip="a", keyframes="0,5", **{field: False})), field) is False
 
 
 def test_the_banded_solve_is_the_dense_solve():

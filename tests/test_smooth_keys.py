@@ -10,7 +10,6 @@ import torch
 
 from conftest import REAL
 from kinetween.api import inbetween_clip, load_bvh, load_model
-from kinetween.cli.args import Parser, add_sampler_args, sample_config
 from kinetween.data.kinematics import global_positions
 from kinetween.evaluation.metrics import velocity_pop
 from kinetween.sampling.inbetween import SampleConfig
@@ -94,14 +93,3 @@ def test_random_keys_pop_less_on_the_shipped_model(model):
         assert np.abs(P[keys] - truth[keys]).max() < 1e-3
         pops[smooth] = velocity_pop(P[:, 1:], mask)
     assert pops[True] < 0.75 * pops[False], pops
-
-
-def test_the_cli_and_the_server_can_turn_it_off():
-    p = Parser(prog="kinetween")
-    add_sampler_args(p)
-    assert sample_config(p.parse_args([])).smooth_keys is True
-    assert sample_config(p.parse_args(["--no-smooth-keys"])).smooth_keys is False
-    from kinetween.server.inputs import sample_config as server_config
-    from kinetween.server.schemas import InbetweenRequest
-    assert server_config(InbetweenRequest(clip="a", keyframes="0,5")).smooth_keys is True
-    assert server_config(InbetweenRequest(clip="a", keyframes="0,5", smooth_keys=False)).smooth_keys is False
