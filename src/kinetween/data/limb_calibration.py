@@ -12,21 +12,31 @@ from __future__ import annotations
 
 import numpy as np
 
+from kinetween.data.body import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.reference_pose import about_axis, bent_frames, hinge_twist, signed_angle
-from kinetween.data.body import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
 from kinetween.data.rotations import quat_inverse, quat_multiply
 from kinetween.data.skeleton import Skeleton
+
+# At most about this many evenly spaced frames of a clip are read by the calibrations (limbs, mean pose, floor):
+# 400 against 2,000 changes the calibrated rotations by at most 0.6 degrees on 9 clips of the three other rigs and
+# halves a first call's rig context (cmu_131/131_01.bvh, 994 frames: 21 -> 14 ms beside training).
+CALIBRATION_FRAMES = 400
+
+
+def calibration_step(num_frames: int) -> int:
+    """Every how many frames of a clip the calibrations read (``CALIBRATION_FRAMES`` at most, about)."""
+    return max(1, -(-num_frames // CALIBRATION_FRAMES))
 
 
 def calibrate_limbs(M, skeleton: Skeleton, frames: Motion, W, drivers, starts, body_offsets, bidx,
                     rig_leg: float, also=()) -> tuple[set[str], np.ndarray]:
-    """``twist_hinges`` then ``plant_feet`` on one forward kinematics of at most about 2,000 evenly spaced frames of
+    """``twist_hinges`` then ``plant_feet`` on one forward kinematics of ``CALIBRATION_FRAMES`` evenly spaced frames of
     ``frames`` (the plane of a bend or a planted foot needs no more); M is changed in place. ``also``: more rig
     joints for the same forward kinematics (the mean-pose fit's, which then needs none of its own). Returns the
     feet ``plant_feet`` could judge and the rig's global rotations in those frames (NaN for joints not computed)."""
-    step = max(1, frames.num_frames // 2000)
+    step = calibration_step(frames.num_frames)
     G, P = forward_kinematics(frames.local_rotations[::step], frames.local_positions[::step], skeleton.parents,
                               joints=sorted(set(_limb_joints(skeleton, drivers, starts, bidx)) | set(also)))
     twist_hinges(M, skeleton, G, P, W, drivers, starts, body_offsets, bidx)

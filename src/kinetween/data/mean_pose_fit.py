@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from kinetween.data.body import BODY_AIMS, BODY_MEAN_POSE
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
 from kinetween.data.reference_pose import about_axis
-from kinetween.data.body import BODY_AIMS, BODY_MEAN_POSE
 from kinetween.data.rotations import quat_to_rotmat
 from kinetween.data.skeleton import Skeleton
 

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from kinetween.data.body import BODY_ANKLE_HEIGHT, BODY_JOINTS
 from kinetween.data.kinematics import forward_kinematics
-from kinetween.data.limb_calibration import hinge_elbows
+from kinetween.data.limb_calibration import calibration_step, hinge_elbows
 from kinetween.data.motion import Motion, interpolate_poses
 from kinetween.data.reference_pose import rotmat_power
 from kinetween.data.retarget_plan import (Body, _Plan, _plan, _reference_pose, body_of_model,  # noqa: F401
@@ -26,7 +27,6 @@ from kinetween.data.retarget_plan import (Body, _Plan, _plan, _reference_pose, b
 from kinetween.data.rig_mapping import (MAPPING_FORMAT, MAPPING_VERSION, RigMapping, _chain,  # noqa: F401
                                         check_mapping, detect_mapping, is_body_skeleton, load_mapping,
                                         mapping_from_json, mapping_to_json, save_mapping, standing_height, units_of)
-from kinetween.data.body import BODY_ANKLE_HEIGHT, BODY_JOINTS
 from kinetween.data.rotations import quat_fix_sign_flips, quat_to_rotmat, rotmat_to_quat
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError
@@ -75,7 +75,7 @@ def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None, bo
     training skeleton's own proportions this is the rig's lower ankle on the 5th percentile, as before."""
     plan = plan or _plan(motion.skeleton, mapping, default_body(), None, motion)
     body = body or default_body()
-    step = max(1, motion.num_frames // 2000)  # the percentile needs no more frames
+    step = calibration_step(motion.num_frames)  # the percentile needs no more frames
     frames = Motion(motion.skeleton, motion.fps / step, motion.local_rotations[::step], motion.local_positions[::step])
     on_body, _ = rig_to_body(frames, mapping, body=body, floor=0.0, plan=plan)  # lift: ankle height - 0
     _, P = forward_kinematics(on_body.local_rotations, on_body.local_positions, body.skeleton.parents,

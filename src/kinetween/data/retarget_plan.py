@@ -27,13 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from kinetween.data.body import BODY_AIMS, BODY_JOINTS, BODY_STANDING_POSE
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.limb_calibration import calibrate_limbs
 from kinetween.data.mean_pose_fit import MEAN_FIT_JOINTS, fit_to_mean_pose, mean_fit_rig_joints
 from kinetween.data.motion import Motion
 from kinetween.data.reference_pose import body_frames, bone_frame, leg_length, t_pose_direction, turn_onto, world_up
 from kinetween.data.rig_mapping import RigMapping, _chain, check_mapping
-from kinetween.data.body import BODY_AIMS, BODY_JOINTS, BODY_STANDING_POSE
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError
 
