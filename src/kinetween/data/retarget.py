@@ -77,10 +77,21 @@ def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None, bo
     body = body or default_body()
     step = calibration_step(motion.num_frames)  # the percentile needs no more frames
     frames = Motion(motion.skeleton, motion.fps / step, motion.local_rotations[::step], motion.local_positions[::step])
-    on_body, _ = rig_to_body(frames, mapping, body=body, floor=0.0, plan=plan)  # lift: ankle height - 0
-    _, P = forward_kinematics(on_body.local_rotations, on_body.local_positions, body.skeleton.parents,
-                              joints=list(plan.feet))
-    low = float(np.percentile(P[:, list(plan.feet), 1].min(axis=1), 5))
+    # The body's ankles in its world with the lift of floor 0 (ankle height - 0), from the body's global rotations
+    # down the legs from the hips: what rig_to_body then forward kinematics would give, without the whole motion.
+    Gb, _, hips = _body_globals(frames, plan, body)
+    parents, offsets = body.skeleton.parents, body.local_positions
+    heights = []
+    for foot in plan.feet:
+        chain, j = [], foot
+        while j != body.trajectory_joint:
+            chain.append(j)
+            j = parents[j]
+        p = hips + _lift(plan, 0.0)
+        for j in reversed(chain):
+            p = p + Gb[:, parents[j]] @ offsets[j]
+        heights.append(p[:, 1])
+    low = float(np.percentile(np.minimum(*heights), 5))
     return (low - BODY_ANKLE_HEIGHT) / plan.scale
 
 
@@ -89,16 +100,9 @@ def _lift(plan: _Plan, floor: float) -> np.ndarray:
     return np.array([0.0, BODY_ANKLE_HEIGHT - plan.scale * floor, 0.0])
 
 
-def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None, reference_frame=None,
-                floor: float | None = None, plan: _Plan | None = None):
-    """A motion on the user's rig -> (the motion on the body, mask (B,) of the body joints the rig has).
-
-    Body joints the rig lacks keep the body's reference pose relative to their parent (the mask says they are
-    absent, so scoring can leave them out). ``reference_frame``: a frame of ``motion`` (or a one-frame Motion) to
-    use as the rig's reference pose instead of its rest offsets. ``floor``: the rig's floor height (``rig_floor``;
-    default: from ``motion``); give the same to ``body_to_rig``."""
-    body = body or default_body()
-    plan = plan or _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
+def _body_globals(motion: Motion, plan: _Plan, body: Body):
+    """A motion on the rig -> the body's global and local rotations (T, B, 3, 3) before the elbows' hinge, and its
+    hips' world position (T, 3) before the lift onto the floor."""
     G, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents,
                               joints=[int(d) for d in plan.drivers if d >= 0] + [plan.rig_root])
     T, B = motion.num_frames, body.skeleton.num_joints
@@ -112,13 +116,28 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
         else:
             Lb[:, b] = ref_local[b]
             Gb[:, b] = ref_local[b] if p < 0 else Gb[:, p] @ ref_local[b]
+    return Gb, Lb, plan.scale * (P[:, plan.rig_root] @ plan.W.T)
+
+
+def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None, reference_frame=None,
+                floor: float | None = None, plan: _Plan | None = None):
+    """A motion on the user's rig -> (the motion on the body, mask (B,) of the body joints the rig has).
+
+    Body joints the rig lacks keep the body's reference pose relative to their parent (the mask says they are
+    absent, so scoring can leave them out). ``reference_frame``: a frame of ``motion`` (or a one-frame Motion) to
+    use as the rig's reference pose instead of its rest offsets. ``floor``: the rig's floor height (``rig_floor``;
+    default: from ``motion``); give the same to ``body_to_rig``."""
+    body = body or default_body()
+    plan = plan or _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
+    Gb, Lb, hips = _body_globals(motion, plan, body)
+    T, B = motion.num_frames, body.skeleton.num_joints
     hinge_elbows(Gb, Lb, body.skeleton.parents, body.local_positions,
                  {n: i for i, n in enumerate(body.skeleton.names)}, plan.drivers >= 0)
     pos = np.broadcast_to(body.local_positions, (T, B, 3)).copy()
     h = body.trajectory_joint
     if floor is None:
         floor = rig_floor(motion, mapping, plan, body)
-    world = plan.scale * (P[:, plan.rig_root] @ plan.W.T) + _lift(plan, floor)
+    world = hips + _lift(plan, floor)
     hp = body.skeleton.parents[h]
     if hp >= 0:
         _, Pb = forward_kinematics(Lb[:, :h], pos[:, :h], body.skeleton.parents[:h])
