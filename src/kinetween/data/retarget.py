@@ -77,21 +77,11 @@ def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None, bo
     body = body or default_body()
     step = calibration_step(motion.num_frames)  # the percentile needs no more frames
     frames = Motion(motion.skeleton, motion.fps / step, motion.local_rotations[::step], motion.local_positions[::step])
-    # The body's ankles in its world with the lift of floor 0 (ankle height - 0), from the body's global rotations
-    # down the legs from the hips: what rig_to_body then forward kinematics would give, without the whole motion.
-    Gb, _, hips = _body_globals(frames, plan, body)
-    parents, offsets = body.skeleton.parents, body.local_positions
-    heights = []
-    for foot in plan.feet:
-        chain, j = [], foot
-        while j != body.trajectory_joint:
-            chain.append(j)
-            j = parents[j]
-        p = hips + _lift(plan, 0.0)
-        for j in reversed(chain):
-            p = p + Gb[:, parents[j]] @ offsets[j]
-        heights.append(p[:, 1])
-    low = float(np.percentile(np.minimum(*heights), 5))
+    # rig_to_body's rotations and placement without the elbows' hinge or the quaternions: the feet need neither.
+    Gb, Lb, hips = _body_globals(frames, plan, body)
+    pos = _placed(Gb, Lb, body, hips + _lift(plan, 0.0))  # lift: ankle height - 0
+    _, P = forward_kinematics(Lb, pos, body.skeleton.parents, joints=list(plan.feet))
+    low = float(np.percentile(P[:, list(plan.feet), 1].min(axis=1), 5))
     return (low - BODY_ANKLE_HEIGHT) / plan.scale
 
 
@@ -130,20 +120,25 @@ def rig_to_body(motion: Motion, mapping: RigMapping, *, body: Body | None = None
     body = body or default_body()
     plan = plan or _plan(motion.skeleton, mapping, body, _reference_pose(motion, reference_frame), motion)
     Gb, Lb, hips = _body_globals(motion, plan, body)
-    T, B = motion.num_frames, body.skeleton.num_joints
     hinge_elbows(Gb, Lb, body.skeleton.parents, body.local_positions,
                  {n: i for i, n in enumerate(body.skeleton.names)}, plan.drivers >= 0)
-    pos = np.broadcast_to(body.local_positions, (T, B, 3)).copy()
-    h = body.trajectory_joint
     if floor is None:
         floor = rig_floor(motion, mapping, plan, body)
-    world = hips + _lift(plan, floor)
+    pos = _placed(Gb, Lb, body, hips + _lift(plan, floor))
+    return Motion(body.skeleton, motion.fps, _to_quat(Lb), pos), plan.mask
+
+
+def _placed(Gb, Lb, body: Body, world) -> np.ndarray:
+    """(T, B, 3) the body's local translations with its trajectory joint at ``world`` (T, 3) in the body's world."""
+    T, B = Lb.shape[:2]
+    pos = np.broadcast_to(body.local_positions, (T, B, 3)).copy()
+    h = body.trajectory_joint
     hp = body.skeleton.parents[h]
     if hp >= 0:
         _, Pb = forward_kinematics(Lb[:, :h], pos[:, :h], body.skeleton.parents[:h])
         world = (np.swapaxes(Gb[:, hp], -1, -2) @ (world - Pb[:, hp])[..., None])[..., 0]
     pos[:, h] = world
-    return Motion(body.skeleton, motion.fps, _to_quat(Lb), pos), plan.mask
+    return pos
 
 
 def _base_frames(template: Motion, T: int, at, fps: float):
