@@ -10,7 +10,7 @@
    poses in red; a side-by-side interpolation | model | truth) and of the stitch;
 4. samples the example's gap three times (seeds seed .. seed + 2; ``variants.gif``, side by side) with the context
    frames and only the gap's last pose as keys, so the keys leave the model a choice of how to arrive (with 10 key
-   frames after the gap the variants are nearly one motion: 0.45 cm apart on the kick), and says how far apart the
+   frames after the gap the d 128 model's variants were nearly one motion: 0.45 cm apart on the kick), and says how far apart the
    variants are (on average and at the joint and frame where they differ most) and how close each is to the real
    motion.
 """

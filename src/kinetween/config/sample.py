@@ -28,12 +28,12 @@ class SampleConfig:
     num_inference_steps: int | None = 5  # sampling steps; None = all T of the schedule (diffusion.num_steps)
     eta: float = 0.0  # stochasticity of the DDIM update (0 = deterministic); only DDIM has this knob
     # the starting noise x_T is drawn as N(0, noise_scale²): below 1 trades variety for closeness to the keys'
-    # likeliest motion (a sampling temperature, not in the paper; 1 = the paper). 0.5, chosen on the validation split
+    # likeliest motion (a sampling temperature, not in the paper; 1 = the paper). 0.4, chosen on the validation split
     # (docs/sampling.md "Sampling temperature") as the lowest FID that keeps at least half of 1's Multimodality at
-    # both 10 and 20 random keys: for stage 6 on all the data's validation split, Multimodality 6.32 / 4.57 against
-    # 1's 9.70 / 7.80 (0.4, the earlier default: 5.35 / 3.77, under half at 20 keys), FID 1574 / 1220 against
-    # 2134 / 1516, L2P within 0.5% of 0.4's.
-    noise_scale: float = 0.5
+    # both 10 and 20 random keys: for the shipped d 192 model on all the data's validation split, Multimodality
+    # 5.75 / 3.75 against 1's 9.59 / 7.10 (60% / 53%), FID 689 / 469 against 0.5's 787 / 504 (the previous
+    # release, d 128, needed 0.5: 0.4 was under half at 20 keys).
+    noise_scale: float = 0.4
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
     blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
     # makes the correction vanish at key poses by construction, so no blend is needed: README "Key poses")

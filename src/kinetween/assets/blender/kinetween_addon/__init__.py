@@ -70,7 +70,7 @@ class KinetweenSettings(bpy.types.PropertyGroup):
     steps: IntProperty(name="Steps", default=5, min=0, max=10000,
                        description="sampling steps (0: all of the model's diffusion steps)")
     # the library's default (SampleConfig.noise_scale; the add-on runs without kinetween installed in Blender)
-    variety: FloatProperty(name="Variety", default=0.5, min=0.0, max=2.0, step=10,
+    variety: FloatProperty(name="Variety", default=0.4, min=0.0, max=2.0, step=10,
                            description="scale of the starting noise: lower is closer to the likeliest motion and "
                            "less varied between seeds; 1 is the paper's")
     key_source: EnumProperty(name="Key poses", default="KEYFRAMES", items=[
