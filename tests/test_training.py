@@ -279,6 +279,20 @@ def test_fine_tuning_starts_from_the_checkpoints_weights(tiny_checkpoint, tiny_m
     assert run.step == 3 and np.allclose(saved["data"]["residual_scale"], tiny_model.residual_scale)
 
 
+def test_fine_tuning_takes_the_checkpoints_model_settings(tiny_checkpoint, tmp_path):
+    # `kinetween train --init CK --config small`: the preset's training settings, the checkpoint's model (the shipped
+    # model is wider than the `small` preset), so the weights fit; --set model.* still applies on top.
+    from kinetween.training.setup import resolve_config
+
+    theirs = config_from_json(json.loads((tiny_checkpoint / "config.json").read_text())["config"]).model
+    assert theirs != get_preset("small").model
+    cfg = resolve_config("small", ["model.dropout=0.2"], init_from=tiny_checkpoint, steps=7)
+    assert cfg.model == dataclasses.replace(theirs, dropout=0.2)
+    assert cfg.train == dataclasses.replace(get_preset("small").train, steps=7)
+    assert resolve_config("small", init_from=tmp_path).model == get_preset("small").model  # not a checkpoint:
+    # init_weights names the problem when the run starts
+
+
 def test_an_older_runs_log_gets_the_new_columns(tmp_path):
     import csv
 

@@ -62,14 +62,19 @@ class TrainingRun:
     rank_batch: int  # this rank's part of the global batch_size
 
 
-def resolve_config(preset: str, overrides=(), *, resume_from=None, **changes) -> Config:
+def resolve_config(preset: str, overrides=(), *, resume_from=None, init_from=None, **changes) -> Config:
     """The run's Config: a preset (or, resuming, the run's own saved config) with ``--set`` overrides and the
     train fields in ``changes`` (steps, batch_size, lr, seed, bf16; None = unchanged). A resumed run keeps its own
-    settings; only what is given again changes."""
+    settings; only what is given again changes. Fine-tuning (``init_from``, a checkpoint folder) takes the
+    checkpoint's model settings in place of the preset's, so its weights fit (``--set model.*`` still applies;
+    ``init_weights`` refuses what would not fit)."""
     if resume_from is not None:
         cfg = apply_overrides(config_from_json(read_config(Path(resume_from) / "last")["config"]), list(overrides))
     else:
-        cfg = apply_overrides(get_preset(preset), list(overrides))
+        cfg = get_preset(preset)
+        if init_from is not None and (Path(init_from) / "config.json").is_file():
+            cfg = replace(cfg, model=config_from_json(read_config(Path(init_from))["config"]).model)
+        cfg = apply_overrides(cfg, list(overrides))
     changes = {k: v for k, v in changes.items() if v is not None}
     return replace(cfg, train=replace(cfg.train, **changes)) if changes else cfg
 
