@@ -289,8 +289,8 @@ def test_fine_tuning_takes_the_checkpoints_model_settings(tiny_checkpoint, tmp_p
     cfg = resolve_config("small", ["model.dropout=0.2"], init_from=tiny_checkpoint, steps=7)
     assert cfg.model == dataclasses.replace(theirs, dropout=0.2)
     assert cfg.train == dataclasses.replace(get_preset("small").train, steps=7)
-    assert resolve_config("small", init_from=tmp_path).model == get_preset("small").model  # not a checkpoint:
-    # init_weights names the problem when the run starts
+    # not a checkpoint: the preset's model, and init_weights names the problem when the run starts
+    assert resolve_config("small", init_from=tmp_path).model == get_preset("small").model
 
 
 def test_an_older_runs_log_gets_the_new_columns(tmp_path):

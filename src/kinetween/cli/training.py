@@ -41,8 +41,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument("--init", metavar="CHECKPOINT", default=None,
                    help="fine-tune: start from this checkpoint's weights (e.g. RUN/best or the shipped model's folder) "
-                        "with a new optimizer and learning-rate schedule and the checkpoint's model settings (--config gives the "
-                        "training settings)")
+                        "with a new optimizer and learning-rate schedule and the checkpoint's model settings "
+                        "(--config gives the training settings)")
     add_device(p)
     p.set_defaults(func=cmd_train)
     _add_evaluate(sub)
@@ -100,10 +100,10 @@ def cmd_train(args) -> int:
 
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun rank 0 holds the run's lock; the others would fail on it
         recover_run(args.out)  # a save cut short by a kill is completed before the run folder is read
-    cfg = resolve_config(args.config, args.set, resume_from=args.out if args.resume else None,
-                         init_from=None if args.resume else args.init, steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, bf16=args.bf16)
     if args.init is not None and args.resume:
         raise ConfigError("--init: a resumed run continues from its own checkpoint; give --init or --resume, not both")
+    cfg = resolve_config(args.config, args.set, resume_from=args.out if args.resume else None, init_from=args.init,
+                         steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, bf16=args.bf16)
     result = train(cfg, args.data, args.out, resume=args.resume, device=args.device,
                    val_benchmark=validation_benchmark, init_from=args.init, position_std=scored_position_std)
     if int(os.environ.get("RANK", "0")) != 0:  # under torchrun only rank 0 tracks best/ and reports
