@@ -43,18 +43,24 @@ def global_positions(motion):
     return forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents)[1]
 
 
+def with_ancestors(joints, parents) -> np.ndarray:
+    """(J,) bool: ``joints`` and every ancestor of theirs (None: all joints)."""
+    need = np.ones(len(parents), dtype=bool)
+    if joints is not None:
+        need[:] = False
+        for j in joints:
+            while j >= 0 and not need[j]:
+                need[j], j = True, parents[j]
+    return need
+
+
 def _forward_kinematics_numpy(local_rotations, local_positions, parents, joints=None):
     """``forward_kinematics`` on numpy arrays, joint-major inside: each joint's frames are one contiguous block,
     so every step's matrix products run on contiguous stacks (faster on a long clip than the (..., J, 3, 3)
     layout, where a joint's frames are strided). The products are the same, so are the values, bit for bit; the
     results are views of the joint-major arrays with the joint axis moved back (..., J, 3, 3)."""
     J = len(parents)
-    need = np.ones(J, dtype=bool)
-    if joints is not None:
-        need[:] = False
-        for j in joints:
-            while j >= 0 and not need[j]:
-                need[j], j = True, parents[j]
+    need = with_ancestors(joints, parents)
     idx = np.flatnonzero(need)
     at = np.cumsum(need) - 1  # joint -> its row in the needed joints' arrays
     R = np.asarray(local_rotations)

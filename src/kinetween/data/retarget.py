@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from kinetween.data.body import BODY_ANKLE_HEIGHT, BODY_JOINTS
-from kinetween.data.kinematics import forward_kinematics
+from kinetween.data.kinematics import forward_kinematics, with_ancestors
 from kinetween.data.limb_calibration import calibration_step, hinge_elbows
 from kinetween.data.motion import Motion, interpolate_poses
 from kinetween.data.reference_pose import rotmat_power
@@ -77,8 +77,9 @@ def rig_floor(motion: Motion, mapping: RigMapping, plan: _Plan | None = None, bo
     body = body or default_body()
     step = calibration_step(motion.num_frames)  # the percentile needs no more frames
     frames = Motion(motion.skeleton, motion.fps / step, motion.local_rotations[::step], motion.local_positions[::step])
-    # rig_to_body's rotations and placement without the elbows' hinge or the quaternions: the feet need neither.
-    Gb, Lb, hips = _body_globals(frames, plan, body)
+    # rig_to_body's rotations and placement without the elbows' hinge or the quaternions, and only down the legs:
+    # the feet need nothing else.
+    Gb, Lb, hips = _body_globals(frames, plan, body, joints=plan.feet)
     pos = _placed(Gb, Lb, body, hips + _lift(plan, 0.0))  # lift: ankle height - 0
     _, P = forward_kinematics(Lb, pos, body.skeleton.parents, joints=list(plan.feet))
     low = float(np.percentile(P[:, list(plan.feet), 1].min(axis=1), 5))
@@ -90,16 +91,21 @@ def _lift(plan: _Plan, floor: float) -> np.ndarray:
     return np.array([0.0, BODY_ANKLE_HEIGHT - plan.scale * floor, 0.0])
 
 
-def _body_globals(motion: Motion, plan: _Plan, body: Body):
+def _body_globals(motion: Motion, plan: _Plan, body: Body, joints=None):
     """A motion on the rig -> the body's global and local rotations (T, B, 3, 3) before the elbows' hinge, and its
-    hips' world position (T, 3) before the lift onto the floor."""
+    hips' world position (T, 3) before the lift onto the floor. ``joints``: the body joints needed (None: all);
+    only they and their ancestors are computed (the same values; the others' rows are left unset)."""
+    parents = body.skeleton.parents
+    need = with_ancestors(joints, parents)
     G, P = forward_kinematics(motion.local_rotations, motion.local_positions, motion.skeleton.parents,
-                              joints=[int(d) for d in plan.drivers if d >= 0] + [plan.rig_root])
+                              joints=[int(d) for d, n in zip(plan.drivers, need) if d >= 0 and n] + [plan.rig_root])
     T, B = motion.num_frames, body.skeleton.num_joints
     ref_local = quat_to_rotmat(body.reference_rotations)
     Gb = np.empty((T, B, 3, 3))
     Lb = np.empty((T, B, 3, 3))
-    for b, p in enumerate(body.skeleton.parents):
+    for b, p in enumerate(parents):
+        if not need[b]:
+            continue
         if plan.drivers[b] >= 0:
             Gb[:, b] = plan.W @ G[:, plan.drivers[b]] @ plan.M[b]
             Lb[:, b] = Gb[:, b] if p < 0 else np.swapaxes(Gb[:, p], -1, -2) @ Gb[:, b]
