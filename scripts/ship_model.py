@@ -41,6 +41,9 @@ def main():
     ap.add_argument("--eval", help="evaluate --json output of the test split, quoted in the model card")
     ap.add_argument("--out", default=str(SHIPPED_MODEL))
     ap.add_argument("--notes", help="a Markdown file appended to the model card as its Notes section")
+    ap.add_argument("--also-trained-on", action="append", default=[], metavar="SOURCE",
+                    help="another data source of the training (its name, licence and acknowledgement, as its "
+                         "provider asks), one line of the card each; repeatable")
     ap.add_argument("--data-command", default="kinetween prepare ../shared/data/bandai_namco --out datasets/bandai15",
                     help="the prepare command of the checkpoint's training data, quoted in the card")
     args = ap.parse_args()
@@ -53,6 +56,7 @@ def main():
     card = [f"# kinetween shipped model ({meta['info'].get('parameters', 0) / 1e6:.2f} M parameters)", "",
             "**Licence: CC BY-NC 4.0 (non-commercial).** Trained on the Bandai Namco Research Motion Dataset.",
             f"Attribution: \"{ATTRIBUTION}\".", "",
+            *(line for a in args.also_trained_on for line in (f"Also trained on: {a}", "")),
             "## Training", "",
             f"- config: `small` preset, as saved in `config.json` (model {json.dumps(meta['config']['model'])})",
             *_steps_lines(meta["info"], cfg, chosen_on),

@@ -276,11 +276,12 @@ def test_fix_feet_reduces_skating_on_real_clips_and_keeps_keys(model):
     before = after = 0.0  # skating beyond the real clip's own on the same frames (the kick's capture slides too)
     for clip_path in (WALK, KICK, RUN):
         clip = load_bvh(clip_path).resample(model.fps)
-        n = min(clip.num_frames, 60)
+        n = min(clip.num_frames, 75)
         # sparse poses, so most of the motion is generated: with 10 context frames, or with a key in the middle, the
         # shipped model's own output hardly skates on these clips any more (its foot-contact term), and a test of
-        # --fix-feet needs skating to remove; two poses at each end of 4 s leave it some on the walk (the d 192
-        # model: none over 41 frames, 0.047 over 60; the run, 34 frames, 0.008)
+        # --fix-feet needs skating to remove; two poses at each end of the whole clip (at most 5 s) leave it some on
+        # the walk (the shipped model, 68 frames: 0.026 -> 0 with --fix-feet; over 41 frames it has none; over 60,
+        # 0.047 -> 0.004, one sliding frame the contact detector does not call planted)
         keys = [0, 1, n - 2, n - 1]
         # --fix-feet on the sample itself (the default sampler's own planting, sampling/plant.py, leaves it nothing
         # to remove on these clips: tests/test_plant.py)

@@ -120,8 +120,8 @@ def test_demo_variants_share_the_keys_and_differ_between_them(demo_run):
     j = variants[0].skeleton.names.index(far["joint"])
     assert max(np.linalg.norm(g[a][far["frame"], j] - g[b][far["frame"], j]) for a, b in pairs) == pytest.approx(
         far["cm"], rel=1e-3)
-    # Three samples, not one motion three times (the shipped d 192 model at the default temperature: 0.36 cm apart
-    # on average, up to 1.9 cm; the d 128 model before it, at 0.5: up to 19.8 cm). How varied the samples are is
+    # Three samples, not one motion three times (the shipped d 192 model at the default temperature: 0.37 cm apart
+    # on average, up to 2.3 cm; the d 128 model before it, at 0.5: up to 19.8 cm). How varied the samples are is
     # measured by the benchmark's Multimodality (README "Results"), not pinned here.
     assert far["cm"] > 1 and spread > 0.1
     assert "variants.gif" in r["files"]["variants_gif"]

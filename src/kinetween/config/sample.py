@@ -31,8 +31,8 @@ class SampleConfig:
     # likeliest motion (a sampling temperature, not in the paper; 1 = the paper). 0.4, chosen on the validation split
     # (docs/sampling.md "Sampling temperature") as the lowest FID that keeps at least half of 1's Multimodality at
     # both 10 and 20 random keys: for the shipped d 192 model on all the data's validation split, Multimodality
-    # 5.75 / 3.75 against 1's 9.59 / 7.10 (60% / 53%), FID 689 / 469 against 0.5's 787 / 504 (the previous
-    # release, d 128, needed 0.5: 0.4 was under half at 20 keys).
+    # 5.79 / 3.72 against 1's 9.48 / 7.02 (61% / 53%), FID 694 / 475 against 0.5's 793 / 507 (the d 128 model
+    # needed 0.5: 0.4 was under half at 20 keys).
     noise_scale: float = 0.4
     impute: bool = False  # also impose the (noised) key poses on x_t at every step
     blend_frames: int = 0  # spread the final key-pose correction over this many neighbours (the key envelope
