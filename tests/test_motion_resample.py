@@ -130,3 +130,28 @@ def _lerp_slerp(m: Motion, times) -> Motion:
     rot = quat_slerp(m.local_rotations[i0], m.local_rotations[i1], np.repeat(w[:, None], J, axis=1))
     pos = m.local_positions[i0] * (1 - w[:, None, None]) + m.local_positions[i1] * w[:, None, None]
     return Motion(m.skeleton, m.fps, np.ascontiguousarray(rot), pos)
+
+
+@pytest.mark.parametrize("degree", [3, 5])
+def test_few_key_poses_use_the_splines_weights_with_the_splines_values(degree):
+    """Through at most 64 poses the spline is applied as cached weights (data.motion._spline_weights): the values
+    must be scipy's own spline through the same poses, at uneven key times, new times outside the keys included."""
+    from scipy.interpolate import CubicSpline, make_interp_spline
+
+    rng = np.random.default_rng(3)
+    times = np.sort(rng.choice(np.arange(200), 12, replace=False)) / 15.0
+    pos = rng.normal(size=(12, 5, 3))
+    rot = rng.normal(size=(12, 5, 4))
+    rot /= np.linalg.norm(rot, axis=-1, keepdims=True)
+    for i in range(1, len(rot)):  # already continuous along time, as interpolate_poses makes them
+        rot[i] *= np.where(np.sum(rot[i] * rot[i - 1], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    new = np.linspace(times[0] - 0.2, times[-1] + 0.2, 90)
+    clipped = np.clip(new, times[0], times[-1])
+    spline = CubicSpline(times, pos, axis=0) if degree == 3 else make_interp_spline(times, pos, k=5, axis=0)
+    got_rot, got_pos = interpolate_poses(times, rot, pos, new, degree=degree)
+    assert np.abs(got_pos - spline(clipped)).max() < 1e-12
+    q = (CubicSpline(times, rot, axis=0) if degree == 3 else make_interp_spline(times, rot, k=5, axis=0))(clipped)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    assert np.abs(np.abs(np.sum(got_rot * q, axis=-1)) - 1).max() < 1e-12  # the same rotations (sign aside)
+    again = interpolate_poses(times, rot, pos + 1.0, new, degree=degree)[1]  # the cached weights, other values
+    assert np.abs(again - (spline(clipped) + 1.0)).max() < 1e-12

@@ -134,3 +134,13 @@ def test_ball_jointed_elbows_come_back_hinged():
             twisted = _angle_deg(ball.local_rotations[bent, j], hinged.local_rotations[bent, j])
             assert twisted.max() > 15  # the rig's own rotations are far off: the test can fail
             assert err.max() < 0.5, f"{names[j]}: {err.max():.1f} degrees from the hinged rig's"
+
+
+def test_cross_of_stacks_is_numpys_bit_for_bit():
+    from kinetween.data.reference_pose import cross
+
+    rng = np.random.default_rng(0)
+    for sa, sb in (((3,), (3,)), ((11, 3), (3,)), ((3,), (4, 3)), ((5, 7, 3), (5, 7, 3)), ((6, 1, 3), (1, 4, 3))):
+        a, b = rng.normal(size=sa), rng.normal(size=sb)
+        assert np.array_equal(cross(a, b), np.cross(a, b)), (sa, sb)
+    assert np.array_equal(cross(np.ones(3, np.float32), np.arange(3.0)), np.cross(np.ones(3), np.arange(3.0)))

@@ -15,7 +15,7 @@ import numpy as np
 from kinetween.data.body import BODY_AIMS, BODY_HINGES, BODY_PLANTED_UP, PLANTED_SPREAD_DEG
 from kinetween.data.kinematics import forward_kinematics
 from kinetween.data.motion import Motion
-from kinetween.data.reference_pose import about_axis, bent_frames, hinge_twist, signed_angle
+from kinetween.data.reference_pose import about_axis, bent_frames, cross, hinge_twist, signed_angle
 from kinetween.data.rotations import quat_inverse, quat_multiply
 from kinetween.data.skeleton import Skeleton
 
@@ -23,6 +23,7 @@ from kinetween.data.skeleton import Skeleton
 # 400 against 2,000 changes the calibrated rotations by at most 0.6 degrees on 9 clips of the three other rigs and
 # halves a first call's rig context (cmu_131/131_01.bvh, 994 frames: 21 -> 14 ms beside training).
 CALIBRATION_FRAMES = 400
+_MIN_BENT_FRAMES = 5  # a limb bent (by more than 20 degrees) in fewer calibration frames keeps its reference twist
 
 
 def calibration_step(num_frames: int) -> int:
@@ -67,12 +68,17 @@ def twist_hinges(M, skeleton: Skeleton, G, P, W, drivers, starts, body_offsets, 
             p_end = P[:, drivers[bm]] + G[:, drivers[bm]] @ skeleton.end_sites[int(drivers[bm])]
         else:
             continue
-        limb = (P[:, drivers[bu]] @ W.T, P[:, starts[bm]] @ W.T, p_end @ W.T)
-        bent = bent_frames(*limb)  # hinge_twist reads only these frames: the rotations of the others are not made
-        limb = tuple(p[bent] for p in limb)
+        limb = (P[:, drivers[bu]], P[:, starts[bm]], p_end)  # bends are the same in the rig's world
+        bent = bent_frames(*limb)
+        if bent.sum() < _MIN_BENT_FRAMES:
+            continue  # never bent enough to tell: the reference pose's twist stays
+        c = cross(limb[1][bent] - limb[0][bent], limb[2][bent] - limb[1][bent])
+        c /= np.linalg.norm(c, axis=-1, keepdims=True)
         turns = []
         for b, bone, normal in ((bu, body_offsets[bm], normal_upper), (bm, body_offsets[be], normal_mid)):
-            angle = hinge_twist(W @ G[bent, drivers[b]] @ M[b], *limb, bone, np.asarray(normal))
+            # the mean unit normal in the joint's body frame, (W G M)^T c_body = M^T G^T c_rig, summed over frames
+            n = M[b].T @ np.einsum("tji,tj->i", G[bent, drivers[b]], c) / bent.sum()
+            angle = hinge_twist(n, bone, np.asarray(normal))
             turns.append(None if angle is None else about_axis(bone / np.linalg.norm(bone), angle))
         for b, turn in zip((bu, bm), turns):
             if turn is not None:
@@ -179,11 +185,11 @@ def hinge_elbows(Gb: np.ndarray, Lb: np.ndarray, body_parents, body_offsets, bid
         n = np.asarray(normal, dtype=np.float64)
         h = n - a * (a @ n)
         h /= np.linalg.norm(h)
-        target = -np.cross(a, h)  # where the forearm bends to, across the bone: (a x forearm) is along the normal
+        target = -cross(a, h)  # where the forearm bends to, across the bone: (a x forearm) is along the normal
         v = Lb[:, lo] @ (body_offsets[e] / np.linalg.norm(body_offsets[e]))  # the forearm's bone, upper arm's frame
         across = v - np.outer(v @ a, a)
         bend = np.linalg.norm(across, axis=-1)
-        phi = np.arctan2(np.cross(across, target) @ a, across @ target)  # the turn about a onto target
+        phi = np.arctan2(cross(across, target) @ a, across @ target)  # the turn about a onto target
         phi = np.where(np.abs(phi) > np.pi / 2, phi - np.sign(phi) * np.pi, phi)  # or onto -target (bent back)
         weight = np.clip((bend - r0) / (r1 - r0), 0.0, 1.0) * np.clip((np.pi / 2 - np.abs(phi)) / np.radians(30), 0, 1)
         turn = about_axis(a, weight * phi)  # (T, 3, 3)

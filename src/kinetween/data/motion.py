@@ -6,6 +6,7 @@ Operations return new motions and never modify their input.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -126,20 +127,21 @@ def interpolate_poses(times, local_rotations, local_positions, new_times, degree
     tc = np.clip(tn, t[0], t[-1])
     if len(t) == 1:
         return np.repeat(q, len(tn), axis=0), np.repeat(p, len(tn), axis=0)
-    from scipy.interpolate import CubicSpline, make_interp_spline
-
-    if degree >= 5 and len(t) > 5:
-        spline = lambda y: make_interp_spline(t, y, k=5, axis=0)  # noqa: E731
-    elif degree >= 3:
-        spline = lambda y: CubicSpline(t, y, axis=0)  # noqa: E731
-    else:
+    if degree < 3:
         raise ValueError(f"interpolate_poses: degree must be 3 or 5, got {degree}")
+    k = 5 if degree >= 5 and len(t) > 5 else 3
+    if len(t) <= _FEW_POSES and len(tc) <= _FEW_TIMES:  # key poses: the spline as its weights, made once
+        w = _spline_weights(t.tobytes(), tc.tobytes(), k)
+        spline = lambda y: w @ y.reshape(len(t), -1)  # noqa: E731
+    else:
+        spline = lambda y: _spline(t, y, k)(tc).reshape(len(tc), -1)  # noqa: E731
     qc = _continuous_quats(q)
     if qc.shape[:-1] == p.shape[:-1]:  # one spline through both (its columns are independent: the same values)
-        both = spline(np.concatenate([qc, p], axis=-1))(tc)
+        both = spline(np.concatenate([qc, p], axis=-1)).reshape((len(tc),) + qc.shape[1:-1] + (7,))
         rot, pos = np.ascontiguousarray(both[..., :4]), np.ascontiguousarray(both[..., 4:])
     else:
-        pos, rot = spline(p)(tc), spline(qc)(tc)
+        pos = spline(p).reshape((len(tc),) + p.shape[1:])
+        rot = spline(qc).reshape((len(tc),) + qc.shape[1:])
     rot /= np.maximum(np.linalg.norm(rot, axis=-1, keepdims=True), 1e-12)
     # Key poses exact, and each output quaternion on the hemisphere of the nearest known one.
     nearest = np.clip(np.searchsorted(t, tc), 1, len(t) - 1)
@@ -148,3 +150,25 @@ def interpolate_poses(times, local_rotations, local_positions, new_times, degree
     exact = np.abs(t[nearest] - tc) <= 1e-9
     rot[exact], pos[exact] = q[nearest[exact]], p[nearest[exact]]
     return rot, pos
+
+
+# Up to this many known poses (key poses, not a clip's frames) the spline is applied as its weights: a spline is
+# linear in the values it passes through, so y(new_times) = weights @ y, with the weights the spline of the
+# identity. The same values (to rounding), and the spline is made once per set of times instead of once per call:
+# retargeting an in-between back onto a rig interpolates twice through the same key times (``data.retarget``).
+_FEW_POSES, _FEW_TIMES = 64, 2048  # the cache's 8 weight arrays stay under 8 MB
+
+
+def _spline(t, y, k: int):
+    from scipy.interpolate import CubicSpline, make_interp_spline
+
+    return make_interp_spline(t, y, k=5, axis=0) if k == 5 else CubicSpline(t, y, axis=0)
+
+
+@lru_cache(maxsize=8)
+def _spline_weights(t_bytes: bytes, tc_bytes: bytes, k: int) -> np.ndarray:
+    """(N, K) weights of the degree-``k`` interpolating spline through K times at N new times (float64 bytes)."""
+    t, tc = np.frombuffer(t_bytes), np.frombuffer(tc_bytes)
+    w = _spline(t, np.eye(len(t)), k)(tc)
+    w.setflags(write=False)
+    return w

@@ -11,12 +11,18 @@ from kinetween.data.rotations import quat_to_rotmat, rotmat_to_quat
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.cross`` of two float64 3-vectors, the same products and differences without its axis handling (ten
-    times faster on one pair: the plan makes dozens); anything else goes to ``np.cross``."""
-    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape == (3,) and \
-            a.dtype == b.dtype == np.float64:
+    """``np.cross`` of float64 3-vectors (or stacks of them, (..., 3), broadcast), the same products and differences
+    without its axis handling (ten times faster on one pair: the plan makes dozens; two to three times on the
+    frames of a few key poses); anything else goes to ``np.cross``."""
+    if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype == np.float64
+            and a.shape[-1:] == b.shape[-1:] == (3,)):
+        return np.cross(a, b)
+    if a.shape == b.shape == (3,):
         return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-    return np.cross(a, b)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        out[..., i] = a[..., j] * b[..., k] - a[..., k] * b[..., j]
+    return out
 
 
 def bone_frame(primary: np.ndarray, secondary: np.ndarray) -> np.ndarray:
@@ -120,26 +126,19 @@ def about_axis(axis: np.ndarray, angle) -> np.ndarray:
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
-def hinge_twist(frames: np.ndarray, p_upper, p_mid, p_end, bone: np.ndarray, normal: np.ndarray,
-                min_bend_deg: float = 20.0, min_frames: int = 5) -> float | None:
-    """The turn (radians) about ``bone`` that gives a limb's bend the body's ``normal``, or None when the motion
-    never bends it enough to tell.
+def hinge_twist(bend_normal: np.ndarray, bone: np.ndarray, normal: np.ndarray) -> float | None:
+    """The turn (radians) about ``bone`` that gives a limb's bend the body's ``normal``, or None when the bends
+    disagree (or the normal is along the bone).
 
-    ``frames`` (T, 3, 3): the upper joint's body-world rotation in each frame (its bone, ``bone``, in its own
-    frame); ``p_upper``, ``p_mid``, ``p_end`` (T, 3): the limb's three joints. A rig's bone axes say nothing about
-    which way its elbows and knees bend, so the reference pose can leave a limb's frame turned about the bone: the
-    positions stay right, but the elbow's rotation is then about an axis the training body never bends about (up to
-    10 std off the training data's rotation features on the CMU and ReActIdle rigs). The bend plane of the real
-    motion fixes it: the mean of (mid - upper) x (end - mid) in the upper joint's frame, over the frames bent by
-    more than ``min_bend_deg``, is turned onto ``normal``. Twisting the limb's frame by the result R (frame @ R)
-    leaves every position unchanged."""
-    a, b = p_mid - p_upper, p_end - p_mid
-    bent = bent_frames(p_upper, p_mid, p_end, min_bend_deg)
-    if bent.sum() < min_frames:
-        return None
-    n = np.einsum("tji,tj->ti", frames[bent], np.cross(a[bent], b[bent]))
-    n = (n / np.linalg.norm(n, axis=-1, keepdims=True)).mean(axis=0)
+    ``bend_normal`` (3,): the mean, over the motion's frames bent enough to tell (``bent_frames``), of the unit
+    normal of the bend, (mid - upper) x (end - mid) normalised, in the upper joint's frame (its bone, ``bone``, in
+    its own frame). A rig's bone axes say nothing about which way its elbows and knees bend, so the reference pose
+    can leave a limb's frame turned about the bone: the positions stay right, but the elbow's rotation is then
+    about an axis the training body never bends about (up to 10 std off the training data's rotation features on
+    the CMU and ReActIdle rigs). The bend plane of the real motion fixes it: ``bend_normal`` is turned onto
+    ``normal``. Twisting the limb's frame by the result R (frame @ R) leaves every position unchanged."""
     u = bone / np.linalg.norm(bone)
+    n = bend_normal
     if np.linalg.norm(n - (n @ u) * u) < 0.3 or np.linalg.norm(normal - (normal @ u) * u) < 1e-6:
         return None  # bends that disagree, or a normal along the bone
     return signed_angle(u, normal, n)

@@ -21,6 +21,7 @@ path from the hips to the head, and the thigh, foot, toes, upper arm, collar and
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 
 import numpy as np
 
@@ -68,6 +69,7 @@ def _known(base: str) -> bool:
     return any(b in names for names in ROLES.values())
 
 
+@lru_cache(maxsize=4096)  # pure, and asked twice per joint by find_body_parts: a rig's first mapping is 0.3 ms less
 def parse_name(name: str) -> tuple[str | None, str]:
     """A joint name -> (side "L", "R" or None, base name: lower case, no namespace, prefix, side or separators).
 

@@ -19,6 +19,7 @@ from kinetween.data.motion import Motion
 from kinetween.data.retarget import (Body, RigMapping, body_of_model, body_to_rig, check_mapping, detect_mapping,
                                      is_body_skeleton, load_mapping, make_plan, mapping_from_json, mapping_to_json,
                                      move_rig, rig_floor, rig_joints_keyed, rig_to_body)
+from kinetween.data.rig_names import parse_name
 from kinetween.data.skeleton import Skeleton
 from kinetween.errors import RetargetError
 
@@ -109,11 +110,13 @@ def _cached(cache: OrderedDict, key: bytes, make):
 
 
 def clear_context_cache() -> None:
-    """Forget the kept rig contexts and detected mappings (the next ``rig_context`` makes its own again)."""
+    """Forget the kept rig contexts and detected mappings (the next ``rig_context`` makes its own again, names
+    parsed afresh: as for a rig never seen)."""
     with _lock:
         _contexts.clear()
         _plans.clear()
         _mappings.clear()
+        parse_name.cache_clear()
 
 
 def resolve_mapping(map, skeleton) -> RigMapping:
