@@ -96,15 +96,16 @@ def test_cli_demo_prints_every_clip_and_the_mean(demo_run):
 
 
 @needs_model
-def test_demo_variants_share_the_keys_and_differ_between_them(demo_run):
+@pytest.mark.parametrize("key, tag", [("variants", ""), ("variants_noise1", "_noise1")])
+def test_demo_variants_share_the_keys_and_differ_between_them(demo_run, key, tag):
     out, r, _ = demo_run
-    v = r["variants"]
+    v = r[key]
     assert v["clip"] == r["preview_clip"] and v["seeds"] == [0, 1, 2] and len(v["errors_cm"]) == 3
     row = next(row for row in r["clips"] if row["clip"] == v["clip"])
     plan = gap_plan(row["frames"], r["fps"])
     assert v["keys"] == variant_keys(plan) == list(range(10)) + [10 + plan["gap"]]
     truth = load_bvh(row["files"]["truth"])
-    variants = [load_bvh(r["files"][f"variant_{s}"]) for s in v["seeds"]]
+    variants = [load_bvh(r["files"][f"variant_{s}{tag}"]) for s in v["seeds"]]
     g = [global_positions(m) for m in variants]
     for m, pos, e in zip(variants, g, v["errors_cm"]):
         assert m.num_frames == v["keys"][-1] + 1
@@ -121,8 +122,15 @@ def test_demo_variants_share_the_keys_and_differ_between_them(demo_run):
     assert max(np.linalg.norm(g[a][far["frame"], j] - g[b][far["frame"], j]) for a, b in pairs) == pytest.approx(
         far["cm"], rel=1e-3)
     # Three samples, not one motion three times (the shipped d 192 model at the default temperature: 0.37 cm apart
-    # on average, up to 2.3 cm; the d 128 model before it, at 0.5: up to 19.8 cm). How varied the samples are is
-    # measured by the benchmark's Multimodality (README "Results"), not pinned here.
+    # on average, up to 2.3 cm; at noise scale 1 1.33 cm, up to 10.2 cm; the d 128 model, at 0.5: up to 19.8 cm). How
+    # varied the samples are is measured by the benchmark's Multimodality (README "Results"), not pinned here.
     assert far["cm"] > 1 and spread > 0.1
-    assert "variants.gif" in r["files"]["variants_gif"]
-    assert "Variants of" in format_summary(r)
+    assert f"{key}.gif" in r["files"][f"{key}_gif"]
+    assert f"({key}.gif)" in format_summary(r)
+
+
+@needs_model
+def test_the_demos_noise_scale_1_variants_are_further_apart_than_the_defaults(demo_run):
+    _, r, _ = demo_run
+    assert r["variants_noise1"]["spread_cm"] > 2 * r["variants"]["spread_cm"]
+    assert r["variants_noise1"]["most_apart"]["cm"] > r["variants"]["most_apart"]["cm"]

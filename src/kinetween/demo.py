@@ -12,11 +12,13 @@
    frames and only the gap's last pose as keys, so the keys leave the model a choice of how to arrive (with 10 key
    frames after the gap the d 128 model's variants were nearly one motion: 0.45 cm apart on the kick), and says how far apart the
    variants are (on average and at the joint and frame where they differ most) and how close each is to the real
-   motion.
+   motion; then the same at noise scale 1, the most varied setting (``variants_noise1.gif``): at the default the
+   shipped model is sure of this gap (about 0.4 cm apart), so the demo also shows what the variety knob gives.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -24,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from kinetween.api import inbetween_clip, load_bvh, load_model, save_bvh, stitch
+from kinetween.config.sample import SampleConfig
 from kinetween.assets import CLIPS, SAMPLE_CLIP
 from kinetween.data.kinematics import global_positions
 from kinetween.evaluation.metrics import mean_position_error
@@ -76,7 +79,7 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
     sampling = {} if config is None else {"config": config}
     fps = model.fps
     bar.update(1)
-    rows, skipped, files, preview, variants, variant_info = [], [], {}, None, [], None
+    rows, skipped, files, preview, variants, variant_info = [], [], {}, None, {}, {}
     for path in clips:
         bar.set_postfix_str(f"in-between {path.stem}")
         clip = load_bvh(path)
@@ -102,23 +105,19 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
                      "files": {k: str(v) for k, v in clip_files.items()}})
         if path == PREVIEW_CLIP or (preview is None and path == clips[-1]):
             preview = (motions, keys)
-            # Variants: the same gap with only its last pose after it, so the keys leave a choice; one file per seed.
+            # Variants: the same gap with only its last pose after it, so the keys leave a choice; one file per seed,
+            # at the sampling settings and at the full variety of noise scale 1.
             seeds, vkeys = [seed + i for i in range(NUM_VARIANTS)], variant_keys(plan)
             vtruth = truth_full.slice(0, vkeys[-1] + 1)
-            variants = [inbetween_clip(model, clip, vkeys, length=vtruth.num_frames, seed=s, **sampling)[0]
-                        for s in seeds]
-            g = np.stack([global_positions(v)[CONTEXT:CONTEXT + gap] for v in variants])  # (variant, frame, joint, 3)
-            pairs = [(a, b) for a in range(len(g)) for b in range(a + 1, len(g))]
-            spread = float(np.mean([np.linalg.norm(g[a] - g[b], axis=-1).mean() for a, b in pairs]))
-            apart = np.max([np.linalg.norm(g[a] - g[b], axis=-1) for a, b in pairs], axis=0)  # (frame, joint)
-            frame, joint = np.unravel_index(int(np.argmax(apart)), apart.shape)
-            variant_info = {"clip": path.stem, "seeds": seeds, "keys": vkeys, "spread_cm": spread,
-                            "most_apart": {"cm": float(apart[frame, joint]), "frame": int(CONTEXT + frame),
-                                           "joint": clip.skeleton.names[joint]},
-                            "errors_cm": [gap_error_cm(v, vtruth, gap) for v in variants]}
-            for s, v in zip(seeds, variants):
-                files[f"variant_{s}"] = out_dir / f"{path.stem}_kinetween_seed{s}.bvh"
-                save_bvh(v, files[f"variant_{s}"])
+            varied = dataclasses.replace(config or SampleConfig(), noise_scale=1.0)
+            for name, settings, tag in (("variants", sampling, ""), ("variants_noise1", {"config": varied}, "_noise1")):
+                vs = [inbetween_clip(model, clip, vkeys, length=vtruth.num_frames, seed=s, **settings)[0]
+                      for s in seeds]
+                variant_info[name] = _spread(vs, vtruth, gap) | {"clip": path.stem, "seeds": seeds, "keys": vkeys}
+                variants[name] = vs
+                for s, v in zip(seeds, vs):
+                    files[f"variant_{s}{tag}"] = out_dir / f"{path.stem}_kinetween_seed{s}{tag}.bvh"
+                    save_bvh(v, files[f"variant_{s}{tag}"])
         bar.update(1)
     bar.set_postfix_str("stitch")
     run, walk = (load_bvh(p) for p in STITCH_CLIPS)
@@ -135,9 +134,11 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
         files["comparison_gif"] = out_dir / "comparison.gif"
         render_comparison([motions["interpolation"], motions["model"], motions["truth"]],
                           ["interpolation", "kinetween", "truth"], files["comparison_gif"], highlight=keys)
-        files["variants_gif"] = out_dir / "variants.gif"
-        render_comparison(variants, [f"seed {s}" for s in variant_info["seeds"]], files["variants_gif"],
-                          highlight=variant_info["keys"])
+        for name in variants:
+            info = variant_info[name]
+            files[f"{name}_gif"] = out_dir / f"{name}.gif"
+            render_comparison(variants[name], [f"seed {s}" for s in info["seeds"]], files[f"{name}_gif"],
+                              highlight=info["keys"])
     if render:
         files["stitch_gif"] = out_dir / "stitch.gif"
         a = run.num_frames
@@ -148,7 +149,7 @@ def run_demo(out_dir, checkpoint=None, seed: int = 0, config=None, render: bool 
     bar.close()
     mean = {m: float(np.mean([r["errors_cm"][m] for r in rows])) if rows else float("nan") for m in METHODS}
     return {"clips": rows, "mean_cm": mean, "skipped": skipped, "fps": fps, "context_frames": CONTEXT,
-            "variants": variant_info,
+            "variants": variant_info.get("variants"), "variants_noise1": variant_info.get("variants_noise1"),
             "preview_clip": PREVIEW_CLIP.stem if preview is not None else None,
             "files": {k: str(v) for k, v in files.items()}, "seconds": time.time() - t0}
 
@@ -170,11 +171,26 @@ def format_summary(result: dict) -> str:
         lines.append("  * clip too short for a 2 s gap: the longest gap that fits")
     for s in result["skipped"]:
         lines.append(f"  skipped {s['clip']}: {s['why']}")
-    v = result.get("variants")
-    if v:
-        far = v["most_apart"]
-        lines.append(f"Variants of {v['clip']}'s gap with only its last pose after it (seeds "
-                     f"{', '.join(map(str, v['seeds']))}): {v['spread_cm']:.2f} cm apart on average, up to "
-                     f"{far['cm']:.1f} cm ({far['joint']}, frame {far['frame']}); errors "
-                     + " / ".join(f"{e:.2f}" for e in v["errors_cm"]) + " cm (variants.gif)")
+    for key, head in (("variants", "Variants of {clip}'s gap with only its last pose after it (seeds {seeds})"),
+                      ("variants_noise1", "  at noise scale 1 (--noise-scale 1, the editor's Variety 1)")):
+        v = result.get(key)
+        if v:
+            far = v["most_apart"]
+            lines.append(head.format(clip=v["clip"], seeds=", ".join(map(str, v["seeds"])))
+                         + f": {v['spread_cm']:.2f} cm apart on average, up to {far['cm']:.1f} cm ({far['joint']}, "
+                         f"frame {far['frame']}); errors " + " / ".join(f"{e:.2f}" for e in v["errors_cm"])
+                         + f" cm ({key}.gif)")
     return "\n".join(lines)
+
+
+def _spread(variants, truth, gap: int) -> dict:
+    """How far apart samples of one gap are (mean over pairs of the mean joint distance on the gap, and where two
+    differ most) and each one's error against the real motion, in cm."""
+    g = np.stack([global_positions(v)[CONTEXT:CONTEXT + gap] for v in variants])  # (variant, frame, joint, 3)
+    pairs = [(a, b) for a in range(len(g)) for b in range(a + 1, len(g))]
+    spread = float(np.mean([np.linalg.norm(g[a] - g[b], axis=-1).mean() for a, b in pairs]))
+    apart = np.max([np.linalg.norm(g[a] - g[b], axis=-1) for a, b in pairs], axis=0)  # (frame, joint)
+    frame, joint = np.unravel_index(int(np.argmax(apart)), apart.shape)
+    return {"spread_cm": spread, "most_apart": {"cm": float(apart[frame, joint]), "frame": int(CONTEXT + frame),
+                                                "joint": variants[0].skeleton.names[joint]},
+            "errors_cm": [gap_error_cm(v, truth, gap) for v in variants]}
