@@ -65,6 +65,9 @@ class TrainConfig:
     # Share of windows whose arms (both sided chains above the hips, data/dataset.arm_columns) move as another
     # window's of the same batch does, frame for frame: gestures over other legs and root paths; 0 = off (the paper).
     arm_mix_prob: float = 0.0
+    # Std (degrees) of a constant random turn of each window's trunk, neck, head, collars and upper arms
+    # (data/style_jitter.py): postures other actors and rigs hold; 0 = off (the paper).
+    style_jitter_deg: float = 0.0
     losses: LossWeights = field(default_factory=LossWeights)
     # Which frames the loss scores: "all" non-padding frames (the paper) or "task" (training/losses.py).
     loss_frames: str = "all"
@@ -108,7 +111,8 @@ class TrainConfig:
                                       ("ema_decay", 0.0, 1.0, False), ("checkpoint_minutes", 0.0, 1e6, False),
                                       ("extrapolation_weight", 0.0, 1e6, False), ("lafan_fraction", 0.0, 1.0, False),
                                       ("time_warp_prob", 0.0, 1.0, False), ("mirror_prob", 0.0, 1.0, False),
-                                      ("balance_contents", 0.0, 1.0, False), ("arm_mix_prob", 0.0, 1.0, False)):
+                                      ("balance_contents", 0.0, 1.0, False), ("arm_mix_prob", 0.0, 1.0, False),
+                                      ("style_jitter_deg", 0.0, 45.0, False)):
             v = getattr(self, name)
             if not is_num(v) or v < lo or v > hi or (lo_open and v <= lo):
                 bad(name, f"a number {'above' if lo_open else 'from'} {lo:g} {'and up ' if lo_open else ''}to {hi:g}")

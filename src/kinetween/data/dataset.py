@@ -37,6 +37,7 @@ from kinetween.data.mirror import fit_mirror, mirror_features, mirror_partners
 from kinetween.data.rotations import rot6d_to_rotmat, rotmat_to_rot6d, wrap_angle
 from kinetween.data.skeleton import Skeleton, skeleton_from_json
 from kinetween.data.splits import SPLIT_FRACTIONS, SPLITS  # noqa: F401  (re-exported)
+from kinetween.data.style_jitter import apply_turns, draw_turns
 from kinetween.errors import ConfigError, DatasetError
 from kinetween.jsonio import read_versioned_json
 
@@ -241,7 +242,7 @@ def arm_columns(dataset: Dataset) -> np.ndarray:
 
 
 def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None, extra_yaw=None,
-           speed=None, mirror=None, mirrored=None, arm_source=None, arm_cols=None) -> Batch:
+           speed=None, mirror=None, mirrored=None, arm_source=None, arm_cols=None, style=None, turns=None) -> Batch:
     windows = dataset.windows(split)
     if speed is None:
         idx, length = window_frame_indices(dataset.arrays, windows[rows], T, offsets)
@@ -257,6 +258,8 @@ def _batch(dataset: Dataset, split: str, rows: np.ndarray, T: int, offsets=None,
         feats[np.ix_(take, np.arange(T), arm_cols)] = feats[np.ix_(arm_source[take], np.arange(T), arm_cols)]
         arms = np.unique(np.asarray(dataset.layout.feature_joints)[(np.asarray(arm_cols) - 3) // 6])
         present[np.ix_(take, arms)] = present[np.ix_(arm_source[take], arms)]
+    if turns is not None:  # local rotations too: the facing and the yaw below are unchanged
+        apply_turns(feats, style, turns)
     angle = dataset.arrays[f"window_yaw_{split}"][rows].astype(np.float32)
     if extra_yaw is not None:
         angle = angle + extra_yaw
@@ -307,7 +310,7 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
                random_yaw: bool = True, subset: np.ndarray | None = None, time_warp: float = 1.0,
                time_warp_prob: float = 0.5, mirror=None, mirror_prob: float = 0.0,
                weights: np.ndarray | None = None, arm_mix_prob: float = 0.0,
-               arm_cols: np.ndarray | None = None) -> Batch:
+               arm_cols: np.ndarray | None = None, style=None) -> Batch:
     """``batch_size`` windows drawn uniformly with replacement, ``window`` frames long (default the dataset's;
     longer stored windows are cropped at a random offset, shorter ones padded).
 
@@ -326,6 +329,8 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
     another window of the batch, frame for frame: the arms' local rotations are copied, the hips, spine, head,
     legs and root path stay. Only a partner at least as long (no padding under the window's own frames) is
     taken; a window left without one keeps its own arms. 0 (the default) draws nothing extra.
+    ``style`` (a ``data.style_jitter.StyleJitter``) turns each window's trunk, collars and upper arms by a constant
+    random rotation; None (the default) draws nothing extra.
     """
     windows = dataset.windows(split)
     if len(windows) == 0:
@@ -354,7 +359,8 @@ def draw_batch(dataset: Dataset, split: str, batch_size: int, rng: np.random.Gen
         mixed = rng.random(batch_size) < arm_mix_prob
         partner = (np.arange(batch_size) + rng.integers(1, max(batch_size, 2), size=batch_size)) % batch_size
         arm_source = np.where(mixed & (batch_size > 1), partner, -1)
-    return _batch(dataset, split, rows, T, offsets, extra, speed, mirror, mirrored, arm_source, arm_cols)
+    turns = draw_turns(style, batch_size, rng) if style is not None else None
+    return _batch(dataset, split, rows, T, offsets, extra, speed, mirror, mirrored, arm_source, arm_cols, style, turns)
 
 
 def iterate_windows(dataset: Dataset, split: str, batch_size: int = 64, window: int | None = None):

@@ -101,6 +101,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
     step, best_val, t_spent = run.step, run.best_val, run.t_spent
     residual_scale, data, scored, sampler_model = run.residual_scale, run.data, run.scored, run.sampler_model
     shard, mirror, weights, arm_cols, rank_batch = run.shard, run.mirror, run.weights, run.arm_cols, run.rank_batch
+    style = run.style
     tcfg = config.train
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "log.csv"
@@ -133,7 +134,7 @@ def _train(config: Config, data_dir, out_dir, *, resume: bool = False, device: s
                                    random_yaw=tcfg.random_yaw, subset=shard, time_warp=tcfg.time_warp,
                                    time_warp_prob=tcfg.time_warp_prob, mirror=mirror,
                                    mirror_prob=tcfg.mirror_prob, weights=weights,
-                                   arm_mix_prob=tcfg.arm_mix_prob, arm_cols=arm_cols), dev)
+                                   arm_mix_prob=tcfg.arm_mix_prob, arm_cols=arm_cols, style=style), dev)
             terms = batch_losses(ddp, batch, config, dataset, schedule, rng, residual_scale=residual_scale,
                                  lafan=lafan, position_scale=scored)
             optimizer.zero_grad(set_to_none=True)

@@ -21,6 +21,7 @@ from kinetween.config import Config, apply_overrides, config_from_json, get_pres
 from kinetween.data.dataset import (arm_columns, content_balanced_weights, dataset_mirror, draw_batch, load_dataset,
                                    phase_balanced_weights)
 from kinetween.data.features import Normalizer, body_subtree, canonicalize_window
+from kinetween.data.style_jitter import style_jitter
 from kinetween.diffusion.conditioning import KinetweenModel, fit_residual_scale, make_condition, target_from_x0
 from kinetween.diffusion.keyframes import draw_keyframe_mask, lafan_masks
 from kinetween.diffusion.schedule import make_schedule
@@ -59,6 +60,7 @@ class TrainingRun:
     mirror: object
     weights: np.ndarray | None
     arm_cols: object
+    style: object  # data.style_jitter.StyleJitter, or None
     rank_batch: int  # this rank's part of the global batch_size
 
 
@@ -144,6 +146,7 @@ def start_run(config: Config, data_dir, out_dir, *, resume: bool = False, device
         weights = phase_balanced_weights(dataset, "train") * (1.0 if weights is None else weights)
         weights /= weights.sum()
     arm_cols = arm_columns(dataset) if tcfg.arm_mix_prob > 0 else None
+    style = style_jitter(dataset, tcfg.style_jitter_deg) if tcfg.style_jitter_deg > 0 else None
     if tcfg.batch_size % world:
         raise ConfigError(f"batch_size: {tcfg.batch_size} is not divisible by the {world} processes", param="batch_size")
     rank_batch = tcfg.batch_size // world  # batch_size is the global batch
@@ -155,7 +158,7 @@ def start_run(config: Config, data_dir, out_dir, *, resume: bool = False, device
                                    dataset.fps, dataset.window, {}, residual_scale)
     return TrainingRun(config, dataset, dev, rank, world, rng, model, ema, ddp, schedule, optimizer, step, best_val,
                        t_spent, residual_scale, data, scored, sampler_model, shard, mirror, weights, arm_cols,
-                       rank_batch)
+                       style, rank_batch)
 
 
 def position_scale(config: Config, dataset, position_std) -> torch.Tensor | None:
