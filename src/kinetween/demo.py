@@ -26,8 +26,8 @@ import numpy as np
 from tqdm import tqdm
 
 from kinetween.api import inbetween_clip, load_bvh, load_model, save_bvh, stitch
-from kinetween.config.sample import SampleConfig
 from kinetween.assets import CLIPS, SAMPLE_CLIP
+from kinetween.config.sample import SampleConfig
 from kinetween.data.kinematics import global_positions
 from kinetween.evaluation.metrics import mean_position_error
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kinetween.data.rotations import axis_angle_to_rotmat
 from kinetween.errors import ConfigError
 
 STYLE_JOINTS = ("Spine", "Chest", "Neck", "Head", "Shoulder_L", "Shoulder_R", "UpperArm_L", "UpperArm_R")
@@ -44,11 +45,7 @@ def draw_turns(jitter: StyleJitter, batch: int, rng: np.random.Generator) -> np.
     axis = rng.normal(size=(batch, n, 3))
     axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
     angle = np.radians(jitter.std_deg) * rng.normal(size=(batch, n))
-    k = np.zeros((batch, n, 3, 3))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
-    k -= np.swapaxes(k, -1, -2)
-    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)  # Rodrigues
+    return axis_angle_to_rotmat(axis * angle[..., None])
 
 
 def apply_turns(features: np.ndarray, jitter: StyleJitter, turns: np.ndarray) -> None:
